@@ -26,10 +26,13 @@ venv: $(RUN_STAMP)
 dev: $(DEV_STAMP)
 
 demo: $(RUN_STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/ibg demo --out runs/demo
+	$(BIN)/ibg data synth --out runs/demo/hhi.npz
+	$(BIN)/ibg data info runs/demo/hhi.npz
 
+# pytest exits 5 when it collected nothing: that is a failure, not a pass.
 test: $(DEV_STAMP)
-	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m pytest -q
+	@MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m pytest -q; rc=$$?; \
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 test-all: $(DEV_STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m pytest -q -m ""

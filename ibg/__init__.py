@@ -1,1 +1,1 @@
-"""placeholder"""
+"""``ibg`` ("imitating by generating"): the command-line interface of the suite."""

@@ -8,10 +8,10 @@ import numpy as np
 from .dataset import InteractionDataset
 
 
-def summarise(ds: InteractionDataset, *, missing_frames: int = 0) -> dict:
+def summarise(ds: InteractionDataset) -> dict:
     """Summary dict: ``trials``, ``frames``, ``rate_hz``, ``actions``, ``agents``, ``streams``,
     ``duration_s`` (``min``/``max``/per action), ``ranges`` (stream -> channel -> [min, max]),
-    ``active_frames``, ``splits`` and ``missing_frames`` (interpolated on import)."""
+    ``active_frames``, ``splits`` and ``missing_frames`` (frames interpolated on import)."""
     recs = list(ds)
     rates = sorted({r.rate_hz for r in recs})
     durations = [r.duration_s for r in recs]
@@ -46,7 +46,7 @@ def summarise(ds: InteractionDataset, *, missing_frames: int = 0) -> dict:
                        "per_action": per_action},
         "splits": dict(sorted(Counter(r.split or "none" for r in recs).items())),
         "ranges": ranges,
-        "missing_frames": int(missing_frames),
+        "missing_frames": int(sum(int(r.meta.get("interpolated_frames", 0)) for r in recs)),
     }
 
 

@@ -91,16 +91,20 @@ def stream_array(reader: NpzReader, key: str, width: int | None) -> np.ndarray:
 
 
 def cut_trials(streams: Mapping[str, np.ndarray], lengths: np.ndarray, *, source: str,
-               max_gap: int) -> list[dict[str, np.ndarray]]:
-    """Cut back-to-back stream arrays into trials and repair short NaN gaps."""
+               max_gap: int) -> list[tuple[dict[str, np.ndarray], int]]:
+    """Cut back-to-back stream arrays into trials and repair short NaN gaps.
+
+    Returns one ``(streams, number of interpolated frames)`` pair per trial.
+    """
     bounds = np.concatenate([[0], np.cumsum(lengths)])
     out = []
     for k in range(len(lengths)):
-        trial = {}
+        trial, filled = {}, 0
         for name, arr in streams.items():
             seg = arr[bounds[k]:bounds[k + 1]]
-            trial[name], _ = fill_gaps(seg, max_gap=max_gap, source=source, field=name, trial=k)
-        out.append(trial)
+            trial[name], n = fill_gaps(seg, max_gap=max_gap, source=source, field=name, trial=k)
+            filled = max(filled, n)
+        out.append((trial, filled))
     return out
 
 

@@ -44,8 +44,9 @@ def load_hhi(path: str | Path, *, max_gap: int = DEFAULT_MAX_GAP) -> Interaction
     recs = [Recording(streams=t, channels={"human": cols, "partner": cols},
                       units={"human": "m", "partner": "m"}, rate_hz=rate, action=actions[k],
                       active=active[bounds[k]:bounds[k + 1]], source=src, trial=k, split=splits[k],
-                      meta={"streams_from": {"human": "agent1", "partner": "agent2"}})
-            for k, t in enumerate(trials)]
+                      meta={"streams_from": {"human": "agent1", "partner": "agent2"},
+                            "interpolated_frames": filled})
+            for k, (t, filled) in enumerate(trials)]
     rd.close()
     return InteractionDataset(recs, name=src)
 

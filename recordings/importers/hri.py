@@ -34,6 +34,7 @@ def load_hri(path: str | Path, *, max_gap: int = DEFAULT_MAX_GAP) -> Interaction
     lengths = lengths_from(rd, human.shape[0])
     actions = per_trial_strings(rd, "action", len(lengths))
     splits = per_trial_strings(rd, "split", len(lengths)) if "split" in rd else [None] * len(lengths)
+    splits = [s or None for s in splits]
     hcols = column_names(rd, "human_columns", HUMAN_CHANNELS, 9, "human")
     rcols = column_names(rd, "robot_columns", ROBOT_CHANNELS, 7, "robot")
     rate = rate_from(rd)
@@ -42,8 +43,9 @@ def load_hri(path: str | Path, *, max_gap: int = DEFAULT_MAX_GAP) -> Interaction
     bounds = np.concatenate([[0], np.cumsum(lengths)])
     recs = [Recording(streams=t, channels={"human": hcols, "robot": rcols},
                       units={"human": "m", "robot": "rad"}, rate_hz=rate, action=actions[k],
-                      active=active[bounds[k]:bounds[k + 1]], source=src, trial=k, split=splits[k])
-            for k, t in enumerate(trials)]
+                      active=active[bounds[k]:bounds[k + 1]], source=src, trial=k, split=splits[k],
+                      meta={"interpolated_frames": filled})
+            for k, (t, filled) in enumerate(trials)]
     rd.close()
     return InteractionDataset(recs, name=src)
 

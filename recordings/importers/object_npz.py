@@ -79,16 +79,17 @@ def load_object_npz(path: str | Path, *, allow_pickle: bool = False, rate_hz: fl
                 raise DataError(f"wrong number of columns: {trial.shape[1]}; supported widths "
                                 f"{sorted(LAYOUTS)} (human / human+robot / two humans)",
                                 source=src, field=key, trial=k)
-            streams, channels, units, col = {}, {}, {}, 0
+            streams, channels, units, col, filled = {}, {}, {}, 0, 0
             for name, chans, unit in layout:
                 seg = trial[:, col:col + len(chans)]
-                streams[name], _ = fill_gaps(seg, max_gap=max_gap, source=src, field=key, trial=k)
+                streams[name], n = fill_gaps(seg, max_gap=max_gap, source=src, field=key, trial=k)
+                filled = max(filled, n)
                 channels[name], units[name] = chans, unit
                 col += len(chans)
             recs.append(Recording(streams=streams, channels=channels, units=units, rate_hz=rate_hz,
                                   action=_label(labels[k], actions, src, f"{part}_labels", k),
                                   active=np.ones(trial.shape[0], bool), source=src, trial=f"{part}#{k}",
-                                  split=part))
+                                  split=part, meta={"interpolated_frames": filled}))
     rd.close()
     if not recs:
         raise DataError("no train_data or test_data arrays", source=src)

@@ -90,13 +90,14 @@ def load_yumi_raw(path: str | Path, *, max_gap: int = DEFAULT_MAX_GAP) -> Intera
             if not 0 <= a < b <= len(time):
                 raise DataError(f"segment [{a}, {b}) outside the {len(time)} rows of {csv.name}",
                                 source=str(seg_path), trial=trial)
-            streams = {}
+            streams, filled = {}, 0
             for name, arr in (("robot", pos), ("robot_velocity", vel), ("robot_tool", tool)):
-                streams[name], _ = fill_gaps(arr[a:b], max_gap=max_gap, source=str(csv), field=name, trial=trial)
+                streams[name], n = fill_gaps(arr[a:b], max_gap=max_gap, source=str(csv), field=name, trial=trial)
+                filled = max(filled, n)
             recs.append(Recording(
                 streams=streams,
                 channels={"robot": ROBOT_CHANNELS, "robot_velocity": VELOCITY_CHANNELS, "robot_tool": TOOL_CHANNELS},
                 units={"robot": "rad", "robot_velocity": "rad/s", "robot_tool": "m"},
                 rate_hz=round(rate, 3), action=action, active=np.ones(b - a, bool),
-                source=str(csv), trial=trial, meta={"rows": (a, b)}))
+                source=str(csv), trial=trial, meta={"rows": (a, b), "interpolated_frames": filled}))
     return InteractionDataset(recs, name=str(root))

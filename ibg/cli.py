@@ -1,0 +1,43 @@
+"""The ``ibg`` command: subcommands are registered by the modules in :mod:`ibg.commands`.
+
+Each command module exposes ``register(subparsers)`` which adds its parser and sets
+``func`` (taking the parsed namespace, returning an exit code).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from recordings.errors import DataError
+
+from .commands import data as data_cmd
+
+COMMANDS = (data_cmd,)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ibg",
+        description="Imitating by generating: deep generative models (Pyro) for learning "
+                    "human-robot interaction by imitation.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for mod in COMMANDS:
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (DataError, FileNotFoundError) as exc:
+        print(f"ibg {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ibg {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
