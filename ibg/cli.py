@@ -11,8 +11,9 @@ import sys
 from recordings.errors import DataError
 
 from .commands import data as data_cmd
+from .commands import train as train_cmd
 
-COMMANDS = (data_cmd,)
+COMMANDS = (data_cmd, train_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,109 @@
+"""From recordings to the tensors each stage is fitted on.
+
+Stages 1-2 consume human data (human-human by default, ``data.dynamics_data``), stages
+3-4 human-robot data. Each source is resampled to the variant's rate, the humans are
+put into one representation (:mod:`recordings.transforms`), the trials are split into
+train and validation (by trial, seeded, stratified by action; a file's published
+``test`` trials are never used), and normalisations are fitted on the training trials
+only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from recordings import InteractionDataset, Normaliser, load
+from recordings.errors import DataError
+from recordings.synthetic import synth_human_human, synth_human_robot
+from recordings.transforms import scale_arm, shoulder_frame
+
+from .variant import Variant
+
+
+def load_source(spec: str, kind: str, *, seed: int, scale: float = 1.0, allow_pickle: bool = False) -> InteractionDataset:
+    """``spec`` is a path any importer reads, or ``"synthetic"`` (seeded generator of ``kind``)."""
+    if spec == "synthetic":
+        return synth_human_human(seed=seed, scale=scale) if kind == "hhi" else synth_human_robot(seed=seed, scale=scale)
+    return load(Path(spec), allow_pickle=allow_pickle)
+
+
+def prepare_humans(ds: InteractionDataset, v: Variant) -> InteractionDataset:
+    """Resample to ``v.rate_hz`` and put every human stream into the variant's representation."""
+    ds = ds.resample(v.rate_hz)
+    if v.data.human_frame == "shoulder":
+        ds = ds.map(shoulder_frame)
+    if v.data.scale_arm:
+        ds = ds.map(scale_arm)
+    return ds
+
+
+def training_trials(ds: InteractionDataset) -> InteractionDataset:
+    """Drop trials whose published split is ``test`` (they are for evaluation only)."""
+    keep = ds.filter(split="test")
+    return InteractionDataset([r for r in ds if r.split != "test"], name=ds.name) if len(keep) else ds
+
+
+def require_streams(ds: InteractionDataset, streams: tuple[str, ...], role: str) -> None:
+    missing = [s for s in streams if s not in ds.streams]
+    if missing:
+        raise DataError(f"{role} needs stream(s) {missing}; the data has {list(ds.streams)}", source=ds.name)
+
+
+@dataclass
+class Prepared:
+    """Train/validation trials of both sources and the fitted normalisations."""
+
+    human_train: InteractionDataset
+    human_val: InteractionDataset
+    human_streams: tuple[str, ...]
+    hri_train: InteractionDataset
+    hri_val: InteractionDataset
+    human_norm: Normaliser
+    robot_norm: Normaliser
+
+
+def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset | None) -> Prepared:
+    """Split and normalise; ``hhi`` may be None when ``v.data.dynamics_data == "hri"``."""
+    if hri is None:
+        raise DataError("stages 3-4 need human-robot data", field="hri")
+    hri = prepare_humans(training_trials(hri), v)
+    require_streams(hri, ("human", "robot"), "human-robot data")
+    hri_split = hri.split(test=0.0, val=v.data.val_fraction, seed=v.seed)
+    if v.data.dynamics_data == "hhi":
+        if hhi is None:
+            raise DataError("stages 1-2 need human-human data (or data.dynamics_data = 'hri')", field="hhi")
+        hhi = prepare_humans(training_trials(hhi), v)
+        require_streams(hhi, ("human", "partner"), "human-human data")
+        sp = hhi.split(test=0.0, val=v.data.val_fraction, seed=v.seed)
+        h_train, h_val, streams = sp.train, sp.val, ("human", "partner")
+    else:
+        h_train, h_val, streams = hri_split.train, hri_split.val, ("human",)
+    share = {"partner": "human"} if "partner" in streams else None
+    human_norm = h_train.fit_normaliser(list(streams), share=share)
+    robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
+    return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm)
+
+
+def _t(x: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.ascontiguousarray(x))
+
+
+def window_tensor(ds: InteractionDataset, streams: tuple[str, ...], norm: Normaliser, window: int) -> torch.Tensor:
+    """All complete windows of ``streams`` (pooled), normalised: ``(N, w, D)``."""
+    if len(ds) == 0:
+        return torch.zeros(0, window, 1)
+    parts = [norm.transform(s if s in norm.mean else "human", ds.windows(s, window).complete()) for s in streams]
+    return _t(np.concatenate(parts, axis=0))
+
+
+def sequence_tensors(ds: InteractionDataset, stream: str, norm: Normaliser, norm_stream: str,
+                     window: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``x (B, T, D)`` normalised frames, ``windows (B, T, w, D)`` and ``mask (B, T)`` (complete windows)."""
+    w = ds.windows(stream, window)
+    x, mask, _ = ds.sequences(stream)
+    xn = norm.transform(norm_stream, x) * mask[..., None]
+    wn = norm.transform(norm_stream, w.x) * w.frame_mask[..., None]
+    return _t(xn.astype(np.float32)), _t(wn.astype(np.float32)), _t(w.step_mask)

@@ -1,0 +1,109 @@
+"""One stage of stochastic variational inference, with validation and early stopping.
+
+:func:`fit_stage` runs Pyro's ``SVI`` with ``TraceMeanField_ELBO`` (closed-form KL terms
+where model and guide sites are both Gaussian) on one stage's model and guide, shows a
+progress bar with the loss, logs every step, evaluates the validation loss every
+``eval_every`` steps, keeps the best parameters and stops early after ``patience``
+evaluations without improvement. A NaN or exploding loss stops the stage with
+:class:`TrainingDiverged` and restores the last good parameters.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import pyro
+import torch
+from pyro.infer import SVI, TraceMeanField_ELBO
+from pyro.optim import Adam, ClippedAdam
+from torch import nn
+from tqdm.auto import tqdm
+
+from .variant import TrainSpec
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN/inf or exceeded ``max_loss``; the last good parameters were kept."""
+
+
+@dataclass
+class FitResult:
+    stage: int
+    steps: int
+    best_val: float | None
+    final_train: float
+    stopped_early: bool
+    seconds: float
+    history: list[dict] = field(default_factory=list)
+
+
+def make_optimizer(spec: TrainSpec):
+    if spec.optimizer == "adam":
+        return Adam({"lr": spec.lr})
+    return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm})
+
+
+def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *, train: Any, val: Any | None,
+              train_units: int, val_units: int, spec: TrainSpec, seed: int, batch_size: int | None,
+              anneal_kl: bool = False, log: Callable[[dict], None] | None = None,
+              progress: bool = True) -> FitResult:
+    """Fit ``module``'s parameters by SVI on ``model``/``guide``.
+
+    ``train``/``val`` are the single positional argument of model and guide; losses are
+    reported per unit (window or valid time step: ``train_units``/``val_units``).
+    ``anneal_kl`` passes a linearly warmed-up ``kl_weight`` to model and guide.
+    """
+    pyro.clear_param_store()
+    pyro.set_rng_seed(seed)
+    elbo = TraceMeanField_ELBO()
+    svi = SVI(model, guide, make_optimizer(spec), elbo)
+    best_val, best_state, bad, stopped = math.inf, copy.deepcopy(module.state_dict()), 0, False
+    history, t0, loss = [], time.perf_counter(), math.nan
+    bar = tqdm(range(1, spec.steps + 1), desc=f"stage {stage}", disable=not progress, file=sys.stderr,
+               dynamic_ncols=True, leave=True)
+    step = 0
+    for step in bar:
+        kwargs: dict = {"batch_size": batch_size}
+        if anneal_kl:
+            warm = min(1.0, step / spec.kl_anneal_steps) if spec.kl_anneal_steps else 1.0
+            kwargs["kl_weight"] = spec.kl_weight * warm
+        loss = svi.step(train, **kwargs) / train_units
+        if not math.isfinite(loss) or loss > spec.max_loss:
+            module.load_state_dict(best_state)
+            bar.close()
+            raise TrainingDiverged(f"stage {stage}: loss {loss:.4g} at step {step} is "
+                                   f"{'not finite' if not math.isfinite(loss) else f'above max_loss={spec.max_loss:g}'}; "
+                                   "stopped, the last good parameters are kept (try a smaller lr)")
+        rec = {"stage": stage, "step": step, "loss": loss}
+        if val is not None and (step % spec.eval_every == 0 or step == spec.steps):
+            with torch.no_grad():
+                vk = {"batch_size": None}
+                if anneal_kl:
+                    vk["kl_weight"] = spec.kl_weight
+                v = elbo.loss(model, guide, val, **vk) / val_units
+            rec["val_loss"] = v
+            if v < best_val:
+                best_val, best_state, bad = v, copy.deepcopy(module.state_dict()), 0
+            else:
+                bad += 1
+            bar.set_postfix(loss=f"{loss:.4g}", val=f"{v:.4g}")
+            if spec.patience and bad >= spec.patience:
+                stopped = True
+        elif step % 10 == 0:
+            bar.set_postfix(loss=f"{loss:.4g}")
+        history.append(rec)
+        if log:
+            log(rec)
+        if stopped:
+            break
+    bar.close()
+    if val is not None and math.isfinite(best_val):
+        module.load_state_dict(best_state)
+    else:
+        best_val = None
+    return FitResult(stage=stage, steps=step, best_val=best_val, final_train=loss, stopped_early=stopped,
+                     seconds=time.perf_counter() - t0, history=history)

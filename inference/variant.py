@@ -1,0 +1,220 @@
+"""Declarative model variants: TOML files validated against a typed schema.
+
+A variant file may inherit from another with ``base = "paper.toml"`` (resolved relative
+to the file) and list only its differences; tables are merged key by key. Every field
+is typed and has a default; a bad field gets an error naming it and the allowed values.
+
+Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
+
+* top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
+* ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
+  ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+* ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
+  ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
+  ``stage4_input``
+* ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
+  (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
+  ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping, get_type_hints
+
+from pgm.dynamics import KL_DIRECTIONS
+from pgm.embedding import LIKELIHOODS
+from pgm.embodiment import STAGE4_INPUTS
+
+
+class VariantError(ValueError):
+    """A variant file or field is invalid (the message names file and field)."""
+
+
+def choice(*values, default):
+    return field(default=default, metadata={"choices": values})
+
+
+def bounded(default, *, lo=None, hi=None, lo_open=False):
+    return field(default=default, metadata={"lo": lo, "hi": hi, "lo_open": lo_open})
+
+
+@dataclass(frozen=True)
+class DataSpec:
+    hhi: str = "synthetic"            #: human-human data: a path any importer reads, or "synthetic"
+    hri: str = "synthetic"            #: human-robot data: a path, or "synthetic"
+    human_frame: str = choice("shoulder", "as_recorded", default="shoulder")
+    scale_arm: bool = True            #: rescale each human to a reference arm length (HHI <-> HRI transfer)
+    val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
+    dynamics_data: str = choice("hhi", "hri", default="hhi")  #: what stages 1-2 are fitted on
+    synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    z_dim: int = bounded(5, lo=1)
+    d_dim: int = bounded(5, lo=1)
+    hidden: int = bounded(128, lo=1)
+    rnn_hidden: int = bounded(64, lo=1)
+    cell: str = choice("gru", "lstm", default="gru")
+    likelihood: str = choice(*LIKELIHOODS, default="normal")
+    obs_scale: float = bounded(0.1, lo=0.0, lo_open=True)
+    learn_obs_scale: bool = False
+    kl_direction: str = choice(*KL_DIRECTIONS, default="pq")
+    jsd_weight: float = bounded(1.0, lo=0.0)
+    jsd_samples: int = bounded(8, lo=1)
+    stage4_input: str = choice(*STAGE4_INPUTS, default="dynamics")
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    optimizer: str = choice("adam", "clipped_adam", default="clipped_adam")
+    lr: float = bounded(1e-3, lo=0.0, lo_open=True)
+    batch_size: int = bounded(256, lo=1)
+    steps: int = bounded(2000, lo=1)
+    eval_every: int = bounded(100, lo=1)
+    patience: int = bounded(5, lo=0)    #: evaluations without improvement before stopping (0: never)
+    kl_weight: float = bounded(1.0, lo=0.0)
+    kl_anneal_steps: int = bounded(0, lo=0)  #: linear warm-up of the KL weight (stages 1 and 3)
+    clip_norm: float = bounded(10.0, lo=0.0, lo_open=True)
+    max_loss: float = bounded(1e8, lo=0.0, lo_open=True)  #: a loss above this counts as exploding
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str = "paper"
+    seed: int = 0
+    rate_hz: float = bounded(40.0, lo=0.0, lo_open=True)
+    window: int = bounded(10, lo=1)
+    horizon: int = bounded(40, lo=1)
+    data: DataSpec = field(default_factory=DataSpec)
+    model: ModelSpec = field(default_factory=ModelSpec)
+    train: TrainSpec = field(default_factory=TrainSpec)
+    stages: Mapping[int, TrainSpec] = field(default_factory=dict)
+
+    def stage_train(self, stage: int) -> TrainSpec:
+        """The training options of ``stage`` (1..4): ``[train]`` merged with ``[train.stageN]``."""
+        return self.stages.get(stage, self.train)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        stages = d.pop("stages")
+        d["train"] = dict(d["train"])
+        base = dataclasses.asdict(self.train)
+        for k, spec in stages.items():
+            diff = {f: v for f, v in spec.items() if v != base[f]}
+            if diff:
+                d["train"][f"stage{k}"] = diff
+        return d
+
+
+_SECTIONS = {"data": DataSpec, "model": ModelSpec, "train": TrainSpec}
+
+
+def _check_value(cls, f: dataclasses.Field, value: Any, where: str):
+    typ = get_type_hints(cls)[f.name]
+    name = f"{where}{f.name}"
+    if typ is bool:
+        if not isinstance(value, bool):
+            raise VariantError(f"field '{name}': expected true or false, got {value!r}")
+    elif typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise VariantError(f"field '{name}': expected an integer, got {value!r}")
+    elif typ is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise VariantError(f"field '{name}': expected a number, got {value!r}")
+        value = float(value)
+    elif typ is str:
+        if not isinstance(value, str):
+            raise VariantError(f"field '{name}': expected a string, got {value!r}")
+    meta = f.metadata
+    if "choices" in meta and value not in meta["choices"]:
+        raise VariantError(f"field '{name}': {value!r} is not allowed; allowed values: "
+                           + ", ".join(repr(c) for c in meta["choices"]))
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        raise VariantError(f"field '{name}': {value!r} must be {'>' if meta.get('lo_open') else '>='} {lo}")
+    if hi is not None and value > hi:
+        raise VariantError(f"field '{name}': {value!r} must be <= {hi}")
+    return value
+
+
+def _build(cls, table: Mapping[str, Any], where: str, skip: tuple[str, ...] = ()):
+    if not isinstance(table, Mapping):
+        raise VariantError(f"field '{where.rstrip('.')}': expected a table, got {table!r}")
+    known = {f.name: f for f in fields(cls)}
+    for key in table:
+        if key not in known and key not in skip:
+            allowed = ", ".join(k for k in known if k not in ("data", "model", "train", "stages"))
+            raise VariantError(f"unknown field '{where}{key}'; allowed fields: {allowed}")
+    kwargs = {}
+    for key, value in table.items():
+        if key in skip or key in _SECTIONS and cls is Variant:
+            continue
+        kwargs[key] = _check_value(cls, known[key], value, where)
+    return kwargs
+
+
+def variant_from_dict(raw: Mapping[str, Any]) -> Variant:
+    """Validate a merged dict (no ``base``) into a :class:`Variant`."""
+    raw = dict(raw)
+    top = _build(Variant, raw, "", skip=("base",) + tuple(_SECTIONS))
+    train_raw = dict(raw.get("train", {}))
+    stage_raw = {k: train_raw.pop(k) for k in list(train_raw) if k.startswith("stage")}
+    sections = {
+        "data": DataSpec(**_build(DataSpec, raw.get("data", {}), "data.")),
+        "model": ModelSpec(**_build(ModelSpec, raw.get("model", {}), "model.")),
+    }
+    train = TrainSpec(**_build(TrainSpec, train_raw, "train."))
+    stages = {}
+    for key, table in stage_raw.items():
+        if key not in ("stage1", "stage2", "stage3", "stage4"):
+            raise VariantError(f"unknown field 'train.{key}'; allowed stage tables: stage1, stage2, stage3, stage4")
+        stages[int(key[-1])] = dataclasses.replace(train, **_build(TrainSpec, table, f"train.{key}."))
+    for k in (1, 2, 3, 4):
+        stages.setdefault(k, train)
+    return Variant(**top, **sections, train=train, stages=stages)
+
+
+def _merge(base: dict, over: Mapping) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def load_raw(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
+    """Read a variant file and the chain of ``base`` files it inherits from, merged."""
+    path = Path(path).resolve()
+    if path in _seen:
+        raise VariantError(f"file {path}: 'base' inheritance loops back to itself")
+    try:
+        with open(path, "rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise VariantError(f"file {path}: no such variant file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise VariantError(f"file {path}: not valid TOML ({exc})") from None
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if not isinstance(base, str):
+        raise VariantError(f"file {path}: field 'base' must be a file name, got {base!r}")
+    return _merge(load_raw(path.parent / base, _seen + (path,)), raw)
+
+
+def load_variant(path: str | Path) -> Variant:
+    """Load, inherit and validate a variant TOML file."""
+    raw = load_raw(path)
+    try:
+        return variant_from_dict(raw)
+    except VariantError as exc:
+        raise VariantError(f"file {path}: {exc}") from None
+
+
+def dump_variant(v: Variant) -> str:
+    """The resolved variant as TOML text (round-trips through :func:`variant_from_dict`)."""
+    import tomli_w
+    return tomli_w.dumps(v.to_dict())
