@@ -46,6 +46,13 @@ def stage4_input_dim(v: Variant, human_channels: int = 9) -> int:
 
 
 def build_models(v: Variant, human_channels: int = 9, robot_channels: int = 7) -> Models:
+    """The four modules, initialised from ``v.seed`` alone (independent of the global RNG state)."""
+    with torch.random.fork_rng():
+        torch.manual_seed(v.seed)
+        return _build_models(v, human_channels, robot_channels)
+
+
+def _build_models(v: Variant, human_channels: int, robot_channels: int) -> Models:
     m = v.model
     common = dict(window=v.window, z_dim=m.z_dim, hidden=m.hidden, likelihood=m.likelihood,
                   obs_scale=m.obs_scale, learn_obs_scale=m.learn_obs_scale)

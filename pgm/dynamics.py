@@ -64,6 +64,29 @@ class TaskDynamics(nn.Module):
         self.rnn = Recurrent(channels, rnn_hidden, cell)
         self.d_head = GaussianHead(rnn_hidden, d_dim, hidden)
         self.z_head = GaussianHead(d_dim, z_dim, hidden)
+        self._memo: dict = {}
+
+    def _fingerprint(self) -> float:
+        return float(sum(p.detach().sum() for p in self.parameters()))
+
+    def _dynamics_of(self, batch: dict, s: int, idx: torch.Tensor, *, from_guide: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """``p(d_t | h^s_t)`` of the subsampled trials, computed once per SVI step.
+
+        The guide and the model need the same recurrent pass. The guide (which SVI runs
+        first) leaves its result in a one-shot memo; the model takes it if it is for the
+        same batch, the same subsample and unchanged parameters, which halves the cost of
+        a step. Otherwise the model recomputes.
+        """
+        key = (id(batch), s)
+        if not from_guide:
+            hit = self._memo.pop(key, None)
+            if hit is not None and torch.equal(hit[0], idx) and hit[1] == self._fingerprint():
+                return hit[2], hit[3]
+        loc, scale = self.dynamics(batch[f"x{s}"][idx])
+        if from_guide:
+            self._memo = {k: v for k, v in self._memo.items() if k[0] == key[0]}
+            self._memo[key] = (idx, self._fingerprint(), loc, scale)
+        return loc, scale
 
     def dynamics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``x (B, T, D) -> loc, scale (B, T, d)`` of ``p(d_t | h_t)``, ``h_t`` from ``x_{<t}``."""
@@ -88,7 +111,7 @@ class TaskDynamics(nn.Module):
             with pyro.plate("time", T, dim=-1):
                 p_d = []
                 for s in humans:
-                    loc, scale = self.dynamics(batch[f"x{s}"][idx])
+                    loc, scale = self._dynamics_of(batch, s, idx, from_guide=False)
                     pd = dist.Normal(loc, scale).to_event(1)
                     p_d.append(pd)
                     d = pyro.sample(f"d_{s}", pd.mask(m))
@@ -111,7 +134,7 @@ class TaskDynamics(nn.Module):
             m = batch["mask"][idx]
             with pyro.plate("time", T, dim=-1):
                 for s in humans:
-                    loc, scale = self.dynamics(batch[f"x{s}"][idx])
+                    loc, scale = self._dynamics_of(batch, s, idx, from_guide=True)
                     pyro.sample(f"d_{s}", dist.Normal(loc, scale).to_event(1).mask(m))
                     if self.kl_direction == "qp":
                         q = dist.Normal(batch[f"q{s}_loc"][idx], batch[f"q{s}_scale"][idx]).to_event(1)

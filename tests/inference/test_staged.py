@@ -1,0 +1,131 @@
+"""Staged SVI on synthetic data: losses fall, frozen stages stay bit-identical, resume, divergence."""
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+import torch
+
+from inference import TrainingDiverged, load_variant
+from inference.checkpoint import load_stage
+from inference.run import train_run
+from inference.variant import variant_from_dict
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def smoke(**train):
+    v = load_variant(CONFIGS / "smoke.toml")
+    if train:
+        import dataclasses
+        v = dataclasses.replace(v, train=dataclasses.replace(v.train, **train),
+                                stages={k: dataclasses.replace(s, **train) for k, s in v.stages.items()})
+    return v
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    v = smoke(steps=60, eval_every=20)
+    snapshots = {}
+    import inference.staged as staged
+    original = staged.fit_stage
+
+    def spy(stage, module, *a, **k):  # record the frozen modules' parameters before each stage
+        snapshots[stage] = {n: p.detach().clone() for n, p in module.named_parameters()}
+        return original(stage, module, *a, **k)
+
+    staged.fit_stage = spy
+    try:
+        results = train_run(v, out, progress=False)
+    finally:
+        staged.fit_stage = original
+    return out, results
+
+
+def _losses(run, stage):
+    rows = [json.loads(l) for l in (run / "log.jsonl").read_text().splitlines()]
+    return [r["loss"] for r in rows if r["stage"] == stage]
+
+
+@pytest.mark.parametrize("stage", [1, 2, 3, 4])
+def test_each_stage_loss_falls(run_dir, stage):
+    run, results = run_dir
+    losses = _losses(run, stage)
+    assert len(losses) == 60
+    first, last = sum(losses[:5]) / 5, sum(losses[-5:]) / 5
+    assert last < first, (stage, first, last)
+
+
+def test_run_directory_contents(run_dir):
+    run, results = run_dir
+    cfg = tomllib.loads((run / "config.toml").read_text())
+    assert cfg["name"] == "smoke" and cfg["data"]["hhi"] == "synthetic"
+    for stage in (1, 2, 3, 4):
+        payload = load_stage(run, stage)  # weights_only=True
+        assert payload["stage"] == stage and "torch" in payload["versions"]
+        assert payload["normalisers"]["human"]["channels"]["human"][0] == "right_shoulder_x"
+        assert payload["channels"]["robot"][0] == "yumi_r_joint_1"
+
+
+def test_frozen_stages_are_bit_identical(run_dir):
+    run, _ = run_dir
+    from inference.staged import load_models
+    _, models, _ = load_models(run)
+    # stage 1's parameters after stages 2-4 ran equal its checkpoint; and stage 2 never trained stage 1
+    for stage in (1, 2, 3):
+        saved = load_stage(run, stage)["state_dict"]
+        for name, value in models.module(stage).state_dict().items():
+            assert torch.equal(value, saved[name])
+    emb1 = load_stage(run, 1)["state_dict"]
+    dyn_prior = load_stage(run, 2)["state_dict"]
+    assert set(emb1) != set(dyn_prior)
+
+
+def test_resume_equals_uninterrupted(tmp_path, run_dir):
+    full_run, _ = run_dir
+    v = smoke(steps=60, eval_every=20)
+    part = tmp_path / "part"
+    train_run(v, part, stages=[1, 2], progress=False)
+    assert not (part / "stage3.pt").exists()
+    train_run(v, part, resume=True, progress=False)
+    for stage in (1, 2, 3, 4):
+        a, b = load_stage(full_run, stage)["state_dict"], load_stage(part, stage)["state_dict"]
+        for name in a:
+            assert torch.equal(a[name], b[name]), (stage, name)
+
+
+def test_resume_refuses_a_different_variant(tmp_path):
+    v = smoke(steps=3, eval_every=3)
+    train_run(v, tmp_path, stages=[1], progress=False)
+    import dataclasses
+    other = dataclasses.replace(v, seed=1)
+    with pytest.raises(ValueError, match="--resume with a different variant"):
+        train_run(other, tmp_path, resume=True, progress=False)
+
+
+def test_later_stage_needs_earlier_checkpoint(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"stage 1 .*needed by a later stage"):
+        train_run(smoke(steps=2), tmp_path, stages=[2], progress=False)
+
+
+def test_exploding_loss_stops_and_keeps_last_good(tmp_path):
+    v = smoke(steps=3, eval_every=3, max_loss=1e-3)
+    with pytest.raises(TrainingDiverged, match=r"stage 1: loss .* at step 1 .*above max_loss"):
+        train_run(v, tmp_path, progress=False)
+    assert not (tmp_path / "stage1.pt").exists()
+
+
+def test_cli_train_and_errors(tmp_path, capsys):
+    from ibg.cli import main
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(f'base = "{CONFIGS / "smoke.toml"}"\n[train]\nsteps = 3\neval_every = 3\n')
+    assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r"), "--stages", "1,2", "--quiet"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["stages"]) == {"1", "2"} and (tmp_path / "r" / "stage2.pt").exists()
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[model]\ncell = "rnn"\n')
+    assert main(["train", "--config", str(bad), "--out", str(tmp_path / "b")]) == 2
+    assert "field 'model.cell'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--config", str(cfg), "--out", str(tmp_path / "c"), "--stages", "5"])

@@ -1,0 +1,61 @@
+"""Variant TOML files: schema validation, inheritance, shipped configs."""
+from pathlib import Path
+
+import pytest
+
+from inference.variant import VariantError, dump_variant, load_variant, variant_from_dict
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+@pytest.mark.parametrize("name", ["paper", "raw_hr", "raw_r", "hri_only", "smoke"])
+def test_shipped_configs_load(name):
+    v = load_variant(CONFIGS / f"{name}.toml")
+    assert v.name == name and v.rate_hz == 40.0 and v.horizon == 40
+
+
+def test_inheritance_lists_only_differences():
+    paper, raw_hr, raw_r = (load_variant(CONFIGS / f"{n}.toml") for n in ("paper", "raw_hr", "raw_r"))
+    assert raw_hr.model.stage4_input == "human_raw" and raw_r.model.stage4_input == "none"
+    assert raw_hr.model.z_dim == paper.model.z_dim and raw_hr.stage_train(2) == paper.stage_train(2)
+    assert load_variant(CONFIGS / "hri_only.toml").data.dynamics_data == "hri"
+
+
+def test_stage_overrides_and_round_trip():
+    v = variant_from_dict({"train": {"steps": 5, "lr": 0.01, "stage2": {"steps": 7}}})
+    assert v.stage_train(2).steps == 7 and v.stage_train(2).lr == 0.01 and v.stage_train(1).steps == 5
+    import tomllib
+    assert variant_from_dict(tomllib.loads(dump_variant(v))) == v
+
+
+@pytest.mark.parametrize("raw,message", [
+    ({"model": {"cell": "rnn"}}, r"field 'model.cell': 'rnn' is not allowed; allowed values: 'gru', 'lstm'"),
+    ({"model": {"stage4_input": "raw"}}, r"allowed values: 'dynamics', 'human_raw', 'none'"),
+    ({"model": {"kl_direction": "sym"}}, r"field 'model.kl_direction'.*'pq', 'qp'"),
+    ({"model": {"zdim": 3}}, r"unknown field 'model.zdim'; allowed fields: z_dim"),
+    ({"train": {"lr": -1}}, r"field 'train.lr': -1.0 must be > 0"),
+    ({"train": {"stage5": {"steps": 1}}}, r"unknown field 'train.stage5'"),
+    ({"train": {"stage2": {"steps": 1.5}}}, r"field 'train.stage2.steps': expected an integer"),
+    ({"window": "ten"}, r"field 'window': expected an integer"),
+    ({"data": {"scale_arm": "yes"}}, r"field 'data.scale_arm': expected true or false"),
+    ({"data": "x"}, r"expected a table"),
+    ({"colour": 1}, r"unknown field 'colour'"),
+])
+def test_bad_fields_are_named(raw, message):
+    with pytest.raises(VariantError, match=message):
+        variant_from_dict(raw)
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(VariantError, match="no such variant file"):
+        load_variant(tmp_path / "none.toml")
+    (tmp_path / "bad.toml").write_text("window = [")
+    with pytest.raises(VariantError, match="not valid TOML"):
+        load_variant(tmp_path / "bad.toml")
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n')
+    with pytest.raises(VariantError, match="loops back"):
+        load_variant(tmp_path / "a.toml")
+    (tmp_path / "child.toml").write_text(f'base = "{CONFIGS / "paper.toml"}"\n[model]\nd_dim = 0\n')
+    with pytest.raises(VariantError, match=r"child.toml: field 'model.d_dim': 0 must be >= 1"):
+        load_variant(tmp_path / "child.toml")

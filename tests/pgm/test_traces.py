@@ -1,0 +1,89 @@
+"""Pyro traces of each model: sample sites, the jsd factor, shapes, pyro.module registration."""
+import pyro
+import pytest
+import torch
+from pyro import poutine
+
+from pgm import EmbodimentMapping, MotionEmbedding, TaskDynamics
+
+B, T, Z, D_ = 5, 20, 3, 4
+
+
+def _seq_batch(two=True):
+    g = torch.Generator().manual_seed(0)
+    b = {"x1": torch.randn(B, T, 9, generator=g), "q1_loc": torch.randn(B, T, Z, generator=g),
+         "q1_scale": torch.rand(B, T, Z, generator=g) + 0.1, "mask": torch.ones(B, T, dtype=torch.bool)}
+    if two:
+        b.update(x2=torch.randn(B, T, 9, generator=g), q2_loc=torch.randn(B, T, Z, generator=g),
+                 q2_scale=torch.rand(B, T, Z, generator=g) + 0.1)
+    b["mask"][0, -5:] = False
+    return b
+
+
+def _sites(tr):
+    return {n: s for n, s in tr.nodes.items() if s["type"] == "sample" and not s.get("is_observed") is None}
+
+
+def test_embedding_trace_and_registration():
+    pyro.clear_param_store()
+    m = MotionEmbedding(window=6, channels=9, z_dim=Z, hidden=8)
+    x = torch.randn(40, 6, 9)
+    tr = poutine.trace(m.model).get_trace(x, batch_size=10)
+    assert tr.nodes["z"]["value"].shape == (10, Z)
+    assert tr.nodes["x"]["is_observed"] and tr.nodes["x"]["value"].shape == (10, 6, 9)
+    assert tr.nodes["x"]["fn"].event_shape == (6, 9)
+    gtr = poutine.trace(m.guide).get_trace(x, batch_size=10)
+    assert gtr.nodes["z"]["fn"].event_shape == (Z,)
+    assert any(k.startswith("embedding$$$encoder_body") for k in pyro.get_param_store().keys())
+
+
+@pytest.mark.parametrize("direction,expected", [("pq", {"d_1", "d_2", "kl_1", "kl_2", "jsd"}),
+                                                ("qp", {"d_1", "d_2", "z_1", "z_2", "jsd"})])
+def test_dynamics_trace_has_jsd_factor(direction, expected):
+    pyro.clear_param_store()
+    m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8, kl_direction=direction)
+    tr = poutine.trace(m.model).get_trace(_seq_batch(), batch_size=3)
+    names = {n for n, s in tr.nodes.items() if s["type"] == "sample" and n not in ("trials", "time")}
+    assert names == expected
+    assert tr.nodes["d_1"]["value"].shape == (3, T, D_)
+    assert tr.nodes["jsd"]["fn"].batch_shape == (3, T)
+    tr.compute_log_prob()
+    # the factor is -weight * (Monte-Carlo JSD); single estimates may dip below 0, their mean not
+    assert tr.nodes["jsd"]["log_prob"].mean() < 0
+    assert any(k.startswith("task_dynamics$$$rnn") for k in pyro.get_param_store().keys())
+
+
+def test_single_human_dynamics_has_no_jsd():
+    m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8)
+    tr = poutine.trace(m.model).get_trace(_seq_batch(two=False))
+    assert "jsd" not in tr.nodes and "d_1" in tr.nodes and "d_2" not in tr.nodes
+
+
+@pytest.mark.parametrize("direction,site", [("pq", "kl_r"), ("qp", "z_r")])
+def test_embodiment_trace(direction, site):
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8, kl_direction=direction)
+    b = {"xr": torch.randn(B, T, 7), "u": torch.randn(B, T, D_), "qr_loc": torch.randn(B, T, Z),
+         "qr_scale": torch.ones(B, T, Z), "mask": torch.ones(B, T, dtype=torch.bool)}
+    tr = poutine.trace(m.model).get_trace(b)
+    assert site in tr.nodes and tr.nodes[site]["fn"].batch_shape == (B, T)
+    with pytest.raises(AssertionError):
+        m.prior(b["xr"], torch.randn(B, T, D_ + 1))
+
+
+def test_causality_of_the_recurrent_prior():
+    """h_t depends only on x_{<t}: changing frame t leaves p(d_t | h_t) unchanged."""
+    m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8)
+    x = torch.randn(1, T, 9)
+    loc1, _ = m.dynamics(x)
+    x2 = x.clone()
+    x2[0, 10] += 5.0
+    loc2, _ = m.dynamics(x2)
+    assert torch.equal(loc1[0, :11], loc2[0, :11])
+    assert not torch.allclose(loc1[0, 11], loc2[0, 11])
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="kl_direction"):
+        TaskDynamics(channels=9, z_dim=Z, d_dim=D_, kl_direction="both")
+    with pytest.raises(ValueError, match="likelihood"):
+        MotionEmbedding(window=4, channels=9, z_dim=Z, likelihood="poisson")
