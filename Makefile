@@ -28,6 +28,7 @@ dev: $(DEV_STAMP)
 demo: $(RUN_STAMP)
 	$(BIN)/ibg data synth --out runs/demo/hhi.npz
 	$(BIN)/ibg data info runs/demo/hhi.npz
+	$(BIN)/ibg train --config configs/smoke.toml --hhi runs/demo/hhi.npz --hri synthetic --out runs/demo/run
 
 # pytest exits 5 when it collected nothing: that is a failure, not a pass.
 test: $(DEV_STAMP)

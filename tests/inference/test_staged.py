@@ -119,7 +119,8 @@ def test_exploding_loss_stops_and_keeps_last_good(tmp_path):
 def test_cli_train_and_errors(tmp_path, capsys):
     from ibg.cli import main
     cfg = tmp_path / "tiny.toml"
-    cfg.write_text(f'base = "{CONFIGS / "smoke.toml"}"\n[train]\nsteps = 3\neval_every = 3\n')
+    cfg.write_text(f'base = "{CONFIGS / "smoke.toml"}"\n[train]\nsteps = 3\neval_every = 3\n'
+                   "[train.stage2]\nsteps = 3\neval_every = 3\n")
     assert main(["train", "--config", str(cfg), "--out", str(tmp_path / "r"), "--stages", "1,2", "--quiet"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out["stages"]) == {"1", "2"} and (tmp_path / "r" / "stage2.pt").exists()

@@ -21,6 +21,11 @@ def test_inheritance_lists_only_differences():
     assert load_variant(CONFIGS / "hri_only.toml").data.dynamics_data == "hri"
 
 
+def test_smoke_config_is_small_in_every_stage():
+    v = load_variant(CONFIGS / "smoke.toml")
+    assert all(v.stage_train(k).steps <= 50 for k in (1, 2, 3, 4))
+
+
 def test_stage_overrides_and_round_trip():
     v = variant_from_dict({"train": {"steps": 5, "lr": 0.01, "stage2": {"steps": 7}}})
     assert v.stage_train(2).steps == 7 and v.stage_train(2).lr == 0.01 and v.stage_train(1).steps == 5
