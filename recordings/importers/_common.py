@@ -1,13 +1,18 @@
-"""Helpers shared by the importers: safe npz access and cutting back-to-back trials."""
+"""Helpers shared by the importers: safe npz access, cutting back-to-back trials, and the
+schema-driven reader/writer of the back-to-back ``.npz`` layouts (HRI, HHI)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping
 
 import numpy as np
 
+from ..atomic import atomic_path
+from ..dataset import InteractionDataset
 from ..errors import DataError
 from ..frames import fill_gaps
+from ..recording import Recording
 
 
 class NpzReader:
@@ -128,3 +133,77 @@ def rate_from(reader: NpzReader) -> float:
     if not rate > 0:
         raise DataError(f"rate must be positive, got {rate}", source=str(reader.path), field="rate_hz")
     return rate
+
+
+# --------------------------------------------------------------- schemas
+
+
+@dataclass(frozen=True)
+class StreamKey:
+    """One stream of a back-to-back ``.npz`` schema."""
+
+    key: str                 #: array key in the file, shape (N, width)
+    stream: str              #: stream name in the Recording
+    width: int
+    columns_key: str         #: key of the channel names (optional in the file)
+    default_columns: tuple[str, ...]
+    unit: str
+
+
+def load_back_to_back(path: Path, streams: tuple[StreamKey, ...], *, max_gap: int,
+                      meta: dict | None = None) -> InteractionDataset:
+    """Read a schema of streams stored back to back with ``lengths``/``action`` (+ optional
+    ``active``, ``split``, channel names, ``rate_hz``) into recordings."""
+    path = Path(path)
+    rd = NpzReader(path)
+    src = str(path)
+    arrays = {sk.stream: stream_array(rd, sk.key, sk.width) for sk in streams}
+    n = {sk.key: arrays[sk.stream].shape[0] for sk in streams}
+    if len(set(n.values())) != 1:
+        first, *rest = streams
+        other = next(sk for sk in rest if n[sk.key] != n[first.key])
+        raise DataError(f"inconsistent lengths: {first.key} has {n[first.key]} frames, {other.key} {n[other.key]}",
+                        source=src, field=other.key)
+    n_frames = n[streams[0].key]
+    lengths = lengths_from(rd, n_frames)
+    actions = per_trial_strings(rd, "action", len(lengths))
+    splits = per_trial_strings(rd, "split", len(lengths)) if "split" in rd else [None] * len(lengths)
+    splits = [s or None for s in splits]
+    channels = {sk.stream: column_names(rd, sk.columns_key, sk.default_columns, sk.width, sk.key) for sk in streams}
+    units = {sk.stream: sk.unit for sk in streams}
+    rate = rate_from(rd)
+    active = active_from(rd, n_frames)
+    trials = cut_trials(arrays, lengths, source=src, max_gap=max_gap)
+    bounds = np.concatenate([[0], np.cumsum(lengths)])
+    recs = [Recording(streams=t, channels=channels, units=units, rate_hz=rate, action=actions[k],
+                      active=active[bounds[k]:bounds[k + 1]], source=src, trial=k, split=splits[k],
+                      meta={**(meta or {}), "interpolated_frames": filled})
+            for k, (t, filled) in enumerate(trials)]
+    rd.close()
+    return InteractionDataset(recs, name=src)
+
+
+def save_back_to_back(dataset: InteractionDataset, path: Path, streams: tuple[StreamKey, ...],
+                      schema: str) -> Path:
+    """Atomically write recordings in a back-to-back schema (the inverse of :func:`load_back_to_back`)."""
+    recs = list(dataset)
+    if not recs:
+        raise DataError("nothing to write: the dataset is empty", source=str(path))
+    for r in recs:
+        for sk in streams:
+            if sk.stream not in r.streams:
+                raise DataError(f"{schema} files need a '{sk.stream}' stream", source=r.source, field=sk.stream,
+                                trial=r.trial)
+    rate = dataset.rate_hz
+    arrays = {sk.key: np.concatenate([r[sk.stream] for r in recs]) for sk in streams}
+    arrays.update({sk.columns_key: np.array(recs[0].channels[sk.stream]) for sk in streams})
+    with atomic_path(path, suffix=".npz") as tmp:
+        np.savez_compressed(
+            tmp, **arrays,
+            lengths=np.array([r.n_frames for r in recs], np.int64),
+            action=np.array([r.action for r in recs]),
+            active=np.concatenate([r.active for r in recs]),
+            split=np.array([r.split or "" for r in recs]),
+            rate_hz=np.float64(rate),
+        )
+    return Path(path)
