@@ -38,13 +38,13 @@ def main() -> int:
     from inference.data import load_source, prepare
     from inference.run import resolve_sources
     from inference.staged import train_stages
-    from inference.variant import load_variant
     from inference import checkpoint as ckpt
+    from inference.variant import dump_variant, load_variant
 
     v = resolve_sources(load_variant(args.config), args.hhi, args.hri)
     out = Path(args.out or tempfile.mkdtemp(prefix="ibg-bench-"))
     out.mkdir(parents=True, exist_ok=True)
-    ckpt.write_config(out, __import__("inference.variant", fromlist=["dump_variant"]).dump_variant(v))
+    ckpt.write_config(out, dump_variant(v))
     t0 = time.perf_counter()
     data = prepare(v, load_source(v.data.hhi, "hhi", seed=v.seed), load_source(v.data.hri, "hri", seed=v.seed))
     t_data = time.perf_counter() - t0

@@ -42,8 +42,7 @@ def prepare_humans(ds: InteractionDataset, v: Variant) -> InteractionDataset:
 
 def training_trials(ds: InteractionDataset) -> InteractionDataset:
     """Drop trials whose published split is ``test`` (they are for evaluation only)."""
-    keep = ds.filter(split="test")
-    return InteractionDataset([r for r in ds if r.split != "test"], name=ds.name) if len(keep) else ds
+    return InteractionDataset([r for r in ds if r.split != "test"], name=ds.name)
 
 
 def require_streams(ds: InteractionDataset, streams: tuple[str, ...], role: str) -> None:

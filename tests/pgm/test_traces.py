@@ -20,10 +20,6 @@ def _seq_batch(two=True):
     return b
 
 
-def _sites(tr):
-    return {n: s for n, s in tr.nodes.items() if s["type"] == "sample" and not s.get("is_observed") is None}
-
-
 def test_embedding_trace_and_registration():
     pyro.clear_param_store()
     m = MotionEmbedding(window=6, channels=9, z_dim=Z, hidden=8)
