@@ -94,7 +94,7 @@ def window_tensor(ds: InteractionDataset, streams: tuple[str, ...], norm: Normal
     """All complete windows of ``streams`` (pooled), normalised: ``(N, w, D)``."""
     if len(ds) == 0:
         return torch.zeros(0, window, 1)
-    parts = [norm.transform(s if s in norm.mean else "human", ds.windows(s, window).complete()) for s in streams]
+    parts = [norm.transform(s, ds.windows(s, window).complete()) for s in streams]
     return _t(np.concatenate(parts, axis=0))
 
 

@@ -66,6 +66,20 @@ def fill_gaps(arr: np.ndarray, *, max_gap: int = DEFAULT_MAX_GAP, source: str | 
     return arr, int(bad.sum())
 
 
+def fill_streams(segments: dict[str, np.ndarray], *, max_gap: int, source: str | None, trial: int | str,
+                 field: str | None = None) -> tuple[dict[str, np.ndarray], int]:
+    """:func:`fill_gaps` on every stream of one trial.
+
+    ``field`` names the file field in messages (default: each stream's own name).
+    Returns ``(repaired streams, largest number of frames filled in any stream)``.
+    """
+    out, filled = {}, 0
+    for name, arr in segments.items():
+        out[name], n = fill_gaps(arr, max_gap=max_gap, source=source, field=field or name, trial=trial)
+        filled = max(filled, n)
+    return out, filled
+
+
 def check_timestamps(time_s: np.ndarray, *, source: str | None = None,
                      field: str = "TIME", rtol: float = 0.5) -> float:
     """Check that timestamps increase strictly and evenly; return the median rate in Hz.

@@ -6,6 +6,7 @@ from collections import Counter
 import numpy as np
 
 from .dataset import InteractionDataset
+from .recording import AGENT_NAMES
 
 
 def summarise(ds: InteractionDataset) -> dict:
@@ -30,7 +31,6 @@ def summarise(ds: InteractionDataset) -> dict:
     for action in sorted({r.action for r in recs}):
         d = [r.duration_s for r in recs if r.action == action]
         per_action[action] = {"trials": len(d), "min": round(min(d), 3), "max": round(max(d), 3)}
-    from .recording import AGENT_NAMES
     return {
         "name": ds.name,
         "trials": len(recs),

@@ -11,7 +11,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..dataset import InteractionDataset
 from ..errors import DataError
-from ..frames import fill_gaps
+from ..frames import fill_streams
 from ..recording import Recording
 
 
@@ -102,15 +102,9 @@ def cut_trials(streams: Mapping[str, np.ndarray], lengths: np.ndarray, *, source
     Returns one ``(streams, number of interpolated frames)`` pair per trial.
     """
     bounds = np.concatenate([[0], np.cumsum(lengths)])
-    out = []
-    for k in range(len(lengths)):
-        trial, filled = {}, 0
-        for name, arr in streams.items():
-            seg = arr[bounds[k]:bounds[k + 1]]
-            trial[name], n = fill_gaps(seg, max_gap=max_gap, source=source, field=name, trial=k)
-            filled = max(filled, n)
-        out.append((trial, filled))
-    return out
+    return [fill_streams({name: arr[bounds[k]:bounds[k + 1]] for name, arr in streams.items()},
+                         max_gap=max_gap, source=source, trial=k)
+            for k in range(len(lengths))]
 
 
 def active_from(reader: NpzReader, n_frames: int) -> np.ndarray:

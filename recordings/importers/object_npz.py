@@ -18,7 +18,7 @@ import numpy as np
 
 from ..dataset import InteractionDataset
 from ..errors import DataError
-from ..frames import DEFAULT_MAX_GAP, fill_gaps
+from ..frames import DEFAULT_MAX_GAP, fill_streams
 from ..recording import ACTIONS, HUMAN_CHANNELS, ROBOT_CHANNELS, Recording
 from ._common import NpzReader
 
@@ -69,8 +69,8 @@ def load_object_npz(path: str | Path, *, allow_pickle: bool = False, rate_hz: fl
         if len(labels) != len(data):
             raise DataError(f"{len(labels)} labels for {len(data)} trials", source=src, field=f"{part}_labels")
         for k, trial in enumerate(data):
-            trial = np.asarray(trial, dtype=np.float32) if np.asarray(trial).dtype != object else None
-            if trial is None or trial.ndim != 2:
+            trial = np.asarray(trial)
+            if trial.dtype.kind not in "fiu" or trial.ndim != 2:
                 raise DataError("each trial must be a numeric (T, D) array", source=src, field=key, trial=k)
             if trial.shape[0] == 0:
                 raise DataError("empty trial (0 frames)", source=src, field=key, trial=k)
@@ -79,13 +79,13 @@ def load_object_npz(path: str | Path, *, allow_pickle: bool = False, rate_hz: fl
                 raise DataError(f"wrong number of columns: {trial.shape[1]}; supported widths "
                                 f"{sorted(LAYOUTS)} (human / human+robot / two humans)",
                                 source=src, field=key, trial=k)
-            streams, channels, units, col, filled = {}, {}, {}, 0, 0
+            trial = trial.astype(np.float32)
+            segments, channels, units, col = {}, {}, {}, 0
             for name, chans, unit in layout:
-                seg = trial[:, col:col + len(chans)]
-                streams[name], n = fill_gaps(seg, max_gap=max_gap, source=src, field=key, trial=k)
-                filled = max(filled, n)
+                segments[name] = trial[:, col:col + len(chans)]
                 channels[name], units[name] = chans, unit
                 col += len(chans)
+            streams, filled = fill_streams(segments, max_gap=max_gap, source=src, trial=k, field=key)
             recs.append(Recording(streams=streams, channels=channels, units=units, rate_hz=rate_hz,
                                   action=_label(labels[k], actions, src, f"{part}_labels", k),
                                   active=np.ones(trial.shape[0], bool), source=src, trial=f"{part}#{k}",

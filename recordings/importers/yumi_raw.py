@@ -19,7 +19,7 @@ import numpy as np
 
 from ..dataset import InteractionDataset
 from ..errors import DataError
-from ..frames import DEFAULT_MAX_GAP, check_timestamps, fill_gaps
+from ..frames import DEFAULT_MAX_GAP, check_timestamps, fill_streams
 from ..recording import ACTIONS, ROBOT_CHANNELS, Recording
 
 POSITION_COLUMNS = tuple(f"R-JOINT-P{i}" for i in range(1, 8))
@@ -90,10 +90,8 @@ def load_yumi_raw(path: str | Path, *, max_gap: int = DEFAULT_MAX_GAP) -> Intera
             if not 0 <= a < b <= len(time):
                 raise DataError(f"segment [{a}, {b}) outside the {len(time)} rows of {csv.name}",
                                 source=str(seg_path), trial=trial)
-            streams, filled = {}, 0
-            for name, arr in (("robot", pos), ("robot_velocity", vel), ("robot_tool", tool)):
-                streams[name], n = fill_gaps(arr[a:b], max_gap=max_gap, source=str(csv), field=name, trial=trial)
-                filled = max(filled, n)
+            streams, filled = fill_streams({"robot": pos[a:b], "robot_velocity": vel[a:b], "robot_tool": tool[a:b]},
+                                           max_gap=max_gap, source=str(csv), trial=trial)
             recs.append(Recording(
                 streams=streams,
                 channels={"robot": ROBOT_CHANNELS, "robot_velocity": VELOCITY_CHANNELS, "robot_tool": TOOL_CHANNELS},
