@@ -6,14 +6,19 @@ Each command module exposes ``register(subparsers)`` which adds its parser and s
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # off-screen rendering on head-less machines
 
 from recordings.errors import DataError
 
 from .commands import data as data_cmd
 from .commands import train as train_cmd
+from .commands import yumi as yumi_cmd
+from .commands import play as play_cmd
 
-COMMANDS = (data_cmd, train_cmd)
+COMMANDS = (data_cmd, train_cmd, yumi_cmd, play_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,13 @@
+"""MuJoCo simulation of the YuMi beside a human partner: scene, stepping, rendering, playback.
+
+Every command goes through :class:`robot.safety.SafetyFilter` inside :class:`YumiSim`.
+"""
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # head-less default; must precede the first mujoco import
+
+from .playback import play
+from .scene import HumanPlacement, Scene, build_scene, fit_placement, set_human
+from .sim import YumiSim
+
+__all__ = ["HumanPlacement", "Scene", "YumiSim", "build_scene", "fit_placement", "play", "set_human"]

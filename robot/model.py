@@ -1,0 +1,56 @@
+"""The YuMi model file and the facts it declares.
+
+``MODEL_PATH`` is the one MJCF file both engines load (MuJoCo directly, Pinocchio through
+``buildModelFromMJCF``). :func:`facts` reads the right arm's joint ranges, the soft limits,
+the maximum speeds and the home pose from that file, so no number is written twice.
+All arrays are ``(7,)`` in chain order (ABB axes 1, 2, 7, 3, 4, 5, 6).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+MODEL_PATH = Path(__file__).resolve().parent / "assets" / "yumi.xml"
+#: Right-arm joints in chain order; the same order as the recordings' robot columns.
+RIGHT_ARM_JOINTS = tuple(f"yumi_r_joint_{a}" for a in (1, 2, 7, 3, 4, 5, 6))
+LEFT_ARM_JOINTS = tuple(f"yumi_l_joint_{a}" for a in (1, 2, 7, 3, 4, 5, 6))
+ABB_AXES = (1, 2, 7, 3, 4, 5, 6)
+TOOL_SITE = "r_tool"        # the flange origin, logged by the controller as R-CART1..3
+TCP_SITE = "r_tcp"          # gripper tool-centre point, 0.13 m along the gripper's z
+BASE_BODY = "yumi_body"     # the controller's base frame
+BASE_HEIGHT = 0.1           # world -> base, metres along z
+
+
+@dataclass(frozen=True)
+class YumiFacts:
+    """Right-arm limits and poses, ``(7,)`` arrays in chain order (rad, rad/s)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    soft_lower: np.ndarray
+    soft_upper: np.ndarray
+    max_speed: np.ndarray
+    home: np.ndarray
+
+
+@lru_cache(maxsize=1)
+def facts() -> YumiFacts:
+    """Read the limits from :data:`MODEL_PATH` (joint ranges and its ``<custom>`` numerics)."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    rng = np.array([m.jnt_range[m.joint(j).id] for j in RIGHT_ARM_JOINTS])
+
+    def numeric(name: str) -> np.ndarray:
+        nid = m.numeric(name).id
+        adr, size = m.numeric_adr[nid], m.numeric_size[nid]
+        return np.array(m.numeric_data[adr:adr + size], dtype=float)
+
+    out = YumiFacts(lower=rng[:, 0].copy(), upper=rng[:, 1].copy(), soft_lower=numeric("soft_lower"),
+                    soft_upper=numeric("soft_upper"), max_speed=numeric("max_speed"), home=numeric("home"))
+    for f in ("lower", "upper", "soft_lower", "soft_upper", "max_speed", "home"):
+        getattr(out, f).setflags(write=False)
+    return out
