@@ -101,32 +101,62 @@ class Yumi:
         return np.vstack([R @ J[:3], R @ J[3:]])
 
     # -- inverse kinematics -------------------------------------------------------------
-    def ik(self, target, q0=None, *, tol: float = 1e-4, max_iter: int = 200, damping: float = 1e-3,
-           step: float = 1.0, posture_weight: float = 1e-3, raise_on_failure: bool = True) -> IKResult:
+    def ik(self, target, q0=None, *, direction=None, direction_weight: float = 0.3, tol: float = 1e-4,
+           max_iter: int = 200, damping: float = 1e-3, step: float = 1.0, posture_weight: float = 1e-3,
+           raise_on_failure: bool = True) -> IKResult:
         """Damped least squares toward a ``(3,)`` position target, joints kept in limits.
 
-        The secondary task pulls gently toward ``q0`` (posture regularisation) in the
-        Jacobian's null space, which keeps successive solutions of a moving target close.
-        Raises :class:`IKError` (with the result attached) when the error stays above
-        ``tol`` unless ``raise_on_failure=False``.
+        ``direction`` (optional ``(3,)``, base frame) asks the frame's z axis (the gripper's
+        approach axis) to point that way, weighted by ``direction_weight`` against the
+        position (metres vs radians); convergence is judged on the position. The secondary
+        task pulls gently toward ``q0`` (posture regularisation) in the null space, which
+        keeps successive solutions of a moving target close. Raises :class:`IKError` (with
+        the result attached) when the position error stays above ``tol``, unless
+        ``raise_on_failure=False``.
         """
         target = np.asarray(target, dtype=float)
         if target.shape != (3,) or not np.all(np.isfinite(target)):
             raise ValueError(f"target must be a finite (3,) position, got {target!r}")
+        if direction is not None:
+            direction = np.asarray(direction, dtype=float)
+            n = np.linalg.norm(direction)
+            if direction.shape != (3,) or not np.isfinite(n) or n < 1e-9:
+                raise ValueError(f"direction must be a non-zero finite (3,) vector, got {direction!r}")
+            direction = direction / n
         q_ref = facts().home.copy() if q0 is None else self._check(q0).copy()
         q = np.clip(q_ref, self.lower, self.upper)
         err = np.inf
         for it in range(1, max_iter + 1):
-            e = target - self.tool_position(q)
+            M = self.pose(q)
+            e = target - M.translation
             err = float(np.linalg.norm(e))
-            if err < tol:
-                return IKResult(q, err, it - 1, True)
-            J = self.jacobian(q)[:3]
-            JJt = J @ J.T + damping * np.eye(3)
-            dq = J.T @ np.linalg.solve(JJt, e)
-            null = np.eye(7) - J.T @ np.linalg.solve(JJt, J)
-            dq += null @ (posture_weight * (q_ref - q))
+            J6 = self.jacobian(q)
+            if direction is None:
+                if err < tol:
+                    return IKResult(q, err, it - 1, True)
+                J, task = J6[:3], e
+            else:
+                z = M.rotation[:, 2]
+                e_dir = np.cross(z, direction)
+                if err < tol and np.linalg.norm(e_dir) < 1e-2:
+                    return IKResult(q, err, it - 1, True)
+                Jw = J6[3:] - np.outer(z, z @ J6[3:])     # rolls about z itself do not point
+                J = np.vstack([J6[:3], direction_weight * Jw])
+                task = np.concatenate([e, direction_weight * e_dir])
+            free = np.ones(7, bool)
+            for _ in range(3):      # joints pinned at a limit and pushed outward leave the task
+                Jf = J * free
+                JJt = Jf @ Jf.T + damping * np.eye(len(task))
+                dq = Jf.T @ np.linalg.solve(JJt, task)
+                null = np.eye(7) - Jf.T @ np.linalg.solve(JJt, Jf)
+                dq += null @ (posture_weight * (q_ref - q) * free)
+                pinned = ((q <= self.lower + 1e-9) & (dq < 0)) | ((q >= self.upper - 1e-9) & (dq > 0))
+                if not np.any(pinned & free):
+                    break
+                free &= ~pinned
             q = np.clip(q + step * dq, self.lower, self.upper)
+        if err < tol:
+            return IKResult(q, err, max_iter, True)
         res = IKResult(q, err, max_iter, False)
         if raise_on_failure:
             raise IKError(f"IK did not reach {target.round(4).tolist()} m (base frame): error {err:.4f} m "

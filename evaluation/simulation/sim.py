@@ -2,7 +2,8 @@
 
 Each command period is split into physics substeps (the model's 2.5 ms timestep: ten per
 25 ms); the position actuators' set-points move linearly from the previous command to the
-new one across them, as a real controller interpolates, so the arm tracks smoothly.
+new one across them, as a real controller interpolates, with the commanded velocity fed
+forward (the set-point leads by ``kv / kp`` times it), so the arm tracks without lag.
 """
 from __future__ import annotations
 
@@ -33,6 +34,9 @@ class YumiSim:
         self.substeps = max(1, int(round(1.0 / (self.rate_hz * m.opt.timestep))))
         self.safety = SafetyFilter(limits, dt=1.0 / self.rate_hz)
         self._last_cmd = np.zeros(7)
+        ids = self.scene.act_ids
+        # velocity feed-forward: kp (u - q) - kv qdot = kp (q_cmd - q) + kv (v_cmd - qdot) with this lead
+        self._lead = -m.actuator_biasprm[ids, 2] / m.actuator_gainprm[ids, 0]
 
     @property
     def model(self):
@@ -76,8 +80,9 @@ class YumiSim:
             set_human(self.scene, human_points)
         m, d, ids = self.model, self.data, self.scene.act_ids
         start = self._last_cmd
+        lead = self._lead * (safe - start) * self.rate_hz
         for k in range(1, self.substeps + 1):
-            d.ctrl[ids] = start + (safe - start) * (k / self.substeps)
+            d.ctrl[ids] = start + (safe - start) * (k / self.substeps) + lead
             mujoco.mj_step(m, d)
         self._last_cmd = safe
         return safe

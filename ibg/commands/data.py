@@ -5,10 +5,10 @@ import argparse
 import json
 from pathlib import Path
 
-from recordings import FORMATS, load, save_hhi
+from recordings import FORMATS, load, save_hhi, save_hri
 from recordings.frames import DEFAULT_MAX_GAP
 from recordings.info import format_summary, summarise
-from recordings.synthetic import SynthConfig, synth_human_human
+from recordings.synthetic import SynthConfig, synth_human_human, synth_human_robot
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,8 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     synth = dsub.add_parser("synth", help="write a seeded synthetic gesture data set",
                             description="Write a seeded synthetic data set that the importers read back.")
     synth.add_argument("--out", required=True, metavar="FILE.npz", help="output file (written atomically)")
-    synth.add_argument("--kind", choices=["hhi"], default="hhi",
-                       help="human-human (default; human-robot synthesis comes with the simulated YuMi)")
+    synth.add_argument("--kind", choices=["hhi", "hri"], default="hhi",
+                       help="hhi: human-human (default); hri: a human and the YuMi follower from simulated "
+                            "kinesthetic teaching, in the buetepage_hri format (40 Hz)")
     synth.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     synth.add_argument("--scale", type=float, default=1.0,
                        help="multiply the paper's trial counts per gesture (default 1.0)")
@@ -59,6 +60,14 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_synth(args: argparse.Namespace) -> int:
     if args.scale <= 0:
         raise SystemExit(f"ibg data synth: error: --scale must be positive, got {args.scale}")
+    if args.kind == "hri":
+        if args.rate != 40.0:
+            raise SystemExit("ibg data synth: error: --kind hri is generated at 40 Hz (the YuMi's rate); "
+                             "resample it afterwards if needed")
+        ds = synth_human_robot(seed=args.seed, scale=args.scale)
+        out = save_hri(ds, Path(args.out))
+        print(f"wrote {len(ds)} synthetic human-robot trials ({ds.n_frames} frames at 40 Hz) to {out}")
+        return 0
     ds = synth_human_human(seed=args.seed, scale=args.scale, config=SynthConfig(rate_hz=args.rate))
     out = save_hhi(ds, Path(args.out))
     print(f"wrote {len(ds)} synthetic human-human trials ({ds.n_frames} frames at {args.rate:g} Hz) to {out}")

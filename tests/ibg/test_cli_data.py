@@ -58,3 +58,13 @@ def test_info_on_real_hri_file(hri_path, capsys):
 def test_console_script_runs():
     r = subprocess.run([sys.executable, "-m", "ibg", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "data" in r.stdout
+
+
+def test_synth_hri_round_trips(tmp_path, capsys):
+    from ibg.cli import main
+    from recordings import load
+
+    out = tmp_path / "hri.npz"
+    assert main(["data", "synth", "--kind", "hri", "--scale", "0.1", "--out", str(out)]) == 0
+    ds = load(out)
+    assert len(ds) == 4 and all(set(r.streams) == {"human", "robot"} for r in ds)
