@@ -17,8 +17,9 @@ from .commands import data as data_cmd
 from .commands import train as train_cmd
 from .commands import yumi as yumi_cmd
 from .commands import play as play_cmd
+from .commands import evaluate as evaluate_cmd
 
-COMMANDS = (data_cmd, train_cmd, yumi_cmd, play_cmd)
+COMMANDS = (data_cmd, train_cmd, evaluate_cmd, yumi_cmd, play_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

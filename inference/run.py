@@ -41,3 +41,39 @@ def train_run(v: Variant, out: str | Path, *, hhi: str | None = None, hri: str |
     hri_ds = load_source(v.data.hri, "hri", seed=v.seed, scale=scale, allow_pickle=allow_pickle)
     data = prepare(v, hhi_ds, hri_ds)
     return train_stages(v, data, out, stages=stages, resume=resume, progress=progress)
+
+
+def load_run_data(v: Variant, *, allow_pickle: bool = False):
+    """Re-load and prepare a run's training data from the sources its config records."""
+    scale = v.data.synthetic_scale
+    hhi_ds = load_source(v.data.hhi, "hhi", seed=v.seed, scale=scale, allow_pickle=allow_pickle) \
+        if v.data.dynamics_data == "hhi" else None
+    hri_ds = load_source(v.data.hri, "hri", seed=v.seed, scale=scale, allow_pickle=allow_pickle)
+    return prepare(v, hhi_ds, hri_ds), hri_ds
+
+
+def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *, name: str | None = None,
+                          progress: bool = True, data=None) -> Path:
+    """A run that shares ``run``'s stages 1-3 and refits stage 4 with another input.
+
+    The stage-1..3 checkpoints are copied (frozen, bit-identical); stage 4 is fitted on
+    the same training data (the sources in ``run``'s config) with ``stage4_input``
+    (``human_raw`` for "Raw HR", ``none`` for "Raw R"). A complete ``out`` is reused.
+    """
+    import shutil
+
+    run, out = Path(run), Path(out)
+    base = variant_from_dict(tomllib.loads((run / "config.toml").read_text()))
+    v = dataclasses.replace(base, name=name or stage4_input,
+                            model=dataclasses.replace(base.model, stage4_input=stage4_input))
+    if (out / "config.toml").exists() and ckpt.stage_path(out, 4).exists():
+        if variant_from_dict(tomllib.loads((out / "config.toml").read_text())) == v:
+            return out
+    out.mkdir(parents=True, exist_ok=True)
+    for s in (1, 2, 3):
+        shutil.copyfile(ckpt.stage_path(run, s), ckpt.stage_path(out, s))
+    ckpt.write_config(out, dump_variant(v))
+    if data is None:
+        data, _ = load_run_data(v)
+    train_stages(v, data, out, stages=[4], progress=progress)
+    return out

@@ -1,0 +1,100 @@
+"""The paper's Gaussian baseline: DTW-aligned training trajectories, one full-covariance
+Gaussian per gesture and joint.
+
+For each gesture, the training trial of median length is the reference; every training
+trial's joint ``j`` is aligned to the reference's joint ``j`` by dynamic time warping
+(dtaidistance), and the aligned values per reference frame averaged. The aligned
+``(n_trials, T_DTW)`` matrix of each joint gets a Gaussian with a full ``T_DTW x T_DTW``
+covariance (Ledoit-Wolf shrinkage: a handful of trials cannot estimate it unshrunk).
+Predictions are non-adaptive: whole trajectories started at the trial's onset (frame 0),
+read at the anchor's frames, without looking at the human; past ``T_DTW`` the last value
+holds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from dtaidistance import dtw
+from sklearn.covariance import LedoitWolf
+
+
+def dtw_align(reference: np.ndarray, series: np.ndarray) -> np.ndarray:
+    """``series`` warped onto the frames of ``reference`` (both 1-D): ``(len(reference),)``."""
+    path = dtw.warping_path_fast(np.ascontiguousarray(reference, dtype=np.double),
+                                 np.ascontiguousarray(series, dtype=np.double))   # the C implementation
+    out, n = np.zeros(len(reference)), np.zeros(len(reference))
+    for i, j in path:
+        out[i] += series[j]
+        n[i] += 1
+    return out / np.maximum(n, 1)
+
+
+@dataclass
+class _JointGaussian:
+    mean: np.ndarray       # (T_DTW,)
+    chol: np.ndarray       # (T_DTW, T_DTW)
+
+
+class DTWGaussian:
+    """Per gesture and joint: a full-covariance Gaussian over DTW-aligned trajectories."""
+
+    name = "gaussian"
+    samples = True
+
+    def __init__(self, *, stream: str = "robot"):
+        self.stream = stream
+        self.models: dict[str, list[_JointGaussian]] = {}
+        self.aligned: dict[str, np.ndarray] = {}
+
+    def fit(self, train) -> "DTWGaussian":
+        by_action: dict[str, list[np.ndarray]] = {}
+        for rec in train:
+            by_action.setdefault(rec.action, []).append(rec.streams[self.stream].astype(float))
+        for action, trajs in by_action.items():
+            ref = sorted(trajs, key=len)[len(trajs) // 2]
+            D = ref.shape[1]
+            aligned = np.stack([np.stack([dtw_align(ref[:, j], x[:, j]) for j in range(D)], 1) for x in trajs])
+            self.aligned[action] = aligned                        # (n, T_DTW, D)
+            joints = []
+            for j in range(D):
+                X = aligned[:, :, j]
+                mean = X.mean(0)
+                if len(X) > 1:
+                    cov = LedoitWolf(assume_centered=False).fit(X).covariance_
+                else:
+                    cov = np.eye(X.shape[1]) * 1e-4
+                cov = cov + 1e-8 * np.eye(len(mean))
+                joints.append(_JointGaussian(mean, np.linalg.cholesky(cov)))
+            self.models[action] = joints
+        return self
+
+    def _model(self, action: str) -> list[_JointGaussian]:
+        if action not in self.models:
+            raise KeyError(f"the Gaussian baseline has no training trials of {action!r} "
+                           f"(fitted: {sorted(self.models)})")
+        return self.models[action]
+
+    def trajectory(self, action: str, frames: np.ndarray) -> np.ndarray:
+        """Mean trajectory at ``frames`` (since onset): ``(len(frames), D)``."""
+        js = self._model(action)
+        idx = np.clip(frames, 0, len(js[0].mean) - 1)
+        return np.stack([g.mean[idx] for g in js], 1)
+
+    def sample_trajectories(self, action: str, n: int, rng: np.random.Generator) -> np.ndarray:
+        """``(n, T_DTW, D)`` whole trajectories from the onset."""
+        js = self._model(action)
+        return np.stack([g.mean + rng.standard_normal((n, len(g.mean))) @ g.chol.T for g in js], -1)
+
+    def predict(self, human, robot, action, anchor, horizon, observed, *, n_samples=0, rng=None):
+        frames = np.arange(anchor, anchor + horizon)
+        mean = self.trajectory(action, frames)
+        if not n_samples:
+            return mean, None
+        rng = rng or np.random.default_rng(0)
+        key = (id(robot), action, n_samples)          # one set of whole trajectories per test trial
+        if getattr(self, "_cache_key", None) != key:
+            self._cache_key, self._cache = key, self.sample_trajectories(action, n_samples, rng)
+        S = self._cache
+        idx = np.clip(frames, 0, S.shape[1] - 1)
+        return mean, S[:, idx]

@@ -1,0 +1,72 @@
+"""``reproduce``: the whole study on the real data, from recordings to the paper's table.
+
+1. Hold out a test split of the human-robot recordings (``test_fraction`` of each
+   gesture's trials, seeded; written to ``DIR/data/hri_test.npz``; the rest to
+   ``hri_train.npz``). Model selection (early stopping) uses a validation split of the
+   training trials only.
+2. Train the paper's method (``configs/paper.toml``: stages 1-2 on the human-human
+   training split, 3-4 on the YuMi training trials) and the HRI-only dynamics variant
+   (``configs/hri_only.toml``), into ``DIR/runs/``.
+3. Evaluate (:func:`evaluation.evaluate.evaluate`): Raw HR and Raw R are fitted there on
+   the same training data, the baselines too; the human-human test split is the NuiSI
+   file's published one.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from inference.run import train_run
+from inference.variant import load_variant
+from recordings import load, save_hri
+
+from .evaluate import evaluate
+from .protocol import ProtocolSpec
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path | None = None,
+              config: str | Path | None = None, test_fraction: float = 0.25, seed: int = 0,
+              spec: ProtocolSpec = ProtocolSpec(samples=50), progress: bool = True) -> dict:
+    t0 = time.perf_counter()
+    out = Path(out)
+    hri = Path(hri or DEFAULT_DATA / "buetepage_hri" / "train.npz")
+    hhi = Path(hhi or DEFAULT_DATA / "nuisi" / "hhi.npz")
+    for p, what in ((hri, "--hri"), (hhi, "--hhi")):
+        if not p.exists():
+            from recordings.errors import DataError
+
+            raise DataError(f"{what}: no such file (give the path, or place the shared data at {DEFAULT_DATA})",
+                            source=str(p), field=what)
+    ds = load(hri)
+    sp = ds.split(test=test_fraction, val=0.0, seed=seed)
+    (out / "data").mkdir(parents=True, exist_ok=True)
+    train_path, test_path = out / "data" / "hri_train.npz", out / "data" / "hri_test.npz"
+    save_hri(sp.train, train_path)
+    save_hri(sp.test, test_path)
+    say = print if progress else (lambda *a, **k: None)
+    say(f"held out {len(sp.test)} of {len(ds)} human-robot trials as the test split ({test_path})")
+    timings = {}
+    runs = []
+    for name, cfg in (("paper", Path(config) if config else CONFIGS / "paper.toml"),
+                      ("hri_only", CONFIGS / "hri_only.toml")):
+        run = out / "runs" / name
+        t = time.perf_counter()
+        say(f"training {name} ({cfg}) -> {run}")
+        train_run(load_variant(cfg), run, hhi=str(hhi), hri=str(train_path), resume=True, progress=progress)
+        timings[f"train_{name}_s"] = round(time.perf_counter() - t, 1)
+        runs.append(run)
+    t = time.perf_counter()
+    result = evaluate(runs, str(test_path), out / "report", hhi=str(hhi), spec=spec, progress=progress)
+    timings["evaluate_s"] = round(time.perf_counter() - t, 1)
+    timings["total_s"] = round(time.perf_counter() - t0, 1)
+    result["reproduce"] = {"timings": timings, "test_fraction": test_fraction, "seed": seed,
+                           "hri": str(hri), "hhi": str(hhi)}
+    import json
+
+    from recordings.atomic import write_text
+
+    write_text(out / "report" / "metrics.json", json.dumps(result, indent=1))
+    return result
