@@ -15,6 +15,8 @@ models (:mod:`pgm.dynamics`, :mod:`pgm.embodiment`)::
   and ``z``); the robot's from the embodiment mapping driven by it. With stage-4 input
   ``human_raw`` ("Raw HR") the last observed human pose is held as input; with ``none``
   ("Raw R") the robot sees only itself.
+* **Window origin**: with ``window_origin = "previous_frame"`` the decoded windows are
+  displacements from the last frame consumed, which is added back.
 * **Posterior-predictive sampling**: ``mode="sample"`` draws ``d``, ``z`` (and ``z^r``)
   at every decoded window, plus observation noise of ``p(x | z)`` when ``obs_noise``;
   ``mode="mean"`` uses the means. Samples are a batch dimension, so S futures cost one
@@ -85,6 +87,7 @@ class Generator:
         self.h_norm, self.r_norm = norms["human"], norms["robot"]
         self.h_rnn = models.dynamics.rnn.rnn
         self.r_rnn = models.embodiment.rnn.rnn
+        self.relative = variant.model.window_origin == "previous_frame"
         self.h_sigma = models.human.log_obs_scale.exp()
         self.r_sigma = models.robot.log_obs_scale.exp()
 
@@ -153,12 +156,16 @@ class Generator:
             d = self._draw(d_loc, d_scale, mode, gen)
             z_loc, z_scale = self.m.dynamics.z_given_d(d)
             xh = self.m.human.decode(self._draw(z_loc, z_scale, mode, gen))
+            if self.relative:
+                xh = xh + state.last_human[:, None]
             if obs_noise and mode == "sample":
                 xh = xh + self.h_sigma * torch.randn(xh.shape, generator=gen)
         else:
             xh = None
         zr_loc, zr_scale = self.m.embodiment.z_head(_hidden(state.robot))
         xr = self.m.robot.decode(self._draw(zr_loc, zr_scale, mode, gen))
+        if self.relative:
+            xr = xr + state.last_robot[:, None]
         if obs_noise and mode == "sample":
             xr = xr + self.r_sigma * torch.randn(xr.shape, generator=gen)
         return xh, xr
@@ -256,7 +263,7 @@ class Generator:
                 d.append(self.m.dynamics.d_head(_hidden(state.human))[0][0])
             loc, _ = self.m.embodiment.z_head(_hidden(state.robot))
             zr.append(loc[0])
-            r1.append(self.m.robot.decode(loc)[0, 0])
+            r1.append(self.m.robot.decode(loc)[0, 0] + (state.last_robot[0] if self.relative else 0.0))
             state = self.consume(state, xh[None, t], xr[None, t])
         _, r1 = self.denormalise(None, torch.stack(r1))
         return {"d": torch.stack(d).numpy(), "z_robot": torch.stack(zr).numpy(), "robot_one_step": r1}
@@ -289,14 +296,17 @@ def human_human_predictions(models, variant, norm, x: np.ndarray, anchors: list[
         if t < len(xn):
             h = cell_step(rnn, xn[None, t], h)
     state = _cat_states([State(kept[a], torch.zeros(1, 1), torch.zeros(1, 1), torch.zeros(1, 1)) for a in anchors]).human
+    relative = variant.model.window_origin == "previous_frame"
+    last = torch.stack([xn[a - 1] if a > 0 else torch.zeros(xn.shape[1]) for a in anchors])
     out, n = [], 0
     while n < horizon:
         d, _ = m.dynamics.d_head(_hidden(state))
         z, _ = m.dynamics.z_given_d(d)
-        win = m.human.decode(z)
+        win = m.human.decode(z) + (last[:, None] if relative else 0.0)
         for j in range(min(stride, horizon - n)):
             out.append(win[:, j])
             state = cell_step(rnn, win[:, j], state)
+            last = win[:, j]
             n += 1
     pred = torch.stack(out, 1)
     return norm.inverse("human", pred.reshape(-1, pred.shape[-1]).numpy()).reshape(len(anchors), horizon, -1)

@@ -90,19 +90,40 @@ def _t(x: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(np.ascontiguousarray(x))
 
 
-def window_tensor(ds: InteractionDataset, streams: tuple[str, ...], norm: Normaliser, window: int) -> torch.Tensor:
-    """All complete windows of ``streams`` (pooled), normalised: ``(N, w, D)``."""
-    if len(ds) == 0:
-        return torch.zeros(0, window, 1)
-    parts = [norm.transform(s, ds.windows(s, window).complete()) for s in streams]
-    return _t(np.concatenate(parts, axis=0))
+def previous_frames(x: np.ndarray) -> np.ndarray:
+    """``(B, T, D) -> (B, T, D)``: frame ``t - 1`` for every ``t`` (frame 0 for ``t = 0``)."""
+    return np.concatenate([x[:, :1], x[:, :-1]], axis=1)
 
 
-def sequence_tensors(ds: InteractionDataset, stream: str, norm: Normaliser, norm_stream: str,
-                     window: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``x (B, T, D)`` normalised frames, ``windows (B, T, w, D)`` and ``mask (B, T)`` (complete windows)."""
+def _windows(ds: InteractionDataset, stream: str, norm: Normaliser, norm_stream: str, window: int,
+             origin: str) -> tuple[np.ndarray, np.ndarray, object]:
+    """Normalised frames ``(B, T, D)`` and windows ``(B, T, w, D)`` measured from ``origin``."""
     w = ds.windows(stream, window)
     x, mask, _ = ds.sequences(stream)
     xn = norm.transform(norm_stream, x) * mask[..., None]
-    wn = norm.transform(norm_stream, w.x) * w.frame_mask[..., None]
+    wn = norm.transform(norm_stream, w.x)
+    if origin == "previous_frame":
+        wn = wn - previous_frames(xn)[:, :, None, :]
+    elif origin != "absolute":
+        raise ValueError(f"window origin must be 'absolute' or 'previous_frame', got {origin!r}")
+    return xn, wn * w.frame_mask[..., None], w
+
+
+def window_tensor(ds: InteractionDataset, streams: tuple[str, ...], norm: Normaliser, window: int,
+                  origin: str = "absolute") -> torch.Tensor:
+    """All complete windows of ``streams`` (pooled), normalised: ``(N, w, D)``."""
+    if len(ds) == 0:
+        return torch.zeros(0, window, 1)
+    parts = []
+    for s in streams:
+        _, wn, w = _windows(ds, s, norm, s, window, origin)
+        parts.append(wn[w.step_mask])
+    return _t(np.concatenate(parts, axis=0).astype(np.float32))
+
+
+def sequence_tensors(ds: InteractionDataset, stream: str, norm: Normaliser, norm_stream: str,
+                     window: int, origin: str = "absolute") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``x (B, T, D)`` normalised frames, ``windows (B, T, w, D)`` (measured from ``origin``)
+    and ``mask (B, T)`` (complete windows)."""
+    xn, wn, w = _windows(ds, stream, norm, norm_stream, window, origin)
     return _t(xn.astype(np.float32)), _t(wn.astype(np.float32)), _t(w.step_mask)

@@ -84,13 +84,14 @@ def stage_inputs(stage: int, v: Variant, data: Prepared, models: Models):
     """``(train, val, train_units, val_units, batch_size)`` of one stage."""
     spec = v.stage_train(stage)
     w = v.window
+    origin = v.model.window_origin
     if stage in (1, 3):
         if stage == 1:
-            tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w)
-            va = window_tensor(data.human_val, data.human_streams, data.human_norm, w)
+            tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w, origin)
+            va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
         else:
-            tr = window_tensor(data.hri_train, ("robot",), data.robot_norm, w)
-            va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w)
+            tr = window_tensor(data.hri_train, ("robot",), data.robot_norm, w, origin)
+            va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w, origin)
         return tr, (va if len(va) else None), len(tr), max(len(va), 1), min(spec.batch_size, len(tr))
     if stage == 2:
         def batch(ds):
@@ -98,7 +99,7 @@ def stage_inputs(stage: int, v: Variant, data: Prepared, models: Models):
                 return None, 1
             out = {}
             for s, stream in enumerate(data.human_streams, start=1):
-                x, win, mask = sequence_tensors(ds, stream, data.human_norm, "human", w)
+                x, win, mask = sequence_tensors(ds, stream, data.human_norm, "human", w, origin)
                 out[f"x{s}"] = x
                 out[f"q{s}_loc"], out[f"q{s}_scale"] = encode_sequence_windows(models.human, win)
                 out["mask"] = mask
@@ -110,9 +111,9 @@ def stage_inputs(stage: int, v: Variant, data: Prepared, models: Models):
     def batch4(ds):
         if len(ds) == 0:
             return None, 1
-        xr, win, mask = sequence_tensors(ds, "robot", data.robot_norm, "robot", w)
+        xr, win, mask = sequence_tensors(ds, "robot", data.robot_norm, "robot", w, origin)
         qloc, qscale = encode_sequence_windows(models.robot, win)
-        xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w)
+        xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w, origin)
         u = human_input(v, models, xh)
         return {"xr": xr, "u": u, "qr_loc": qloc, "qr_scale": qscale, "mask": mask}, int(mask.sum())
     tr, nt = batch4(data.hri_train)

@@ -11,7 +11,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``
+  ``stage4_input``, ``window_origin``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``
@@ -27,6 +27,8 @@ from typing import Any, Mapping, get_type_hints
 from pgm.dynamics import KL_DIRECTIONS
 from pgm.embedding import LIKELIHOODS
 from pgm.embodiment import STAGE4_INPUTS
+
+WINDOW_ORIGINS = ("absolute", "previous_frame")
 
 
 class VariantError(ValueError):
@@ -66,6 +68,9 @@ class ModelSpec:
     jsd_weight: float = bounded(1.0, lo=0.0)
     jsd_samples: int = bounded(8, lo=1)
     stage4_input: str = choice(*STAGE4_INPUTS, default="dynamics")
+    #: what a window x_{t:t+w} is measured from: "absolute" (the normalised frames) or
+    #: "previous_frame" (displacements from x_{t-1}, the last frame before the window)
+    window_origin: str = choice(*WINDOW_ORIGINS, default="absolute")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,66 @@
+"""End to end: ``ibg train`` + ``ibg evaluate`` on synthetic data; the metrics.json schema."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ibg.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+METHODS = ("hme", "raw_hr", "raw_r", "gaussian", "promp", "hold", "const_vel")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("eval")
+    assert main(["train", "--config", str(ROOT / "configs" / "smoke.toml"), "--hhi", "synthetic", "--hri",
+                 "synthetic", "--out", str(tmp / "run"), "--quiet"]) == 0
+    assert main(["evaluate", str(tmp / "run"), "--hri", "synthetic", "--hhi", "synthetic", "--out",
+                 str(tmp / "report"), "--every", "20", "--samples", "8", "--quiet"]) == 0
+    return tmp
+
+
+def test_metrics_schema(report):
+    m = json.loads((report / "report" / "metrics.json").read_text())
+    assert m["schema"] == "ibg.metrics/1"
+    for name in METHODS:
+        e = m["methods"][name]
+        assert isinstance(e["nrmsd_mean"], float) and e["nrmsd_mean"] > 0
+        assert len(e["nrmsd_per_joint"]) == 7 and len(e["nrmsd_per_step"]) == 40
+        assert isinstance(e["nrmsd_paper_formula_mean"], float)
+        assert e["paper_blocks"]["nrmsd_mean"] > 0 and len(e["paper_blocks"]["nrmsd_per_step"]) == 30
+    assert len(m["methods"]["hme"]["mspe_per_step"]) == 40
+    assert len(m["methods"]["hme"]["mspe_hhi_per_step"]) == 40
+    for name in ("hme", "raw_hr", "raw_r", "gaussian", "promp"):
+        assert 0 <= m["methods"][name]["coverage_50"] <= m["methods"][name]["coverage_90"] <= 1
+    assert set(m["entrainment"]["per_gesture"]) == {"hand_wave", "hand_shake", "rocket", "parachute"}
+    assert m["test_trials"]["count"] == len(m["test_trials"]["trials"]) > 0
+    assert {"hri_test", "training_hri", "joint_ranges_rad"} <= set(m["data"])
+    assert set(m["runs"]) >= {"hme", "raw_hr", "raw_r"} and set(m["runs_fitted_here"]) == {"raw_hr", "raw_r"}
+
+
+def test_table_and_figures(report):
+    table = (report / "report" / "table.md").read_text()
+    for label in ("Human Motion Embedding", "Raw Data HR", "Raw Data R", "Gaussian model", "Interaction ProMP"):
+        assert label in table
+    for fig in ("mspe_horizon.png", "nrmsd_horizon_joints.png", "trajectories.png", "gaussian_samples.png",
+                "factors.png"):
+        assert (report / "report" / fig).stat().st_size > 1000
+
+
+def test_training_trials_are_refused_as_test_data(report, tmp_path, capsys):
+    from recordings import save_hri
+    from recordings.synthetic import synth_human_robot
+
+    # the run was trained on synthetic:hri(seed=0, scale=0.1); the same trials are not test data
+    path = save_hri(synth_human_robot(seed=0, scale=0.1), tmp_path / "same.npz")
+    cfg = (report / "run" / "config.toml").read_text().replace('hri = "synthetic"', f'hri = "{path}"')
+    (report / "run" / "config.toml").write_text(cfg)
+    try:
+        assert main(["evaluate", str(report / "run"), "--hri", str(path), "--out", str(tmp_path / "r"),
+                     "--no-fit", "--quiet"]) == 2
+        assert "also training trials" in capsys.readouterr().err
+    finally:
+        (report / "run" / "config.toml").write_text(cfg.replace(f'hri = "{path}"', 'hri = "synthetic"'))
