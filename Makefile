@@ -26,9 +26,7 @@ venv: $(RUN_STAMP)
 dev: $(DEV_STAMP)
 
 demo: $(RUN_STAMP)
-	$(BIN)/ibg data synth --out runs/demo/hhi.npz
-	$(BIN)/ibg data info runs/demo/hhi.npz
-	$(BIN)/ibg train --config configs/smoke.toml --hhi runs/demo/hhi.npz --hri synthetic --out runs/demo/run
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/ibg demo --out runs/demo
 
 # pytest exits 5 when it collected nothing: that is a failure, not a pass.
 test: $(DEV_STAMP)

@@ -150,13 +150,21 @@ def hri_human_mspe(run: LoadedRun, trials, spec: ProtocolSpec) -> dict:
     return {"mspe_mean": ms["mean"], "mspe_per_step": ms["per_step"], "predictions": int(sum(len(p) for p in preds))}
 
 
-def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | None = None,
-             spec: ProtocolSpec = ProtocolSpec(), fit_missing: bool = True, figures: bool = True,
-             progress: bool = True) -> dict:
-    """Evaluate and write ``out/metrics.json``, ``out/table.md`` and the figures; returns the metrics."""
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+@dataclass
+class Setup:
+    """The runs, methods and data every evaluation of a paper run shares."""
+
+    main: LoadedRun
+    by_role: dict
+    methods: list
+    train_trials: InteractionDataset
+    ranges: np.ndarray
+    tests: InteractionDataset
+    fitted: dict
+
+
+def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = True, progress: bool = True) -> Setup:
+    """Load the runs, fit the missing stage-4 variants and the baselines, load the test trials."""
     say = print if progress else (lambda *a, **k: None)
     loaded = [load_run(r) for r in runs]
     main = next((r for r in loaded if r.role == "hme"), None)
@@ -183,6 +191,21 @@ def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | No
     say(f"fitting baselines on {len(train_trials)} training trials ...")
     for b in (DTWGaussian(), InteractionProMP(), HoldLastPose(), ConstantVelocity()):
         methods.append(BaselineMethod(b.fit(train_trials)))
+    return Setup(main, by_role, methods, train_trials, ranges, tests, fitted)
+
+
+def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | None = None,
+             spec: ProtocolSpec = ProtocolSpec(), fit_missing: bool = True, figures: bool = True,
+             progress: bool = True) -> dict:
+    """Evaluate and write ``out/metrics.json``, ``out/table.md`` and the figures; returns the metrics."""
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    say = print if progress else (lambda *a, **k: None)
+    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
+    main, by_role, methods, train_trials, ranges, tests, fitted = (st.main, st.by_role, st.methods, st.train_trials,
+                                                                    st.ranges, st.tests, st.fitted)
+    v = main.variant
     say(f"evaluating {len(methods)} methods on {len(tests)} test trials ...")
     res = run_protocols(methods, list(tests), spec,
                         progress=(lambda k, r: say(f"  trial {k + 1}/{len(tests)}: {r.trial} ({r.action})"))

@@ -124,6 +124,7 @@ class Collected:
     human_true: list = field(default_factory=list)
     human_mask: list = field(default_factory=list)
     robot_samples: list = field(default_factory=list)  # (S, n, H, 7)
+    human_samples: list = field(default_factory=list)  # (S, n, H, 9)
     robot_true: list = field(default_factory=list)     # (n, H, 7)
     robot_pred: list = field(default_factory=list)
     index: list = field(default_factory=list)          # (trial, anchor) per prediction
@@ -132,7 +133,7 @@ class Collected:
         parts = getattr(self, name)
         if not parts:
             return None
-        return np.concatenate(parts, axis=1 if name == "robot_samples" else 0)
+        return np.concatenate(parts, axis=1 if name.endswith("_samples") else 0)
 
 
 def _truth(x: np.ndarray, starts, H: int) -> tuple[np.ndarray, np.ndarray]:
@@ -146,8 +147,11 @@ def _truth(x: np.ndarray, starts, H: int) -> tuple[np.ndarray, np.ndarray]:
     return out, mask
 
 
-def run_protocols(methods: list, trials, spec: ProtocolSpec, *, progress=None) -> dict:
+def run_protocols(methods: list, trials, spec: ProtocolSpec, *, progress=None, protocols=PROTOCOLS) -> dict:
     """``{protocol: {method name: Collected}}`` over ``trials`` (prepared test recordings)."""
+    bad = [p for p in protocols if p not in PROTOCOLS]
+    if bad:
+        raise ValueError(f"unknown protocol(s) {bad}; allowed: {PROTOCOLS}")
     res = {p: {m.name: Collected() for m in methods} for p in PROTOCOLS}
     for k, rec in enumerate(trials):
         if progress:
@@ -168,10 +172,14 @@ def run_protocols(methods: list, trials, spec: ProtocolSpec, *, progress=None) -
             c.index += [(str(rec.trial), a) for a in anchors]
             if "robot_samples" in out:
                 c.robot_samples.append(out["robot_samples"])
+            if "human_samples" in out:
+                c.human_samples.append(out["human_samples"])
             if "human" in out:
                 c.human_pred.append(out["human"])
                 c.human_true.append(truth_h)
                 c.human_mask.append(mask_a)
+            if "paper_blocks" not in protocols:
+                continue
             b = m.blocks(rec, spec)
             if not b["starts"]:
                 continue

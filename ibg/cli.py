@@ -18,8 +18,11 @@ from .commands import train as train_cmd
 from .commands import yumi as yumi_cmd
 from .commands import play as play_cmd
 from .commands import evaluate as evaluate_cmd
+from .commands import interact as interact_cmd
+from .commands import demo as demo_cmd
+from .commands import ppc as ppc_cmd
 
-COMMANDS = (data_cmd, train_cmd, evaluate_cmd, yumi_cmd, play_cmd)
+COMMANDS = (demo_cmd, data_cmd, train_cmd, evaluate_cmd, ppc_cmd, interact_cmd, yumi_cmd, play_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

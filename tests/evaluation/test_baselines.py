@@ -38,8 +38,9 @@ def test_gaussian_model_fits_the_aligned_mean_and_samples(demos):
     g = DTWGaussian().fit(demos)
     ref_len = len(g.models["hand_shake"][0].mean)
     mean = g.trajectory("hand_shake", np.arange(ref_len))
-    phase = np.linspace(0, 1, ref_len)
-    np.testing.assert_allclose(mean[:, 6], 1.5 * np.sin(2 * np.pi * phase), atol=0.15)
+    ref = sorted((r.streams["robot"] for r in demos), key=len)[len(demos) // 2]
+    assert len(ref) == ref_len
+    np.testing.assert_allclose(mean, ref, atol=0.15)      # warped copies of one shape align onto the reference
     S = g.sample_trajectories("hand_shake", 200, np.random.default_rng(1))
     assert S.shape == (200, ref_len, 7)
     assert np.abs(S.mean(0) - mean).max() < 0.1

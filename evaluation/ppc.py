@@ -1,0 +1,197 @@
+"""Posterior predictive checks with ArviZ: InferenceData, calibration, figures.
+
+For every method that samples (the paper's method, Raw HR, Raw R, the Gaussian model,
+the ProMP), the ``anchors`` protocol's posterior-predictive samples are arranged as
+
+    posterior_predictive.robot  (chain, draw, trial, anchor, step, joint)   rad
+    posterior_predictive.human  (chain, draw, trial, anchor, step, coord)   m   (the paper's method)
+    observed_data.robot / human (trial, anchor, step, joint|coord)         the truth
+    constant_data.trial_length (trial), anchor_frame (trial, anchor), mask (trial, anchor, step)
+
+with trials padded to the largest anchor count (NaN, ``mask`` False) and coordinates
+named by trial id and channel (``az.from_dict``; one chain, the samples as draws).
+Calibration: empirical coverage of the central 50 % and 90 % intervals per horizon step
+and joint, and the PIT values (the fraction of samples below the truth), whose ECDF a
+calibrated model keeps on the diagonal.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from recordings import HUMAN_CHANNELS, ROBOT_CHANNELS
+from recordings.atomic import atomic_path, write_text
+
+from . import metrics as M
+
+
+def _pad(parts: list[np.ndarray], n_max: int, axis: int) -> np.ndarray:
+    out = []
+    for p in parts:
+        pad = [(0, 0)] * p.ndim
+        pad[axis] = (0, n_max - p.shape[axis])
+        out.append(np.pad(p.astype(float), pad, constant_values=np.nan))
+    return np.stack(out, axis=axis)          # the trial axis goes just before the anchor axis
+
+
+def inference_data(c, trials: list, *, horizon: int):
+    """ArviZ InferenceData of one method's ``Collected`` (anchors protocol)."""
+    import arviz as az
+
+    index = c.index
+    trial_ids = [str(r.trial) for r in trials]
+    counts = {t: sum(1 for tr, _ in index if tr == t) for t in trial_ids}
+    keep = [t for t in trial_ids if counts[t]]
+    n_max = max(counts.values())
+    bounds = np.cumsum([0] + [counts[t] for t in keep])
+    split = lambda arr, axis: [np.take(arr, np.arange(bounds[i], bounds[i + 1]), axis=axis) for i in range(len(keep))]
+    S = c.cat("robot_samples")            # (S, N, H, 7)
+    truth, mask = c.cat("robot_true"), c.cat("robot_mask")
+    anchors = [np.array([a for tr, a in index if tr == t], float) for t in keep]
+    pp = {"robot": _pad(split(S, 1), n_max, 1)[None]}               # (1, S, trial, anchor, H, 7)
+    obs = {"robot": _pad(split(truth, 0), n_max, 0)}
+    dims = {"robot": ["trial", "anchor", "step", "joint"]}
+    coords = {"trial": keep, "anchor": np.arange(n_max), "step": np.arange(1, horizon + 1),
+              "joint": list(ROBOT_CHANNELS), "coord": list(HUMAN_CHANNELS)}
+    if c.human_samples:
+        pp["human"] = _pad(split(c.cat("human_samples"), 1), n_max, 1)[None]
+        obs["human"] = _pad(split(c.cat("human_true"), 0), n_max, 0)
+        dims["human"] = ["trial", "anchor", "step", "coord"]
+    lengths = np.array([len(r.streams["robot"]) for r in trials if str(r.trial) in keep])
+    const = {"trial_length": lengths, "anchor_frame": _pad(anchors, n_max, 0),
+             "mask": np.nan_to_num(_pad(split(mask.astype(float), 0), n_max, 0), nan=0.0).astype(bool)}
+    cdims = {"trial_length": ["trial"], "anchor_frame": ["trial", "anchor"], "mask": ["trial", "anchor", "step"]}
+    return az.from_dict(posterior_predictive=pp, observed_data=obs, constant_data=const, coords=coords,
+                        dims={**dims, **cdims})
+
+
+def pit_values(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """``samples (S, N, H, J)``, ``truth (N, H, J)`` -> PIT values of the unmasked truths (flat)."""
+    pit = (samples <= truth[None]).mean(0)
+    if mask is not None:
+        pit = pit[np.broadcast_to(mask[..., None], pit.shape)]
+    return pit.reshape(-1)
+
+
+def calibration(collected: dict) -> dict:
+    """``{method: {coverage_50, coverage_90, per_step_50, per_step_90, per_joint_50, per_joint_90}}``."""
+    out = {}
+    for name, c in collected.items():
+        S = c.cat("robot_samples")
+        if S is None:
+            continue
+        truth, mask = c.cat("robot_true"), c.cat("robot_mask")
+        e = {}
+        for lv in (0.5, 0.9):
+            cov = M.central_interval_coverage(S, truth, lv, mask)
+            k = int(lv * 100)
+            e[f"coverage_{k}"] = cov["overall"]
+            e[f"per_step_{k}"] = cov["per_step"]
+            e[f"per_joint_{k}"] = cov["per_joint"]
+        e["samples"] = int(S.shape[0])
+        e["predictions"] = int(S.shape[1])
+        out[name] = e
+    return out
+
+
+def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, figures: bool = True) -> dict:
+    """NetCDF per method, ``calibration.json`` and the figures; returns the calibration."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import arviz as az
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    cal = calibration(collected)
+    files = {}
+    for name in cal:
+        idata = inference_data(collected[name], trials, horizon=horizon)
+        with atomic_path(out / f"ppc_{name}.nc") as tmp:
+            idata.to_netcdf(str(tmp), engine="h5netcdf")
+        files[name] = f"ppc_{name}.nc"
+    result = {"methods": cal, "netcdf": files, "horizon": horizon,
+              "note": "coverage of the central 50 % / 90 % predictive intervals over all test anchors, steps "
+                      "and joints; a calibrated model covers 0.5 / 0.9"}
+    if figures and cal:
+        t = np.arange(1, horizon + 1) / 40.0
+        fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+        for name, e in cal.items():
+            for ax, k in zip(axes, (50, 90)):
+                ax.plot(t, e[f"per_step_{k}"], label=name)
+        for ax, k in zip(axes, (50, 90)):
+            ax.axhline(k / 100, color="k", ls="--", lw=0.8)
+            ax.set(xlabel="horizon (s)", ylabel="empirical coverage", title=f"central {k} % interval", ylim=(0, 1))
+        axes[0].legend(fontsize=7)
+        _save(fig, out / "coverage_per_step.png")
+        fig, axes = plt.subplots(1, len(cal), figsize=(3.2 * len(cal), 3), squeeze=False)
+        for ax, (name, c) in zip(axes[0], ((n, collected[n]) for n in cal)):
+            pit = pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
+            az.plot_ecdf(pit, eval_points=np.linspace(0, 1, 101), cdf=lambda x: np.clip(x, 0, 1), difference=True,
+                         confidence_bands=True, rvs=lambda n, random_state=None: np.random.default_rng(0).uniform(size=n),
+                         ax=ax)
+            ax.set_title(f"{name}: PIT ECDF - uniform", fontsize=8)
+        _save(fig, out / "pit_ecdf.png")
+        _overlay(out / "overlay_hdi.png", collected, trials, cal, horizon)
+        result["figures"] = ["coverage_per_step.png", "pit_ecdf.png", "overlay_hdi.png"]
+    write_text(out / "calibration.json", json.dumps(result, indent=1))
+    return result
+
+
+def _save(fig, path: Path):
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+    plt.close(fig)
+
+
+def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int):
+    """Sampled vs observed trajectories with 90 % HDI bands, one trial, three anchors, per joint."""
+    import arviz as az
+    import matplotlib.pyplot as plt
+
+    name = "hme" if "hme" in cal else next(iter(cal))
+    c = collected[name]
+    S, truth = c.cat("robot_samples"), c.cat("robot_true")
+    trial = c.index[0][0]
+    rows = [i for i, (tr, _) in enumerate(c.index) if tr == trial]
+    picks = rows[:: max(1, len(rows) // 3)][:3]
+    rec = next(r for r in trials if str(r.trial) == trial)
+    R = rec.streams["robot"]
+    fig, axes = plt.subplots(7, 1, figsize=(9, 12), sharex=True)
+    for j in range(7):
+        ax = axes[j]
+        ax.plot(np.arange(len(R)) / 40.0, R[:, j], "k", lw=0.9)
+        for i in picks:
+            a = c.index[i][1]
+            tt = (a + np.arange(horizon)) / 40.0
+            hdi = az.hdi(S[:, i, :, j][:, None, :].transpose(1, 0, 2), hdi_prob=0.9)   # (H, 2)
+            ax.fill_between(tt, hdi[:, 0], hdi[:, 1], color="C0", alpha=0.3)
+            ax.plot(tt, np.median(S[:, i, :, j], 0), color="C0", lw=1)
+        ax.set_ylabel(ROBOT_CHANNELS[j].replace("yumi_r_", ""), fontsize=7)
+    axes[0].set_title(f"{name}: 90 % HDI of the posterior predictive at three anchors, trial {trial} ({rec.action})",
+                      fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    _save(fig, path)
+
+
+def run_ppc(runs: list, hri: str, out, *, spec=None, fit_missing: bool = True, progress: bool = True) -> dict:
+    """``ibg ppc``: posterior-predictive samples of every sampling method on the test trials."""
+    from .evaluate import setup
+    from .protocol import ProtocolSpec, run_protocols
+
+    spec = spec or ProtocolSpec(samples=100)
+    if spec.samples < 2:
+        raise ValueError(f"posterior predictive checks need samples >= 2, got {spec.samples}")
+    out = Path(out)
+    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
+    methods = [m for m in st.methods if m.samples]
+    res = run_protocols(methods, list(st.tests), spec, protocols=("anchors",))
+    result = write_ppc(out, res["anchors"], list(st.tests), horizon=spec.horizon)
+    result["test_trials"] = [str(r.trial) for r in st.tests]
+    result["runs"] = {k: str(r.path) for k, r in st.by_role.items()}
+    write_text(out / "calibration.json", json.dumps(result, indent=1))
+    return result

@@ -1,0 +1,100 @@
+"""``ibg demo``: the whole pipeline on the embedded synthetic data, end to end.
+
+Synthetic human-human and human-robot data (simulated kinesthetic teaching on the YuMi
+model); all four stages with ``configs/demo.toml``; evaluation against every baseline on
+fresh synthetic test trials; posterior predictive checks and calibration; one closed-loop
+interaction in the simulator. Prints the table and where everything is.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the whole pipeline on synthetic data (a few minutes)",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="runs/demo", metavar="DIR", help="output folder (default runs/demo)")
+    p.add_argument("--config", default=str(CONFIGS / "demo.toml"), help="variant (default configs/demo.toml)")
+    p.add_argument("--samples", type=int, default=30, help="posterior-predictive samples per anchor (default 30)")
+    p.add_argument("--render", choices=("mp4", "png", "none"), default="mp4")
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import torch
+
+    from evaluation.evaluate import evaluate
+    from evaluation.ppc import run_ppc
+    from evaluation.protocol import ProtocolSpec
+    from inference.run import train_run
+    from inference.variant import VariantError, load_variant
+    from recordings import save_hhi, save_hri
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    from .interact import cmd_interact
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    data = out / "data"
+    v = load_variant(args.config)
+    steps = {}
+
+    def step(name, t):
+        steps[name] = round(time.perf_counter() - t, 1)
+        print(f"[demo] {name}: {steps[name]} s")
+
+    t = time.perf_counter()
+    paths = {"hhi": data / "hhi.npz", "hri": data / "hri.npz", "hri_test": data / "hri_test.npz",
+             "hhi_test": data / "hhi_test.npz"}
+    if not all(p.exists() for p in paths.values()):
+        save_hhi(synth_human_human(seed=v.seed), paths["hhi"])
+        save_hri(synth_human_robot(seed=v.seed), paths["hri"])
+        save_hri(synth_human_robot(seed=v.seed + 1, scale=0.25), paths["hri_test"])
+        save_hhi(synth_human_human(seed=v.seed + 1, scale=0.1), paths["hhi_test"])
+    step("synthetic data", t)
+    t = time.perf_counter()
+    run = out / "run"
+    try:
+        train_run(v, run, hhi=str(paths["hhi"]), hri=str(paths["hri"]), resume=True, progress=True)
+    except VariantError:
+        import shutil
+
+        print(f"[demo] {run} holds a run of another variant: starting it afresh")
+        shutil.rmtree(run)
+        train_run(v, run, hhi=str(paths["hhi"]), hri=str(paths["hri"]), progress=True)
+    step("training (4 stages)", t)
+    t = time.perf_counter()
+    spec = ProtocolSpec(samples=args.samples)
+    res = evaluate([run], str(paths["hri_test"]), out / "report", hhi=str(paths["hhi_test"]), spec=spec)
+    step("evaluation", t)
+    t = time.perf_counter()
+    fitted = [out / "report" / "fitted" / r for r in ("raw_hr", "raw_r")]
+    cal = run_ppc([run, *fitted], str(paths["hri_test"]), out / "ppc", spec=spec, progress=False)
+    step("posterior predictive checks", t)
+    t = time.perf_counter()
+    shake = next(i for i, r in enumerate(__import__("recordings").load(paths["hri_test"])) if r.action == "hand_shake")
+    ns = argparse.Namespace(run=str(run), human=str(paths["hri_test"]), trial=str(shake), out=str(out / "interact"),
+                            samples=0, sample=0, render=args.render, camera="side", fps=20.0, threads=1,
+                            format=None, allow_pickle=False, max_gap=10)
+    cmd_interact(ns)
+    torch.set_num_threads(max(1, torch.get_num_threads()))
+    step("closed-loop interaction", t)
+    print()
+    print((out / "report" / "table.md").read_text())
+    print("calibration (coverage of the central 50 % / 90 % intervals):")
+    for k, e in cal["methods"].items():
+        print(f"  {k:<9} {e['coverage_50']:.2f} / {e['coverage_90']:.2f}")
+    inter = json.loads((out / "interact" / "interact.json").read_text())
+    print(f"closed loop: {inter['steps']} steps, model latency p50 {inter['latency_ms']['p50']:.3f} ms, "
+          f"p99 {inter['latency_ms']['p99']:.3f} ms; closest approach {inter['min_tool_wrist_distance_m']:.3f} m; "
+          f"{inter['safety_interventions']} safety interventions")
+    print(f"\nreport:  {out / 'report'} (metrics.json, table.md, {len(res.get('figures', []))} figures)")
+    print(f"ppc:     {out / 'ppc'} (calibration.json, NetCDF, figures)")
+    print(f"video:   {inter['video']}")
+    print(f"total:   {time.perf_counter() - t0:.0f} s")
+    return 0
