@@ -1,6 +1,6 @@
 """Latency of the online (40 Hz) model step: filtering update + next-window prediction.
 
-Single-threaded (``torch.set_num_threads(1)``), after a warm-up, over a recorded or
+Single-threaded (``torch.set_num_threads(1)`` and BLAS limited to one thread), after a warm-up, over a recorded or
 synthetic trial; prints p50 / p99 / max in ms for 1, 10 and 100 posterior-predictive
 samples (and the mean), for the lean numpy predictor the closed loop uses and, for
 comparison, for the torch generator it was built from.
@@ -33,6 +33,9 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2000)
     args = ap.parse_args()
     torch.set_num_threads(1)
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)      # numpy's BLAS on one thread too
     from evaluation.generation import Generator
     from evaluation.online import LeanPredictor
     from inference.data import prepare_humans

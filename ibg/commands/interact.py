@@ -57,7 +57,10 @@ def human_trial(spec: str, trial: str, v, args):
 def cmd_interact(args: argparse.Namespace) -> int:
     import torch
 
+    from threadpoolctl import threadpool_limits
+
     torch.set_num_threads(max(1, args.threads))
+    threadpool_limits(max(1, args.threads))
     from evaluation.evaluate import load_run
     from evaluation.online import LeanPredictor
     from evaluation.simulation.interact import interact
