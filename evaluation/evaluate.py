@@ -1,7 +1,8 @@
 """``evaluate``: every method on the same held-out trials, under both protocols.
 
 Runs: the first run given whose stage-4 input is ``dynamics`` (and whose dynamics were
-fitted on human-human data) is the paper's method, ``hme``. Other runs are recognised by
+fitted on human-human data) is the paper's method, ``hme`` (without one, the first run is
+the method under study, named by its role: sweeps evaluate every variant this way). Other runs are recognised by
 their variant: stage-4 input ``human_raw`` -> ``raw_hr``, ``none`` -> ``raw_r``; dynamics
 fitted on the human-robot data's human (``dynamics_data = "hri"``) -> ``hri_only`` (the
 HHI-versus-HRI comparison). ``raw_hr`` and ``raw_r`` runs not given are fitted here, on
@@ -103,6 +104,12 @@ def _metrics_of(c, ranges) -> dict:
     n = M.nrmsd(err2, ranges, mask)
     out = {"nrmsd_mean": n["mean"], "nrmsd_per_joint": n["per_joint"], "nrmsd_per_step": n["per_step"],
            "nrmsd_paper_formula_mean": n["paper_formula_mean"], "predictions": int(err2.shape[0])}
+    trials = [t for t, _ in c.index]
+    per_trial = {}
+    for t in dict.fromkeys(trials):
+        rows = np.array([tr == t for tr in trials])
+        per_trial[t] = M.nrmsd(err2[rows], ranges, mask[rows])["mean"]
+    out["nrmsd_per_trial"] = per_trial
     if c.human_pred:
         ms = M.mspe(c.cat("human_pred"), c.cat("human_true"), c.cat("human_mask"))
         out["mspe_per_step"] = ms["per_step"]
@@ -167,10 +174,10 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     """Load the runs, fit the missing stage-4 variants and the baselines, load the test trials."""
     say = print if progress else (lambda *a, **k: None)
     loaded = [load_run(r) for r in runs]
-    main = next((r for r in loaded if r.role == "hme"), None)
-    if main is None:
-        raise DataError("no run of the paper's method among the runs (stage4_input = 'dynamics' with "
-                        "human-human dynamics); train one with configs/paper.toml", field="RUN")
+    if not loaded:
+        raise DataError("no run given", field="RUN")
+    # the paper's method if given; otherwise the first run is the method under study (sweeps)
+    main = next((r for r in loaded if r.role == "hme"), loaded[0])
     v = main.variant
     by_role = {}
     for r in loaded:
@@ -188,6 +195,8 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     tests, _ = load_test_trials(hri, v, train_raw=hri_raw)
     ranges = M.joint_ranges(train_trials)
     methods = [ModelMethod(role, by_role[role].generator) for role in ("hme", "raw_hr", "raw_r") if role in by_role]
+    if main.role not in ("hme", "raw_hr", "raw_r"):
+        methods.insert(0, ModelMethod(main.role, main.generator))
     say(f"fitting baselines on {len(train_trials)} training trials ...")
     for b in (DTWGaussian(), InteractionProMP(), HoldLastPose(), ConstantVelocity()):
         methods.append(BaselineMethod(b.fit(train_trials)))
@@ -225,7 +234,7 @@ def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | No
     if hhi:
         hh_trials, _ = load_test_trials(hhi, v, kind="hhi")
         hh = list(hh_trials)
-        result["methods"]["hme"]["mspe_hhi_per_step"] = hhi_mspe(main, hh, spec).get("mspe_per_step")
+        result["methods"][main.role]["mspe_hhi_per_step"] = hhi_mspe(main, hh, spec).get("mspe_per_step")
     comparison = {"hhi_dynamics": {"hri_test": hri_human_mspe(main, tests, spec)}}
     if hh:
         comparison["hhi_dynamics"]["hhi_test"] = hhi_mspe(main, hh, spec)

@@ -20,9 +20,10 @@ from .commands import play as play_cmd
 from .commands import evaluate as evaluate_cmd
 from .commands import interact as interact_cmd
 from .commands import demo as demo_cmd
+from .commands import sweep as sweep_cmd
 from .commands import ppc as ppc_cmd
 
-COMMANDS = (demo_cmd, data_cmd, train_cmd, evaluate_cmd, ppc_cmd, interact_cmd, yumi_cmd, play_cmd)
+COMMANDS = (demo_cmd, data_cmd, train_cmd, evaluate_cmd, ppc_cmd, interact_cmd, sweep_cmd, yumi_cmd, play_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

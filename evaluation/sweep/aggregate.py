@@ -1,0 +1,135 @@
+"""Sweep results: mean and standard deviation over seeds, paired tests, a table and a plot.
+
+``sweep.json``::
+
+    variants.<name>: role, seeds, nrmsd_mean {mean, std}, paper_blocks_nrmsd_mean {mean, std},
+                     coverage_50 {mean, std}, coverage_90 {mean, std}
+    baselines.<name>: the same over every task (they do not depend on the variant)
+    reference: the variant the paired tests compare (the paper's method when present)
+    paired_tests: [{reference, other, protocol, pairs, mean_difference, p_value, beats_beyond_noise}]
+
+The paired test: per (seed, test trial), the reference's NRMSD against the other's
+(another variant of the same seed, or a baseline of the same task), one-sided Wilcoxon
+signed-rank (scipy) that the reference's error is lower; "beats beyond seed noise" at
+p < 0.05. With one seed the pairs are the test trials alone.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from recordings.atomic import atomic_path, write_text
+
+BASELINES = ("gaussian", "promp", "hold", "const_vel")
+METRICS = ("nrmsd_mean", "paper_blocks_nrmsd_mean", "coverage_50", "coverage_90")
+
+
+def _ms(values) -> dict:
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(np.mean(vals)), "std": float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0,
+            "n": len(vals)}
+
+
+def _paired(ref: list[dict], ref_name: str, other: list[dict], other_name: str, key: str) -> dict | None:
+    a, b = [], []
+    other_by_seed = {t["seed"]: t for t in other}
+    for t in ref:
+        o = other_by_seed.get(t["seed"])
+        if o is None:
+            continue
+        ra, rb = t["methods"][ref_name][key], o["methods"][other_name][key]
+        for trial in ra:
+            if trial in rb:
+                a.append(ra[trial])
+                b.append(rb[trial])
+    if len(a) < 2:
+        return None
+    diff = np.array(a) - np.array(b)
+    if np.allclose(diff, 0):
+        p = 1.0
+    else:
+        p = float(stats.wilcoxon(a, b, alternative="less").pvalue)
+    return {"pairs": len(a), "mean_difference": float(diff.mean()), "p_value": p, "beats_beyond_noise": p < 0.05}
+
+
+def aggregate(spec, tasks: list[dict]) -> dict:
+    by_variant: dict[str, list[dict]] = {v.name: [] for v in spec.variants}      # the sweep file's order
+    for t in tasks:
+        by_variant.setdefault(t["variant"], []).append(t)
+    by_variant = {k: v for k, v in by_variant.items() if v}
+    variants = {}
+    for name, ts in by_variant.items():
+        role = ts[0]["role"]
+        variants[name] = {"role": role, "seeds": sorted(t["seed"] for t in ts),
+                          **{m: _ms([t["methods"][role][m] for t in ts]) for m in METRICS}}
+    baselines = {b: {m: _ms([t["methods"][b][m] for t in tasks if b in t["methods"]]) for m in METRICS}
+                 for b in BASELINES if any(b in t["methods"] for t in tasks)}
+    ref = next((n for n, e in variants.items() if e["role"] == "hme"), next(iter(variants), None))
+    tests = []
+    if ref is not None:
+        r_tasks, r_role = by_variant[ref], variants[ref]["role"]
+        for key, protocol in (("nrmsd_per_trial", "anchors"), ("paper_blocks_nrmsd_per_trial", "paper_blocks")):
+            for name, ts in by_variant.items():
+                if name == ref:
+                    continue
+                t = _paired(r_tasks, r_role, ts, variants[name]["role"], key)
+                if t:
+                    tests.append({"reference": ref, "other": name, "protocol": protocol, **t})
+            for b in baselines:
+                t = _paired(r_tasks, r_role, r_tasks, b, key)
+                if t:
+                    tests.append({"reference": ref, "other": b, "protocol": protocol, **t})
+    return {"sweep": spec.name, "file": str(spec.path), "seeds": list(spec.seeds), "variants": variants,
+            "baselines": baselines, "reference": ref, "paired_tests": tests}
+
+
+def _fmt(e: dict) -> str:
+    return "-" if e["mean"] is None else f"{e['mean']:.4f} ± {e['std']:.4f}"
+
+
+def table(result: dict) -> str:
+    lines = [f"# Sweep {result['sweep']} (seeds {result['seeds']})", "",
+             "| method | NRMSD anchors | NRMSD paper_blocks | coverage 50 % | coverage 90 % |", "|---|---|---|---|---|"]
+    for name, e in result["variants"].items():
+        lines.append(f"| {name} ({e['role']}) | " + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
+    for name, e in result["baselines"].items():
+        lines.append(f"| {name} (baseline) | " + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
+    if result["paired_tests"]:
+        lines += ["", f"Paired tests (one-sided Wilcoxon over seeds x test trials): does **{result['reference']}** "
+                      "have the lower NRMSD?", "", "| other | protocol | pairs | mean difference | p | beats beyond noise |",
+                  "|---|---|---|---|---|---|"]
+        for t in result["paired_tests"]:
+            lines.append(f"| {t['other']} | {t['protocol']} | {t['pairs']} | {t['mean_difference']:+.4f} | "
+                         f"{t['p_value']:.3g} | {'yes' if t['beats_beyond_noise'] else 'no'} |")
+    if result.get("failed"):
+        lines += ["", "Failed tasks:"] + [f"- {f['variant']} seed {f['seed']}: {f['error']}" for f in result["failed"]]
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(out: Path, result: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [(n, e) for n, e in result["variants"].items()] + [(n, e) for n, e in result["baselines"].items()]
+    if rows:
+        fig, ax = plt.subplots(figsize=(max(5, 1.1 * len(rows)), 3.6))
+        x = np.arange(len(rows))
+        for k, (m, label) in enumerate((("nrmsd_mean", "anchors"), ("paper_blocks_nrmsd_mean", "paper_blocks"))):
+            means = [e[m]["mean"] or 0 for _, e in rows]
+            stds = [e[m]["std"] or 0 for _, e in rows]
+            ax.bar(x + 0.38 * k, means, 0.38, yerr=stds, capsize=3, label=label)
+        ax.set_xticks(x + 0.19, [n for n, _ in rows], rotation=30, ha="right", fontsize=7)
+        ax.set(ylabel="NRMSD (mean ± sd over seeds)", title=f"sweep {result['sweep']}")
+        ax.legend(fontsize=7)
+        with atomic_path(out / "sweep.png") as tmp:
+            fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        plt.close(fig)
+    write_text(out / "table.md", table(result))
+    write_text(out / "sweep.json", json.dumps(result, indent=1))

@@ -1,0 +1,144 @@
+"""Running a sweep on Ray: one task per (variant, seed), training then evaluation.
+
+Without an address a local Ray instance is started on this machine; with one
+(``auto`` or ``HOST:PORT``) the sweep joins that cluster. Each task declares its
+resources (``[resources] cpus``, ``gpus``), runs in its own run directory
+``OUT/runs/<variant>/seed<k>/`` (``run/`` from ``ibg train``, ``eval/`` from
+``ibg evaluate``) and writes ``task.json`` last, atomically: a directory with it is
+complete, and a restarted sweep skips it. Failed tasks are retried once (Ray's
+``max_retries=1, retry_exceptions=True``) and then reported in ``sweep.json``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+import traceback
+from pathlib import Path
+
+from recordings.atomic import write_text
+
+from .spec import SweepSpec
+
+
+def task_dir(out: Path, name: str, seed: int) -> Path:
+    return Path(out) / "runs" / re.sub(r"[^A-Za-z0-9_.=,\[\]-]+", "_", name) / f"seed{seed}"
+
+
+def read_complete(d: Path) -> dict | None:
+    f = Path(d) / "task.json"
+    if not f.exists():
+        return None
+    try:
+        t = json.loads(f.read_text())
+    except json.JSONDecodeError:
+        return None
+    return t if t.get("status") == "done" else None
+
+
+def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: str, threads: int) -> dict:
+    """Train and evaluate one (variant, seed); returns the task summary (also ``task.json``)."""
+    import torch
+
+    from evaluation.evaluate import evaluate
+    from evaluation.protocol import ProtocolSpec
+    from inference.run import train_run
+    from inference.variant import variant_from_dict
+
+    torch.set_num_threads(max(1, int(threads)))
+    t0 = time.perf_counter()
+    d = Path(directory)
+    v = variant_from_dict(variant)
+    train_run(v, d / "run", hhi=data.get("hhi"), hri=data["hri_train"], resume=True, progress=False)
+    spec = ProtocolSpec(every=int(evaluation.get("every", 10)), samples=int(evaluation.get("samples", 30)),
+                        horizon=int(evaluation.get("horizon", 40)), seed=seed)
+    res = evaluate([d / "run"], data["hri_test"], d / "eval", hhi=data.get("hhi_test"), spec=spec,
+                   fit_missing=False, figures=False, progress=False)
+    role = next(iter(res["methods"]))
+    methods = {}
+    for name, e in res["methods"].items():
+        methods[name] = {"nrmsd_mean": e["nrmsd_mean"], "paper_blocks_nrmsd_mean": e["paper_blocks"]["nrmsd_mean"],
+                         "coverage_50": e.get("coverage_50"), "coverage_90": e.get("coverage_90"),
+                         "nrmsd_per_trial": e["nrmsd_per_trial"],
+                         "paper_blocks_nrmsd_per_trial": e["paper_blocks"]["nrmsd_per_trial"]}
+    summary = {"status": "done", "variant": v.name, "seed": seed, "role": role, "methods": methods,
+               "seconds": round(time.perf_counter() - t0, 1), "pid": os.getpid()}
+    write_text(d / "task.json", json.dumps(summary, indent=1))
+    return summary
+
+
+def prepare_data(spec: SweepSpec, out: Path) -> dict:
+    """Resolve the training and test data; ``hri_test = "holdout"`` writes a fixed test split."""
+    data = dict(spec.data)
+    data.setdefault("hri", "synthetic")
+    data["hri_train"] = data["hri"]
+    if data["hri_test"] == "holdout":
+        from recordings import load, save_hri
+
+        if data["hri"] == "synthetic":
+            raise ValueError(f"sweep file {spec.path}: hri_test = 'holdout' needs a recorded hri file")
+        train_p, test_p = out / "data" / "hri_train.npz", out / "data" / "hri_test.npz"
+        if not (train_p.exists() and test_p.exists()):
+            sp = load(data["hri"]).split(test=float(data.get("test_fraction", 0.25)), val=0.0,
+                                         seed=int(data.get("split_seed", 0)))
+            save_hri(sp.train, train_p)
+            save_hri(sp.test, test_p)
+        data["hri_train"], data["hri_test"] = str(train_p), str(test_p)
+    return data
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, num_cpus: int | None = None,
+              progress: bool = True) -> dict:
+    """Run every (variant, seed) task not yet complete; aggregate into ``OUT/sweep.json``."""
+    import ray
+
+    from .aggregate import aggregate, write_outputs
+
+    say = print if progress else (lambda *a, **k: None)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = prepare_data(spec, out)
+    tasks = spec.tasks()
+    done, todo = [], []
+    for v, seed in tasks:
+        d = task_dir(out, v.name, seed)
+        t = read_complete(d)
+        (done.append(t) if t else todo.append((v, seed, d)))
+    say(f"sweep {spec.name}: {len(tasks)} tasks, {len(done)} already complete, {len(todo)} to run")
+    failed = []
+    t0 = time.perf_counter()
+    if todo:
+        started = False
+        if not ray.is_initialized():
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=num_cpus or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            started = True
+        try:
+            remote = ray.remote(run_task).options(num_cpus=spec.cpus, num_gpus=spec.gpus, max_retries=1,
+                                                  retry_exceptions=True)
+            futures = {remote.remote(v.to_dict(), seed, data, spec.evaluation, str(d), max(1, int(spec.cpus))):
+                       (v.name, seed) for v, seed, d in todo}
+            pending = list(futures)
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                name, seed = futures[ready[0]]
+                try:
+                    done.append(ray.get(ready[0]))
+                    say(f"  done   {name} seed {seed} ({len(done)}/{len(tasks)})")
+                except Exception as exc:       # the task failed twice (first try + one retry)
+                    msg = "".join(traceback.format_exception_only(type(exc), exc)).strip().splitlines()[-1]
+                    failed.append({"variant": name, "seed": seed, "error": msg[:500], "attempts": 2})
+                    say(f"  FAILED {name} seed {seed}: {msg[:200]}")
+        finally:
+            if started:
+                ray.shutdown()
+    result = aggregate(spec, done)
+    result["failed"] = failed
+    result["wall_s"] = round(time.perf_counter() - t0, 1)
+    result["tasks"] = {"total": len(tasks), "run": len(todo), "skipped_complete": len(tasks) - len(todo),
+                       "failed": len(failed)}
+    write_outputs(out, result)
+    return result

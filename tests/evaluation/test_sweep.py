@@ -1,0 +1,72 @@
+"""Sweeps on a local Ray: two tiny variants, restart skips finished pairs, failures reported."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from evaluation.sweep import load_sweep, run_sweep
+from evaluation.sweep.aggregate import _paired
+from inference.variant import VariantError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_sweep_runs_and_restarts(ray_local, tmp_path):
+    spec = load_sweep(ROOT / "configs" / "sweeps" / "smoke.toml")
+    assert [v.name for v in spec.variants] == ["smoke", "smoke[jsd_weight=0.0]"]
+    res = run_sweep(spec, tmp_path, progress=False)
+    assert res["tasks"] == {"total": 2, "run": 2, "skipped_complete": 0, "failed": 0}
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert set(data["variants"]) == {"smoke", "smoke[jsd_weight=0.0]"}
+    for e in data["variants"].values():
+        assert e["nrmsd_mean"]["mean"] > 0 and e["nrmsd_mean"]["n"] == 1
+    assert set(data["baselines"]) == {"gaussian", "promp", "hold", "const_vel"}
+    assert data["reference"] == "smoke" and data["paired_tests"]
+    assert (tmp_path / "sweep.png").stat().st_size > 1000 and (tmp_path / "table.md").exists()
+    mtime = (tmp_path / "runs" / "smoke" / "seed0" / "task.json").stat().st_mtime
+    again = run_sweep(spec, tmp_path, progress=False)            # nothing left to do, nothing lost
+    assert again["tasks"]["skipped_complete"] == 2 and again["tasks"]["run"] == 0
+    assert (tmp_path / "runs" / "smoke" / "seed0" / "task.json").stat().st_mtime == mtime
+    assert again["variants"] == data["variants"]
+
+
+def test_failed_task_is_reported(ray_local, tmp_path):
+    sweep = tmp_path / "bad.toml"
+    sweep.write_text(f'name = "bad"\nseeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n'
+                     f'[data]\nhhi = "missing.npz"\nhri = "synthetic"\n')
+    res = run_sweep(load_sweep(sweep), tmp_path / "out", progress=False)
+    assert res["tasks"]["failed"] == 1 and res["failed"][0]["attempts"] == 2
+    assert "missing.npz" in res["failed"][0]["error"]
+    assert not (tmp_path / "out" / "runs" / "smoke" / "seed0" / "task.json").exists()
+
+
+def test_sweep_file_errors_name_the_field(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('seeds = [0]\nvariants = []\n')
+    with pytest.raises(VariantError, match="no variants"):
+        load_sweep(f)
+    f.write_text('seeds = "zero"\nvariants = ["x.toml"]\n')
+    with pytest.raises(VariantError, match="seeds"):
+        load_sweep(f)
+    f.write_text(f'seeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n[resources]\ncores = 2\n')
+    with pytest.raises(VariantError, match="cores"):
+        load_sweep(f)
+
+
+def test_paired_test_detects_a_consistent_win():
+    ref = [{"seed": s, "methods": {"a": {"k": {f"t{i}": 0.05 + 0.001 * i for i in range(8)}}}} for s in range(3)]
+    other = [{"seed": s, "methods": {"b": {"k": {f"t{i}": 0.08 + 0.001 * i for i in range(8)}}}} for s in range(3)]
+    t = _paired(ref, "a", other, "b", "k")
+    assert t["pairs"] == 24 and t["beats_beyond_noise"] and t["mean_difference"] < 0
+    t = _paired(other, "b", ref, "a", "k")
+    assert not t["beats_beyond_noise"]
