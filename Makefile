@@ -29,9 +29,12 @@ demo: $(RUN_STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/ibg demo --out runs/demo
 
 # pytest exits 5 when it collected nothing: that is a failure, not a pass.
+# The notebooks run top to bottom too, in smoke mode (tiny configs), executed by nbmake.
 test: $(DEV_STAMP)
 	@MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m pytest -q; rc=$$?; \
-	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
+	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; [ $$rc -eq 0 ] || exit $$rc; \
+	MUJOCO_GL=$${MUJOCO_GL:-egl} IBG_NOTEBOOK_SMOKE=1 $(BIN)/python -m pytest -q -p no:cacheprovider \
+	  --nbmake --nbmake-timeout=900 notebooks
 
 test-all: $(DEV_STAMP)
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(BIN)/python -m pytest -q -m ""

@@ -4,15 +4,17 @@
    gesture's trials, seeded; written to ``DIR/data/hri_test.npz``; the rest to
    ``hri_train.npz``). Model selection (early stopping) uses a validation split of the
    training trials only.
-2. Train the paper's method (``configs/paper.toml``: stages 1-2 on the human-human
-   training split, 3-4 on the YuMi training trials) and the HRI-only dynamics variant
-   (``configs/hri_only.toml``), into ``DIR/runs/``.
+2. Train the paper's method (``configs/paper.toml``, or ``config``: stages 1-2 on the
+   human-human training split, 3-4 on the YuMi training trials) and the same variant with
+   its dynamics fitted on the HRI humans (``data.dynamics_data = "hri"``, as
+   ``configs/hri_only.toml``), into ``DIR/runs/``.
 3. Evaluate (:func:`evaluation.evaluate.evaluate`): Raw HR and Raw R are fitted there on
    the same training data, the baselines too; the human-human test split is the NuiSI
    file's published one.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -50,12 +52,14 @@ def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path
     say(f"held out {len(sp.test)} of {len(ds)} human-robot trials as the test split ({test_path})")
     timings = {}
     runs = []
-    for name, cfg in (("paper", Path(config) if config else CONFIGS / "paper.toml"),
-                      ("hri_only", CONFIGS / "hri_only.toml")):
+    paper = load_variant(Path(config) if config else CONFIGS / "paper.toml")
+    hri_only = dataclasses.replace(paper, name="hri_only",
+                                   data=dataclasses.replace(paper.data, dynamics_data="hri"))
+    for name, variant in (("paper", paper), ("hri_only", hri_only)):
         run = out / "runs" / name
         t = time.perf_counter()
-        say(f"training {name} ({cfg}) -> {run}")
-        train_run(load_variant(cfg), run, hhi=str(hhi), hri=str(train_path), resume=True, progress=progress)
+        say(f"training {name} -> {run}")
+        train_run(variant, run, hhi=str(hhi), hri=str(train_path), resume=True, progress=progress)
         timings[f"train_{name}_s"] = round(time.perf_counter() - t, 1)
         runs.append(run)
     t = time.perf_counter()

@@ -1,0 +1,57 @@
+"""Helpers the notebooks share: smoke mode, where the data and configs are, showing figures.
+
+Notebooks run top to bottom in CI in a smoke mode (tiny configs, few samples), switched on
+by the environment variable ``IBG_NOTEBOOK_SMOKE=1`` (``make test`` sets it).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "configs"
+SHARED_DATA = Path(os.environ.get("IBG_SHARED_DATA", ROOT.parent / "shared" / "data"))
+
+
+def smoke() -> bool:
+    """True in CI's smoke mode (``IBG_NOTEBOOK_SMOKE=1``)."""
+    return os.environ.get("IBG_NOTEBOOK_SMOKE", "") not in ("", "0", "false", "no")
+
+
+def config(full: str = "demo.toml") -> Path:
+    """The variant a notebook trains: ``smoke.toml`` in smoke mode, else ``full``."""
+    return CONFIGS / ("smoke.toml" if smoke() else full)
+
+
+def real_data() -> dict | None:
+    """Paths of the real recordings, or None (with a message) where they are absent."""
+    paths = {"hri": SHARED_DATA / "buetepage_hri" / "train.npz", "hhi": SHARED_DATA / "nuisi" / "hhi.npz",
+             "raw": SHARED_DATA / "buetepage_raw" / "hr"}
+    missing = [str(p) for p in paths.values() if not p.exists()]
+    if missing:
+        print("The real recordings are not here:", ", ".join(missing))
+        print("Place the shared data beside the repository (../shared/data) or set IBG_SHARED_DATA; "
+              "the cells below that need it do nothing.")
+        return None
+    return paths
+
+
+def workdir(name: str) -> Path:
+    """A folder for a notebook's runs and reports (``runs/notebooks/<name>``)."""
+    d = ROOT / "runs" / "notebooks" / name
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def show(*pngs, width: float = 10.0):
+    """Display PNG files inline (matplotlib, so it works in any front end)."""
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+
+    for p in pngs:
+        img = mpimg.imread(p)
+        h, w = img.shape[:2]
+        fig, ax = plt.subplots(figsize=(width, width * h / w))
+        ax.imshow(img)
+        ax.axis("off")
+        plt.show()
