@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 
 LABELS = {"hme": "Human Motion Embedding (paper's method)", "raw_hr": "Raw Data HR", "raw_r": "Raw Data R",
-          "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP", "hold": "hold last pose (floor)",
-          "const_vel": "constant velocity (floor)", "hri_only": "HRI-only dynamics"}
+          "hri_only": "HRI-only dynamics", "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP",
+          "hold": "hold last pose (floor)", "const_vel": "constant velocity (floor)"}
 
 
 def _f(x, nd=3):
@@ -23,8 +23,8 @@ def write_table(result: dict) -> str:
              "(training trials), mean over the 7 joints.", "",
              "| method | NRMSD (anchors) | paper formula (anchors) | NRMSD (paper_blocks) | coverage 50 / 90 % "
              "| paper's NRMSD |", "|---|---|---|---|---|---|"]
-    order = sorted(result["methods"], key=lambda m: ("hme", "raw_hr", "raw_r", "gaussian", "promp", "hold",
-                                                       "const_vel").index(m) if m in LABELS else 99)
+    rank = list(LABELS)
+    order = sorted(result["methods"], key=lambda m: rank.index(m) if m in rank else len(rank))
     for m in order:
         e = result["methods"][m]
         cov = "-" if "coverage_50" not in e else f"{e['coverage_50']:.2f} / {e['coverage_90']:.2f}"

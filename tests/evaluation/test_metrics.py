@@ -67,3 +67,13 @@ def test_joint_ranges_refuse_constant_channels():
         streams = {"robot": np.zeros((5, 2))}
     with pytest.raises(ValueError, match="constant"):
         M.joint_ranges([R()])
+
+
+def test_table_orders_every_known_method_and_unknown_ones_last():
+    from evaluation.report import write_table
+
+    e = {"nrmsd_mean": 0.1, "nrmsd_paper_formula_mean": 0.2, "paper_blocks": {"nrmsd_mean": 0.1}}
+    result = {"paper": {"nrmsd_mean": {"hme": 0.16}}, "test_trials": {"count": 1, "source": "x"},
+              "protocols": {"anchors": {"horizon": 40}}, "methods": {"mystery": e, "hold": e, "hri_only": e}}
+    rows = [ln for ln in write_table(result).splitlines() if ln.startswith("| ") and "NRMSD" not in ln]
+    assert [r.split("|")[1].strip() for r in rows] == ["HRI-only dynamics", "hold last pose (floor)", "mystery"]
