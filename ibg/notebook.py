@@ -37,8 +37,9 @@ def real_data() -> dict | None:
 
 
 def workdir(name: str) -> Path:
-    """A folder for a notebook's runs and reports (``runs/notebooks/<name>``)."""
-    d = ROOT / "runs" / "notebooks" / name
+    """A folder for a notebook's runs and reports (``runs/notebooks/<name>/<smoke|full>``: the
+    two modes train different variants, so their runs never meet)."""
+    d = ROOT / "runs" / "notebooks" / name / ("smoke" if smoke() else "full")
     d.mkdir(parents=True, exist_ok=True)
     return d
 
