@@ -10,7 +10,9 @@ Per control step ``t`` (25 ms):
 3. the command goes through the safety filter to the MuJoCo YuMi (:class:`YumiSim`),
    whose state is the robot's observed past at the next step.
 
-The latency measured is that of steps 1-2 (the model), per step, after a warm-up.
+The latency measured is that of steps 1-2 (the model), per step, after a warm-up. The
+video is rendered afterwards from the simulator states recorded every few steps, so the
+renderer's threads never compete with the loop.
 """
 from __future__ import annotations
 
@@ -27,6 +29,21 @@ from .scene import HumanPlacement, build_scene, human_half_lengths, set_human
 from .sim import YumiSim
 
 CONTACT_GESTURES = ("hand_shake", "rocket", "parachute")
+
+
+def _render(scene, snapshots, out_dir, render: str, camera: str, fps: float):
+    """Replay the recorded simulator states into a video (after the loop, off the clock)."""
+    import mujoco
+
+    writer = FrameWriter(scene, Path(out_dir) if out_dir else Path("."), fmt=render if out_dir else "none",
+                         camera=camera, fps=fps, name="interact")
+    for qpos, mpos, mquat in snapshots:
+        scene.data.qpos[:] = qpos
+        scene.data.mocap_pos[:] = mpos
+        scene.data.mocap_quat[:] = mquat
+        mujoco.mj_forward(scene.model, scene.data)
+        writer.capture()
+    return writer.close()
 CONTACT_M = 0.10
 
 
@@ -66,9 +83,8 @@ def interact(predictor, human_model: np.ndarray, human_scene: np.ndarray, *, act
         predictor.update(Hm[0], sim.joints())
         predictor.predict(n_samples)
     predictor.reset()
-    writer = FrameWriter(scene, Path(out_dir) if out_dir else Path("."), fmt=render if out_dir else "none",
-                         camera=camera, fps=fps, name="interact")
     stride = frame_stride(rate_hz, fps)
+    snapshots = []          # (qpos, mocap_pos, mocap_quat): rendered after the loop, which stays lean
     lat, commands, sent, executed, tool = [], [], [], [], []
     executed.append(sim.joints())
     tool.append(sim.tool_position())
@@ -84,8 +100,9 @@ def interact(predictor, human_model: np.ndarray, human_scene: np.ndarray, *, act
         executed.append(sim.joints())
         tool.append(sim.tool_position())
         if t % stride == 0:
-            writer.capture()
-    video = writer.close()
+            d = scene.data
+            snapshots.append((d.qpos.copy(), d.mocap_pos.copy(), d.mocap_quat.copy()))
+    video = _render(scene, snapshots, out_dir, render, camera, fps)
     lat_ms = np.array(lat) * 1e3
     sent, executed, tool = np.array(sent), np.array(executed), np.array(tool)
     lim = sim.safety.limits
