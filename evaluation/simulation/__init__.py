@@ -6,8 +6,9 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # head-less default; must precede the first mujoco import
 
+from .interact import interact
 from .playback import play
 from .scene import HumanPlacement, Scene, build_scene, fit_placement, set_human
 from .sim import YumiSim
 
-__all__ = ["HumanPlacement", "Scene", "YumiSim", "build_scene", "fit_placement", "play", "set_human"]
+__all__ = ["HumanPlacement", "Scene", "YumiSim", "build_scene", "fit_placement", "interact", "play", "set_human"]
