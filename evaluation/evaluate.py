@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +27,6 @@ import numpy as np
 from inference.data import load_source, prepare_humans
 from inference.run import derive_stage4_variant, load_run_data
 from inference.staged import load_models
-from inference.variant import variant_from_dict
 from recordings import InteractionDataset
 from recordings.atomic import write_text
 from recordings.errors import DataError
@@ -37,10 +35,9 @@ from . import metrics as M
 from .baselines import ConstantVelocity, DTWGaussian, HoldLastPose, InteractionProMP
 from .entrainment import entrainment
 from .generation import Generator, human_human_predictions
-from .protocol import PROTOCOLS, BaselineMethod, ModelMethod, ProtocolSpec, anchors_for, run_protocols
+from .protocol import BaselineMethod, ModelMethod, ProtocolSpec, anchors_for, run_protocols
 
 PAPER_NRMSD = {"hme": 0.16, "gaussian": 0.22, "raw_hr": 0.18, "raw_r": 0.20}
-METHOD_ORDER = ("hme", "raw_hr", "raw_r", "hri_only", "gaussian", "promp", "hold", "const_vel")
 SCHEMA = "ibg.metrics/1"
 
 

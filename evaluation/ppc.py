@@ -155,7 +155,7 @@ def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int)
 
     name = "hme" if "hme" in cal else next(iter(cal))
     c = collected[name]
-    S, truth = c.cat("robot_samples"), c.cat("robot_true")
+    S = c.cat("robot_samples")
     trial = c.index[0][0]
     rows = [i for i, (tr, _) in enumerate(c.index) if tr == trial]
     picks = rows[:: max(1, len(rows) // 3)][:3]

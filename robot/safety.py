@@ -72,10 +72,6 @@ class SafetyReport:
     def total(self) -> int:
         return int(sum(sum(v) for v in self.counts.values()))
 
-    @property
-    def steps_with_intervention(self) -> int:
-        return len({e["step"] for e in self.events}) if self.total <= self.max_events else -1
-
     def to_dict(self) -> dict:
         return {"steps": self.steps, "total": self.total, "counts": {k: list(v) for k, v in self.counts.items()},
                 "events": self.events[: self.max_events], "events_truncated": self.total > len(self.events)}

@@ -8,7 +8,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # head-less default; must precede the
 
 from .interact import interact
 from .playback import play
-from .scene import HumanPlacement, Scene, build_scene, fit_placement, set_human
+from robot.placement import HumanPlacement, fit_placement
+
+from .scene import Scene, build_scene, set_human
 from .sim import YumiSim
 
 __all__ = ["HumanPlacement", "Scene", "YumiSim", "build_scene", "fit_placement", "interact", "play", "set_human"]

@@ -1,14 +1,13 @@
 """Off-screen rendering to MP4 (imageio's ffmpeg plugin) or PNG frames.
 
-Set ``MUJOCO_GL=egl`` (or ``osmesa``) for head-less machines; the CLI does this unless the
-variable is already set. Files are written to a temporary name and renamed when complete.
+``MUJOCO_GL`` defaults to ``egl`` (head-less) when :mod:`evaluation.simulation` is
+imported; set it to ``osmesa`` or ``glfw`` beforehand to choose otherwise. Files are written to a temporary name and renamed when complete.
 """
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-import numpy as np
 
 RENDER_FORMATS = ("mp4", "png", "none")
 
@@ -74,11 +73,4 @@ def frame_stride(rate_hz: float, fps: float) -> int:
     if fps <= 0:
         raise ValueError(f"fps must be positive, got {fps}")
     return max(1, int(round(rate_hz / fps)))
-
-
-def ensure_gl():
-    """Default MuJoCo to EGL off-screen rendering where no display is configured."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    return os.environ["MUJOCO_GL"]
-
 

@@ -17,9 +17,8 @@ import mujoco
 import numpy as np
 
 from robot.model import BASE_HEIGHT, MODEL_PATH
-from robot.placement import HumanPlacement, fit_placement  # noqa: F401  (re-exported)
+from robot.placement import HumanPlacement
 
-HUMAN_SEGMENTS = ("upper_arm", "forearm")
 #: Fixed cameras (world frame, m): both look at the space between robot and person.
 CAMERAS = {"side": (0.45, -1.9, 1.0), "robot_left": (0.1, 1.7, 1.2), "overview": (1.0, 1.5, 1.5)}
 

@@ -65,9 +65,6 @@ def load_robot(path: str, args) -> tuple[np.ndarray, float, object]:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    from evaluation.simulation.render import ensure_gl
-
-    ensure_gl()
     from evaluation.simulation import play
 
     Q, rate, rec = load_robot(args.robot, args)

@@ -149,7 +149,6 @@ def _pair_targets(action: str, rng, tl: dict, t: np.ndarray, persons: list[_Pers
         amp = amps[who]
         if action == "hand_wave":
             up = unit(np.array([0.35, -0.9, -0.05]))
-            E = S + p.l1 * up
             theta = np.deg2rad(rng.uniform(8, 14)) + np.deg2rad(25 * amp) * np.sin(phase) * env
             fore = np.concatenate([np.zeros_like(theta), np.sin(theta), np.cos(theta)], axis=1)
             # blend the segment directions (not the wrist) so the elbow swings out smoothly

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from evaluation.generation import Generator
 from inference.data import prepare_humans

@@ -51,7 +51,7 @@ def test_closed_loop_runs_within_limits(run, tmp_path):
     path, v, m, n, recs = run
     rec = recs[1]
     raw = InteractionDataset([rec])[0]
-    res = interact(LeanPredictor(m, v, n), rec.streams["human"], raw.streams["human"], action=rec.action,
+    interact(LeanPredictor(m, v, n), rec.streams["human"], raw.streams["human"], action=rec.action,
                    robot_recorded=rec.streams["robot"], ranges=np.ptp(rec.streams["robot"], 0) + 1e-3,
                    out_dir=tmp_path, render="png", fps=4)
     data = json.loads((tmp_path / "interact.json").read_text())

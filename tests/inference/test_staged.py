@@ -9,7 +9,6 @@ import torch
 from inference import TrainingDiverged, load_variant
 from inference.checkpoint import load_stage
 from inference.run import train_run
-from inference.variant import variant_from_dict
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 

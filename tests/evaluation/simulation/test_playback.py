@@ -17,7 +17,7 @@ def _slow_trajectory(T=80):
 
 
 def test_slow_trajectory_is_tracked_closely(tmp_path):
-    res = play(_slow_trajectory(), out_dir=tmp_path, render="png", fps=10)
+    play(_slow_trajectory(), out_dir=tmp_path, render="png", fps=10)
     frames = sorted((tmp_path / "frames").glob("frame_*.png"))
     assert len(frames) == 20                      # 80 steps at 40 Hz, every 4th rendered
     data = json.loads((tmp_path / "play.json").read_text())
