@@ -17,6 +17,7 @@ draws fresh synthetic trials (another seed). ``--hhi``: the human-human test tri
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -68,9 +69,9 @@ def load_run(path: str | Path) -> LoadedRun:
     return LoadedRun(path, _role(v), v, models, norms)
 
 
-def _fingerprints(ds) -> set:
-    return {np.asarray(r.streams["robot"], np.float32).tobytes()[:4096] + bytes(str(len(r.streams["robot"])), "ascii")
-            for r in ds if "robot" in r.streams}
+def _fingerprint(rec) -> str:
+    """A digest of a trial's whole robot stream: equal digests, equal trials."""
+    return hashlib.sha256(np.ascontiguousarray(rec.streams["robot"], np.float32).tobytes()).hexdigest()
 
 
 def load_test_trials(spec: str, v, *, train_raw=None, seed_offset: int = 10007, kind: str = "hri"):
@@ -85,7 +86,8 @@ def load_test_trials(spec: str, v, *, train_raw=None, seed_offset: int = 10007, 
         raise DataError("no test trials (every trial is in the published train split)", source=spec)
     ds = InteractionDataset(keep, name=ds.name)
     if train_raw is not None and kind == "hri":
-        overlap = [str(r.trial) for r in ds if next(iter(_fingerprints([r]))) in _fingerprints(train_raw)]
+        seen = {_fingerprint(r) for r in train_raw if "robot" in r.streams}
+        overlap = [str(r.trial) for r in ds if "robot" in r.streams and _fingerprint(r) in seen]
         if overlap:
             raise DataError(f"test trials {overlap} are also training trials of the run (its config's data.hri); "
                             "evaluate on held-out trials (`ibg reproduce` holds a test split out for you)",
@@ -114,42 +116,21 @@ def _metrics_of(c, ranges) -> dict:
     return out
 
 
-def _coverage_of(c) -> dict | None:
-    s = c.cat("robot_samples")
-    if s is None:
-        return None
-    truth, mask = c.cat("robot_true"), c.cat("robot_mask")
-    return {f"coverage_{int(lv * 100)}": M.central_interval_coverage(s, truth, lv, mask) for lv in (0.5, 0.9)}
-
-
-def hhi_mspe(run: LoadedRun, trials, spec: ProtocolSpec) -> dict:
-    """Stages 1-2 alone on both partners of human-human test trials: MSPE per step."""
+def human_mspe(run: LoadedRun, trials, spec: ProtocolSpec, streams: tuple[str, ...] = ("human",)) -> dict:
+    """Stages 1-2 alone on the given human streams of test trials (``("human", "partner")``
+    for human-human trials): MSPE per step, ``{}`` when no trial is long enough."""
     preds, truths = [], []
     for rec in trials:
-        for stream in ("human", "partner"):
+        for stream in streams:
             x = rec.streams[stream].astype(float)
             anchors = anchors_for(len(x), int(rec.active.sum()), spec)
             if not anchors:
                 continue
-            p = human_human_predictions(run.models, run.variant, run.norms["human"], x, anchors, spec.horizon)
-            preds.append(p)
-            truths.append(np.stack([x[a:a + spec.horizon] for a in anchors]))
-    if not preds:
-        return {}
-    ms = M.mspe(np.concatenate(preds), np.concatenate(truths))
-    return {"mspe_mean": ms["mean"], "mspe_per_step": ms["per_step"], "predictions": int(sum(len(p) for p in preds))}
-
-
-def hri_human_mspe(run: LoadedRun, trials, spec: ProtocolSpec) -> dict:
-    """Stages 1-2 alone on the human of human-robot test trials."""
-    preds, truths = [], []
-    for rec in trials:
-        x = rec.streams["human"].astype(float)
-        anchors = anchors_for(len(x), int(rec.active.sum()), spec)
-        if anchors:
             preds.append(human_human_predictions(run.models, run.variant, run.norms["human"], x, anchors,
                                                  spec.horizon))
             truths.append(np.stack([x[a:a + spec.horizon] for a in anchors]))
+    if not preds:
+        return {}
     ms = M.mspe(np.concatenate(preds), np.concatenate(truths))
     return {"mspe_mean": ms["mean"], "mspe_per_step": ms["per_step"], "predictions": int(sum(len(p) for p in preds))}
 
@@ -221,25 +202,23 @@ def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | No
     for m in methods:
         entry = _metrics_of(res["anchors"][m.name], ranges)
         entry["paper_blocks"] = _metrics_of(res["paper_blocks"][m.name], ranges)
-        cov = _coverage_of(res["anchors"][m.name])
+        cov = res["anchors"][m.name].coverage()
         if cov:
             entry.update({k: v_["overall"] for k, v_ in cov.items()})
             entry["coverage"] = cov
         result["methods"][m.name] = entry
     # humans: HHI test trials and the human of the HRI test trials, stages 1-2
-    hh = None
-    if hhi:
-        hh_trials, _ = load_test_trials(hhi, v, kind="hhi")
-        hh = list(hh_trials)
-        result["methods"][main.role]["mspe_hhi_per_step"] = hhi_mspe(main, hh, spec).get("mspe_per_step")
-    comparison = {"hhi_dynamics": {"hri_test": hri_human_mspe(main, tests, spec)}}
+    pair = ("human", "partner")
+    hh = list(load_test_trials(hhi, v, kind="hhi")[0]) if hhi else None
+    comparison = {"hhi_dynamics": {"hri_test": human_mspe(main, tests, spec)}}
     if hh:
-        comparison["hhi_dynamics"]["hhi_test"] = hhi_mspe(main, hh, spec)
+        comparison["hhi_dynamics"]["hhi_test"] = human_mspe(main, hh, spec, pair)
+        result["methods"][main.role]["mspe_hhi_per_step"] = comparison["hhi_dynamics"]["hhi_test"].get("mspe_per_step")
     if "hri_only" in by_role:
         other = by_role["hri_only"]
-        comparison["hri_dynamics"] = {"hri_test": hri_human_mspe(other, tests, spec)}
+        comparison["hri_dynamics"] = {"hri_test": human_mspe(other, tests, spec)}
         if hh:
-            comparison["hri_dynamics"]["hhi_test"] = hhi_mspe(other, hh, spec)
+            comparison["hri_dynamics"]["hhi_test"] = human_mspe(other, hh, spec, pair)
     else:
         comparison["hri_dynamics"] = None
         comparison["note"] = "pass a run of configs/hri_only.toml to compare with dynamics fitted on HRI humans"

@@ -235,15 +235,13 @@ class Generator:
         """
         xh, xr = self.normalise(human, robot)
         state = self.initial_state(1)
-        T, starts, ph, pr = len(robot), [], [], []
-        b = 0
-        while b + observe < T:
+        starts, ph, pr = [], [], []
+        for b in block_starts(len(robot), observe, predict):
             state, _ = self.observe(state, xh[None, b:b + observe], xr[None, b:b + observe])
             h, r, state = self.rollout(state, predict, mode="mean", stride=stride)
             starts.append(b + observe)
             ph.append(h[0])
             pr.append(r[0])
-            b += observe + predict
         if not starts:
             return {"starts": [], "human": np.zeros((0, predict, 9)), "robot": np.zeros((0, predict, 7))}
         H_, R_ = self.denormalise(torch.cat(ph), torch.cat(pr))
@@ -267,6 +265,12 @@ class Generator:
             state = self.consume(state, xh[None, t], xr[None, t])
         _, r1 = self.denormalise(None, torch.stack(r1))
         return {"d": torch.stack(d).numpy(), "z_robot": torch.stack(zr).numpy(), "robot_one_step": r1}
+
+
+def block_starts(n_frames: int, observe: int, predict: int) -> list[int]:
+    """First frames of the ``paper_blocks`` protocol's blocks: ``0, observe + predict, ...``
+    while the block's observed frames are followed by at least one frame."""
+    return list(range(0, max(n_frames - observe, 0), observe + predict))
 
 
 def _cat_states(states: list[State]) -> State:

@@ -24,7 +24,6 @@ import numpy as np
 from recordings import HUMAN_CHANNELS, ROBOT_CHANNELS
 from recordings.atomic import atomic_path, write_text
 
-from . import metrics as M
 
 
 def _pad(parts: list[np.ndarray], n_max: int, axis: int) -> np.ndarray:
@@ -79,17 +78,16 @@ def calibration(collected: dict) -> dict:
     """``{method: {coverage_50, coverage_90, per_step_50, per_step_90, per_joint_50, per_joint_90}}``."""
     out = {}
     for name, c in collected.items():
-        S = c.cat("robot_samples")
-        if S is None:
+        cov = c.coverage()
+        if cov is None:
             continue
-        truth, mask = c.cat("robot_true"), c.cat("robot_mask")
         e = {}
-        for lv in (0.5, 0.9):
-            cov = M.central_interval_coverage(S, truth, lv, mask)
-            k = int(lv * 100)
-            e[f"coverage_{k}"] = cov["overall"]
-            e[f"per_step_{k}"] = cov["per_step"]
-            e[f"per_joint_{k}"] = cov["per_joint"]
+        for key, v in cov.items():
+            k = key.split("_")[1]
+            e[key] = v["overall"]
+            e[f"per_step_{k}"] = v["per_step"]
+            e[f"per_joint_{k}"] = v["per_joint"]
+        S = c.cat("robot_samples")
         e["samples"] = int(S.shape[0])
         e["predictions"] = int(S.shape[1])
         out[name] = e

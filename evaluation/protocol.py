@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .generation import Generator
+from . import metrics as M
+from .generation import Generator, block_starts
 
 PROTOCOLS = ("anchors", "paper_blocks")
 
@@ -103,14 +104,12 @@ class BaselineMethod:
         T = len(R)
         observed = np.zeros(T, bool)
         starts, preds = [], []
-        b = 0
-        while b + spec.observe < T:
+        for b in block_starts(T, spec.observe, spec.predict):
             observed[b:b + spec.observe] = True
             a = b + spec.observe
             m, _ = self.b.predict(H, R, rec.action, a, spec.predict, observed)
             starts.append(a)
             preds.append(m)
-            b = a + spec.predict
         return {"starts": starts, "robot": np.stack(preds) if preds else np.zeros((0, spec.predict, 7))}
 
 
@@ -128,6 +127,14 @@ class Collected:
     robot_true: list = field(default_factory=list)     # (n, H, 7)
     robot_pred: list = field(default_factory=list)
     index: list = field(default_factory=list)          # (trial, anchor) per prediction
+
+    def coverage(self, levels=(0.5, 0.9)) -> dict | None:
+        """``{"coverage_50": {overall, per_step, per_joint}, ...}`` of the robot samples (None without)."""
+        s = self.cat("robot_samples")
+        if s is None:
+            return None
+        truth, mask = self.cat("robot_true"), self.cat("robot_mask")
+        return {f"coverage_{int(lv * 100)}": M.central_interval_coverage(s, truth, lv, mask) for lv in levels}
 
     def cat(self, name):
         parts = getattr(self, name)

@@ -29,6 +29,16 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+def hold_out(hri: str | Path, folder: str | Path, *, test_fraction: float, seed: int):
+    """Split ``hri``'s trials (each gesture's ``test_fraction``, seeded) and write
+    ``folder/hri_train.npz`` and ``folder/hri_test.npz``; returns both paths and the split."""
+    sp = load(hri).split(test=test_fraction, val=0.0, seed=seed)
+    train_path, test_path = Path(folder) / "hri_train.npz", Path(folder) / "hri_test.npz"
+    save_hri(sp.train, train_path)
+    save_hri(sp.test, test_path)
+    return train_path, test_path, sp
+
+
 def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path | None = None,
               config: str | Path | None = None, test_fraction: float = 0.25, seed: int = 0,
               spec: ProtocolSpec = ProtocolSpec(samples=50), progress: bool = True) -> dict:
@@ -42,14 +52,10 @@ def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path
 
             raise DataError(f"{what}: no such file (give the path, or place the shared data at {DEFAULT_DATA})",
                             source=str(p), field=what)
-    ds = load(hri)
-    sp = ds.split(test=test_fraction, val=0.0, seed=seed)
-    (out / "data").mkdir(parents=True, exist_ok=True)
-    train_path, test_path = out / "data" / "hri_train.npz", out / "data" / "hri_test.npz"
-    save_hri(sp.train, train_path)
-    save_hri(sp.test, test_path)
+    train_path, test_path, sp = hold_out(hri, out / "data", test_fraction=test_fraction, seed=seed)
     say = print if progress else (lambda *a, **k: None)
-    say(f"held out {len(sp.test)} of {len(ds)} human-robot trials as the test split ({test_path})")
+    say(f"held out {len(sp.test)} of {len(sp.train) + len(sp.test)} human-robot trials as the test split "
+        f"({test_path})")
     timings = {}
     runs = []
     paper = load_variant(Path(config) if config else CONFIGS / "paper.toml")

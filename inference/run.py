@@ -35,11 +35,7 @@ def train_run(v: Variant, out: str | Path, *, hhi: str | None = None, hri: str |
                                "with; use a new --out directory")
     out.mkdir(parents=True, exist_ok=True)
     ckpt.write_config(out, dump_variant(v))
-    scale = v.data.synthetic_scale
-    hhi_ds = load_source(v.data.hhi, "hhi", seed=v.seed, scale=scale, allow_pickle=allow_pickle) \
-        if v.data.dynamics_data == "hhi" else None
-    hri_ds = load_source(v.data.hri, "hri", seed=v.seed, scale=scale, allow_pickle=allow_pickle)
-    data = prepare(v, hhi_ds, hri_ds)
+    data, _ = load_run_data(v, allow_pickle=allow_pickle)
     return train_stages(v, data, out, stages=stages, resume=resume, progress=progress)
 
 

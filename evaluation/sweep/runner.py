@@ -74,16 +74,14 @@ def prepare_data(spec: SweepSpec, out: Path) -> dict:
     data.setdefault("hri", "synthetic")
     data["hri_train"] = data["hri"]
     if data["hri_test"] == "holdout":
-        from recordings import load, save_hri
+        from evaluation.reproduce import hold_out
 
         if data["hri"] == "synthetic":
             raise ValueError(f"sweep file {spec.path}: hri_test = 'holdout' needs a recorded hri file")
         train_p, test_p = out / "data" / "hri_train.npz", out / "data" / "hri_test.npz"
         if not (train_p.exists() and test_p.exists()):
-            sp = load(data["hri"]).split(test=float(data.get("test_fraction", 0.25)), val=0.0,
-                                         seed=int(data.get("split_seed", 0)))
-            save_hri(sp.train, train_p)
-            save_hri(sp.test, test_p)
+            hold_out(data["hri"], out / "data", test_fraction=float(data.get("test_fraction", 0.25)),
+                     seed=int(data.get("split_seed", 0)))
         data["hri_train"], data["hri_test"] = str(train_p), str(test_p)
     return data
 

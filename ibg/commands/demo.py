@@ -26,14 +26,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    import torch
-
     from evaluation.evaluate import evaluate
     from evaluation.ppc import run_ppc
     from evaluation.protocol import ProtocolSpec
     from inference.run import train_run
     from inference.variant import VariantError, load_variant
-    from recordings import save_hhi, save_hri
+    from recordings import load, save_hhi, save_hri
     from recordings.synthetic import synth_human_human, synth_human_robot
 
     from .interact import cmd_interact
@@ -77,12 +75,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     cal = run_ppc([run, *fitted], str(paths["hri_test"]), out / "ppc", spec=spec, progress=False)
     step("posterior predictive checks", t)
     t = time.perf_counter()
-    shake = next(i for i, r in enumerate(__import__("recordings").load(paths["hri_test"])) if r.action == "hand_shake")
+    shake = next(i for i, r in enumerate(load(paths["hri_test"])) if r.action == "hand_shake")
     ns = argparse.Namespace(run=str(run), human=str(paths["hri_test"]), trial=str(shake), out=str(out / "interact"),
                             samples=0, sample=0, render=args.render, camera="side", fps=20.0, threads=1,
                             format=None, allow_pickle=False, max_gap=10)
     cmd_interact(ns)
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     step("closed-loop interaction", t)
     print()
     print((out / "report" / "table.md").read_text())
