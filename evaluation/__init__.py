@@ -1,11 +1,14 @@
-"""Evaluation: what a trained run predicts, how well, how calibrated, and in the simulator.
+"""Evaluation: what a trained run predicts open loop, how well and how calibrated.
 
-* :mod:`.generation` -- filtering, open-loop rollout, posterior-predictive sampling;
-* :mod:`.protocol`, :mod:`.metrics`, :mod:`.baselines`, :mod:`.entrainment` -- the two
-  evaluation protocols, metrics as pure functions, the baselines;
+* :mod:`.baselines` -- the one method interface (``reset``/``observe``/``advance``/
+  ``predict``) and the baselines and floors that implement it (trained runs implement it
+  through :class:`inference.predictor.ChainPredictor`);
+* :mod:`.protocol`, :mod:`.metrics`, :mod:`.entrainment` -- the two open-loop protocols,
+  metrics as pure functions, entrainment;
 * :mod:`.evaluate`, :mod:`.report`, :mod:`.reproduce` -- ``ibg evaluate`` / ``ibg reproduce``;
 * :mod:`.ppc` -- posterior predictive checks with ArviZ (``ibg ppc``);
-* :mod:`.online` -- the lean 40 Hz predictor; :mod:`.simulation` -- MuJoCo scene,
-  playback and the closed loop (``ibg play``, ``ibg interact``);
 * :mod:`.sweep` -- variants x seeds on Ray (``ibg sweep``).
+
+The closed loop (the simulated YuMi answering a person) is the next package downstream,
+:mod:`simulation`.
 """

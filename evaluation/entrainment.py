@@ -40,11 +40,28 @@ def oscillation_coupling(human: np.ndarray, robot_pred: np.ndarray, active: np.n
     return {"peak": peak, "lag_s": lag / rate_hz, "wrist_channel": c, "robot_joint": j}
 
 
-def entrainment(generator, trials) -> dict:
+def filtered_streams(run, rec) -> dict:
+    """Along a whole trial (true frames): the human's ``d`` means ``(T, d)``, the robot's
+    ``z^r`` prior means ``(T, Z)`` and the one-step robot prediction ``(T, Dr)`` (first
+    frame of each predicted window)."""
+    p = run.predictor(backend="numpy")
+    p.reset()
+    chain = p.chain
+    H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
+    d, zr, r1 = [], [], []
+    for t in range(len(R)):
+        d.append(chain.dynamics.emit(p.state.human)[0][0])
+        zr.append(chain.embodiment.emit(p.state.robot)[0][0])
+        r1.append(p.next_window()[0])
+        p.observe(H[t], R[t])
+    return {"d": np.asarray(d), "z_robot": np.asarray(zr), "robot_one_step": np.asarray(r1)}
+
+
+def entrainment(run, trials) -> dict:
     """Per trial and per gesture (mean) coupling, plus the factor scores of each trial."""
     per_trial, scores = [], {}
     for rec in trials:
-        fs = generator.filtered_streams(rec.streams["human"], rec.streams["robot"])
+        fs = filtered_streams(run, rec)
         c = oscillation_coupling(rec.streams["human"], fs["robot_one_step"], rec.active, rec.rate_hz)
         per_trial.append({"trial": str(rec.trial), "action": rec.action, **c})
         n = int(rec.active.sum()) or len(rec.active)

@@ -1,33 +1,40 @@
-"""``evaluate``: every method on the same held-out trials, under both protocols.
+"""``evaluate``: every method on the same held-out trials, under both open-loop protocols.
 
 Runs: the first run given whose stage-4 input is ``dynamics`` (and whose dynamics were
 fitted on human-human data) is the paper's method, ``hme`` (without one, the first run is
-the method under study, named by its role: sweeps evaluate every variant this way). Other runs are recognised by
-their variant: stage-4 input ``human_raw`` -> ``raw_hr``, ``none`` -> ``raw_r``; dynamics
-fitted on the human-robot data's human (``dynamics_data = "hri"``) -> ``hri_only`` (the
-HHI-versus-HRI comparison). ``raw_hr`` and ``raw_r`` runs not given are fitted here, on
-the training data recorded in the paper run's config, sharing its frozen stages 1-3
-(``REPORT/fitted/<name>/``). The Gaussian model, the ProMP and the floors are fitted on
-the same training trials (training and validation trials: they select nothing).
+the method under study, named by its role: sweeps evaluate every variant this way). Other
+runs are recognised by their variant: stage-4 input ``human_raw`` -> ``raw_hr``, ``none``
+-> ``raw_r``; dynamics fitted on the human-robot data's human (``dynamics_data = "hri"``)
+-> ``hri_only`` (the HHI-versus-HRI comparison). ``raw_hr`` and ``raw_r`` runs not given
+are fitted here from the main run's *stored* training trials, sharing its frozen stages
+1-3 (``REPORT/fitted/<name>/``), with the same stage-4 objective. The Gaussian model, the
+ProMP and the floors are fitted on the same stored training trials (training and
+validation: they select nothing). A run directory is self-contained: its training files
+may be gone.
 
 Test trials: every trial of ``--hri`` whose published split is not ``train`` (all of them
-for the YuMi file), refused if any equals a training trial of the run; ``synthetic``
-draws fresh synthetic trials (another seed). ``--hhi``: the human-human test trials
-(published ``test`` split where the file has one) for the human MSPE.
+for the YuMi file), refused if any equals a training trial of the run (the run's stored
+digests); ``synthetic`` draws fresh synthetic trials (another seed). ``--hhi``: the
+human-human test trials (published ``test`` split where the file has one) for the human
+MSPE.
+
+:func:`evaluate` returns an :class:`Evaluation` (the metrics and every prediction), which
+:mod:`evaluation.ppc` and :mod:`evaluation.report` consume without predicting again.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
+from inference.checkpoint import trial_digest
 from inference.data import load_source, prepare_humans
-from inference.run import derive_stage4_variant, load_run_data
-from inference.staged import load_models
+from inference.run import derive_stage4_variant
+from inference.trained import TrainedRun, load_run
 from recordings import InteractionDataset
 from recordings.atomic import write_text
 from recordings.errors import DataError
@@ -35,47 +42,18 @@ from recordings.errors import DataError
 from . import metrics as M
 from .baselines import ConstantVelocity, DTWGaussian, HoldLastPose, InteractionProMP
 from .entrainment import entrainment
-from .generation import Generator, human_human_predictions
-from .protocol import BaselineMethod, ModelMethod, ProtocolSpec, anchors_for, run_protocols
+from .protocol import ProtocolSpec, anchors_for, predict_at_anchors, run_protocols
 
 PAPER_NRMSD = {"hme": 0.16, "gaussian": 0.22, "raw_hr": 0.18, "raw_r": 0.20}
 SCHEMA = "ibg.metrics/1"
+MODEL_ROLES = ("hme", "raw_hr", "raw_r")
 
 
-@dataclass
-class LoadedRun:
-    path: Path
-    role: str
-    variant: object
-    models: object
-    norms: dict
+def load_test_trials(spec: str, v, *, run: TrainedRun | None = None, seed_offset: int = 10007, kind: str = "hri"):
+    """The held-out trials of ``spec`` in the model's representation, and as loaded.
 
-    @property
-    def generator(self) -> Generator:
-        return Generator(self.models, self.variant, self.norms)
-
-
-def _role(v) -> str:
-    if v.data.dynamics_data == "hri":
-        return "hri_only"
-    return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r"}[v.model.stage4_input]
-
-
-def load_run(path: str | Path) -> LoadedRun:
-    path = Path(path)
-    if not (path / "config.toml").exists():
-        raise DataError("not a run directory (no config.toml); make one with `ibg train`", source=str(path))
-    v, models, norms = load_models(path)
-    return LoadedRun(path, _role(v), v, models, norms)
-
-
-def _fingerprint(rec) -> str:
-    """A digest of a trial's whole robot stream: equal digests, equal trials."""
-    return hashlib.sha256(np.ascontiguousarray(rec.streams["robot"], np.float32).tobytes()).hexdigest()
-
-
-def load_test_trials(spec: str, v, *, train_raw=None, seed_offset: int = 10007, kind: str = "hri"):
-    """The held-out trials of ``spec`` in the model's representation (see the module doc)."""
+    Refused (naming ``--hri``) if any equals a training trial of ``run``.
+    """
     if spec == "synthetic":
         ds = load_source("synthetic", kind, seed=v.seed + seed_offset, scale=max(v.data.synthetic_scale, 0.2))
     else:
@@ -85,17 +63,18 @@ def load_test_trials(spec: str, v, *, train_raw=None, seed_offset: int = 10007, 
     if not keep:
         raise DataError("no test trials (every trial is in the published train split)", source=spec)
     ds = InteractionDataset(keep, name=ds.name)
-    if train_raw is not None and kind == "hri":
-        seen = {_fingerprint(r) for r in train_raw if "robot" in r.streams}
-        overlap = [str(r.trial) for r in ds if "robot" in r.streams and _fingerprint(r) in seen]
+    if run is not None and kind == "hri":
+        seen = set(run.manifest["training_digests"]["hri_robot"])
+        overlap = [str(r.trial) for r in ds if "robot" in r.streams and trial_digest(r, "robot") in seen]
         if overlap:
-            raise DataError(f"test trials {overlap} are also training trials of the run (its config's data.hri); "
+            raise DataError(f"test trials {overlap} are also training trials of the run {run.path}; "
                             "evaluate on held-out trials (`ibg reproduce` holds a test split out for you)",
                             source=spec, field="--hri")
     return prepare_humans(ds, v), ds
 
 
-def _metrics_of(c, ranges) -> dict:
+def metrics_of(c, ranges) -> dict:
+    """NRMSD (overall, per joint, step, trial) and the human MSPE of one method's predictions."""
     err2 = c.cat("robot_err2")
     if err2 is None:
         return {}
@@ -116,7 +95,26 @@ def _metrics_of(c, ranges) -> dict:
     return out
 
 
-def human_mspe(run: LoadedRun, trials, spec: ProtocolSpec, streams: tuple[str, ...] = ("human",)) -> dict:
+class HumanOnly:
+    """Stages 1-2 of a run on one human stream (the robot input held at its mean): the
+    human's predicted future under the run's dynamics."""
+
+    def __init__(self, run: TrainedRun, stream: str):
+        self.p, self.stream = run.predictor(backend="numpy"), stream
+        self.robot = np.asarray(run.norms["robot"].mean["robot"], float)
+        self.name, self.samples = f"{run.role}:{stream}", False
+
+    def reset(self, *, action=None, seed=0):
+        self.p.reset(seed=seed)
+
+    def observe(self, human, robot):
+        self.p.observe(human, self.robot)
+
+    def predict(self, horizon, *, samples=0):
+        return {"robot": self.p.predict(horizon)["human"]}
+
+
+def human_mspe(run: TrainedRun, trials, spec: ProtocolSpec, streams: tuple[str, ...] = ("human",)) -> dict:
     """Stages 1-2 alone on the given human streams of test trials (``("human", "partner")``
     for human-human trials): MSPE per step, ``{}`` when no trial is long enough."""
     preds, truths = [], []
@@ -126,8 +124,8 @@ def human_mspe(run: LoadedRun, trials, spec: ProtocolSpec, streams: tuple[str, .
             anchors = anchors_for(len(x), int(rec.active.sum()), spec)
             if not anchors:
                 continue
-            preds.append(human_human_predictions(run.models, run.variant, run.norms["human"], x, anchors,
-                                                 spec.horizon))
+            view = SimpleNamespace(streams={"human": x, "robot": np.zeros((len(x), 1))}, action=rec.action)
+            preds.append(predict_at_anchors(HumanOnly(run, stream), view, anchors, spec.horizon)["robot"])
             truths.append(np.stack([x[a:a + spec.horizon] for a in anchors]))
     if not preds:
         return {}
@@ -139,7 +137,7 @@ def human_mspe(run: LoadedRun, trials, spec: ProtocolSpec, streams: tuple[str, .
 class Setup:
     """The runs, methods and data every evaluation of a paper run shares."""
 
-    main: LoadedRun
+    main: TrainedRun
     by_role: dict
     methods: list
     train_trials: InteractionDataset
@@ -148,50 +146,65 @@ class Setup:
     fitted: dict
 
 
+def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress: bool = True) -> dict:
+    """Raw HR and Raw R not given: fitted from ``main``'s stored trials (its stage 1-3, its
+    stage-4 objective); returns ``{role: path}`` of the runs fitted here."""
+    say = print if progress else (lambda *a, **k: None)
+    fitted = {}
+    for role, inp in (("raw_hr", "human_raw"), ("raw_r", "none")):
+        if role not in by_role:
+            say(f"fitting {role} (stage 4 with input {inp!r}) on the run's stored training trials ...")
+            path = derive_stage4_variant(main.path, inp, out / "fitted" / role, name=role, progress=progress)
+            by_role[role] = load_run(path)
+            fitted[role] = str(path)
+    return fitted
+
+
+def baselines(train) -> list:
+    """The open-loop baselines, fitted: the paper's Gaussian (told the gesture), the ProMP
+    (inferring it), and the floors."""
+    return [b.fit(train) for b in (DTWGaussian(), InteractionProMP(), HoldLastPose(), ConstantVelocity())]
+
+
 def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = True, progress: bool = True) -> Setup:
     """Load the runs, fit the missing stage-4 variants and the baselines, load the test trials."""
     say = print if progress else (lambda *a, **k: None)
     loaded = [load_run(r) for r in runs]
     if not loaded:
         raise DataError("no run given", field="RUN")
-    # the paper's method if given; otherwise the first run is the method under study (sweeps)
     main = next((r for r in loaded if r.role == "hme"), loaded[0])
-    v = main.variant
-    by_role = {}
+    by_role: dict = {}
     for r in loaded:
         by_role.setdefault(r.role, r)
-    data, hri_raw = load_run_data(v)
-    train_trials = InteractionDataset(list(data.hri_train) + list(data.hri_val), name="training trials")
-    fitted = {}
-    for role, inp in (("raw_hr", "human_raw"), ("raw_r", "none")):
-        if role not in by_role and fit_missing:
-            say(f"fitting {role} (stage 4 with input {inp!r}) on the run's training data ...")
-            path = derive_stage4_variant(main.path, inp, out / "fitted" / role, name=role, progress=progress,
-                                         data=data)
-            by_role[role] = load_run(path)
-            fitted[role] = str(path)
-    tests, _ = load_test_trials(hri, v, train_raw=hri_raw)
-    ranges = M.joint_ranges(train_trials)
-    methods = [ModelMethod(role, by_role[role].generator) for role in ("hme", "raw_hr", "raw_r") if role in by_role]
-    if main.role not in ("hme", "raw_hr", "raw_r"):
-        methods.insert(0, ModelMethod(main.role, main.generator))
-    say(f"fitting baselines on {len(train_trials)} training trials ...")
-    for b in (DTWGaussian(), InteractionProMP(), HoldLastPose(), ConstantVelocity()):
-        methods.append(BaselineMethod(b.fit(train_trials)))
+    fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing else {}
+    tests, _ = load_test_trials(hri, main.variant, run=main)
+    train_trials = main.training_trials()
+    ranges = main.joint_ranges
+    methods = [by_role[role].predictor() for role in MODEL_ROLES if role in by_role]
+    if main.role not in MODEL_ROLES:
+        methods.insert(0, main.predictor())
+    say(f"fitting baselines on {len(train_trials)} stored training trials ...")
+    methods += baselines(train_trials)
     return Setup(main, by_role, methods, train_trials, ranges, tests, fitted)
 
 
-def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | None = None,
-             spec: ProtocolSpec = ProtocolSpec(), fit_missing: bool = True, figures: bool = True,
-             progress: bool = True) -> dict:
-    """Evaluate and write ``out/metrics.json``, ``out/table.md`` and the figures; returns the metrics."""
+@dataclass
+class Evaluation:
+    """What :func:`evaluate` computed: the metrics (``metrics.json``) and every prediction."""
+
+    metrics: dict
+    collected: dict            # {protocol: {method: Collected}}
+    setup: Setup
+    spec: ProtocolSpec
+    scores: dict               # entrainment factor scores per trial
+
+
+def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None = None,
+                   progress: bool = True) -> Evaluation:
+    """Run both protocols for every method; compute every number of ``metrics.json``."""
     t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     say = print if progress else (lambda *a, **k: None)
-    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
-    main, by_role, methods, train_trials, ranges, tests, fitted = (st.main, st.by_role, st.methods, st.train_trials,
-                                                                    st.ranges, st.tests, st.fitted)
+    main, by_role, methods, tests, ranges = st.main, st.by_role, st.methods, st.tests, st.ranges
     v = main.variant
     say(f"evaluating {len(methods)} methods on {len(tests)} test trials ...")
     res = run_protocols(methods, list(tests), spec,
@@ -200,14 +213,14 @@ def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | No
     result = {"schema": SCHEMA, "methods": {}, "paper": {"nrmsd_mean": PAPER_NRMSD,
                                                         "note": "Buetepage et al. 2020, robot test data"}}
     for m in methods:
-        entry = _metrics_of(res["anchors"][m.name], ranges)
-        entry["paper_blocks"] = _metrics_of(res["paper_blocks"][m.name], ranges)
+        entry = metrics_of(res["anchors"][m.name], ranges)
+        entry["paper_blocks"] = metrics_of(res["paper_blocks"][m.name], ranges)
+        entry["told_gesture"] = bool(m.told_gesture)
         cov = res["anchors"][m.name].coverage()
         if cov:
             entry.update({k: v_["overall"] for k, v_ in cov.items()})
             entry["coverage"] = cov
         result["methods"][m.name] = entry
-    # humans: HHI test trials and the human of the HRI test trials, stages 1-2
     pair = ("human", "partner")
     hh = list(load_test_trials(hhi, v, kind="hhi")[0]) if hhi else None
     comparison = {"hhi_dynamics": {"hri_test": human_mspe(main, tests, spec)}}
@@ -223,25 +236,36 @@ def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | No
         comparison["hri_dynamics"] = None
         comparison["note"] = "pass a run of configs/hri_only.toml to compare with dynamics fitted on HRI humans"
     result["hhi_vs_hri"] = comparison
-    ent = entrainment(main.generator, tests)
+    ent = entrainment(main, tests)
     scores = ent.pop("_scores")
     result["entrainment"] = ent
     result["test_trials"] = {"source": hri, "trials": [str(r.trial) for r in tests],
                              "actions": [r.action for r in tests], "count": len(tests)}
     result["data"] = {"hri_test": hri, "hhi_test": hhi, "training_hri": v.data.hri, "training_hhi": v.data.hhi,
-                      "training_trials": len(train_trials), "joint_ranges_rad": ranges.tolist(),
-                      "human_units": "m (shoulder frame, arm scaled to the variant's reference)" if v.data.scale_arm
-                      else "m"}
+                      "training_trials": len(st.train_trials), "joint_ranges_rad": ranges.tolist(),
+                      "human_units": "m (shoulder frame, arm scaled causally to the variant's reference)"
+                      if v.data.scale_arm else "m"}
     result["runs"] = {role: str(r.path) for role, r in by_role.items()}
-    result["runs_fitted_here"] = fitted
+    result["runs_fitted_here"] = st.fitted
     result["protocols"] = {"anchors": {"every": spec.every, "horizon": spec.horizon, "start": spec.start,
                                        "samples": spec.samples},
                            "paper_blocks": {"observe": spec.observe, "predict": spec.predict}}
     result["seconds"] = round(time.perf_counter() - t0, 1)
+    return Evaluation(result, res, st, spec, scores)
+
+
+def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | None = None,
+             spec: ProtocolSpec = ProtocolSpec(), fit_missing: bool = True, figures: bool = True,
+             progress: bool = True) -> Evaluation:
+    """Evaluate and write ``out/metrics.json``, ``out/table.md`` and the figures."""
     from .report import write_figures, write_table
 
-    write_text(out / "table.md", write_table(result))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
+    ev = evaluate_setup(st, spec, hri=hri, hhi=hhi, progress=progress)
+    write_text(out / "table.md", write_table(ev.metrics))
     if figures:
-        result["figures"] = write_figures(out, result, res, tests, scores, by_role, methods, spec)
-    write_text(out / "metrics.json", json.dumps(result, indent=1))
-    return result
+        ev.metrics["figures"] = write_figures(out, ev)
+    write_text(out / "metrics.json", json.dumps(ev.metrics, indent=1))
+    return ev

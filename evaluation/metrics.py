@@ -8,14 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def joint_ranges(trials, stream: str = "robot") -> np.ndarray:
-    """``(J,)`` max - min of each channel over the given trials."""
-    X = np.concatenate([r.streams[stream] for r in trials]).astype(float)
-    rng = X.max(0) - X.min(0)
-    if np.any(rng <= 0):
-        raise ValueError(f"a {stream} channel is constant over the training trials; its range is 0")
-    return rng
+from recordings.dataset import channel_ranges as joint_ranges  # noqa: F401  (re-exported: ranges over trials)
 
 
 def _mean(err2: np.ndarray, mask: np.ndarray | None, axis) -> np.ndarray:

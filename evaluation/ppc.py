@@ -12,7 +12,10 @@ with trials padded to the largest anchor count (NaN, ``mask`` False) and coordin
 named by trial id and channel (``az.from_dict``; one chain, the samples as draws).
 Calibration: empirical coverage of the central 50 % and 90 % intervals per horizon step
 and joint, and the PIT values (the fraction of samples below the truth), whose ECDF a
-calibrated model keeps on the diagonal.
+calibrated model keeps on the diagonal. An interval between the empirical quantiles of
+``S`` samples covers a draw of the same distribution only with probability about
+``level * (S - 1) / (S + 1)`` (0.865 for 90 % at S = 50); ``calibration.json`` states this
+finite-sample reference beside each coverage (``expected_if_calibrated_50/90``).
 """
 from __future__ import annotations
 
@@ -74,6 +77,12 @@ def pit_values(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None =
     return pit.reshape(-1)
 
 
+def finite_sample_coverage(level: float, samples: int) -> float:
+    """Coverage of the central ``level`` interval between empirical quantiles of ``samples``
+    draws, for a new draw of the same distribution: about ``level (S - 1) / (S + 1)``."""
+    return float(level * (samples - 1) / (samples + 1))
+
+
 def calibration(collected: dict) -> dict:
     """``{method: {coverage_50, coverage_90, per_step_50, per_step_90, per_joint_50, per_joint_90}}``."""
     out = {}
@@ -90,11 +99,14 @@ def calibration(collected: dict) -> dict:
         S = c.cat("robot_samples")
         e["samples"] = int(S.shape[0])
         e["predictions"] = int(S.shape[1])
+        for lv in (50, 90):
+            e[f"expected_if_calibrated_{lv}"] = finite_sample_coverage(lv / 100, int(S.shape[0]))
         out[name] = e
     return out
 
 
-def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, figures: bool = True) -> dict:
+def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, rate_hz: float = 40.0,
+              figures: bool = True) -> dict:
     """NetCDF per method, ``calibration.json`` and the figures; returns the calibration."""
     import matplotlib
 
@@ -114,7 +126,7 @@ def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, figures
               "note": "coverage of the central 50 % / 90 % predictive intervals over all test anchors, steps "
                       "and joints; a calibrated model covers 0.5 / 0.9"}
     if figures and cal:
-        t = np.arange(1, horizon + 1) / 40.0
+        t = np.arange(1, horizon + 1) / rate_hz
         fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
         for name, e in cal.items():
             for ax, k in zip(axes, (50, 90)):
@@ -132,7 +144,7 @@ def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, figures
                          ax=ax)
             ax.set_title(f"{name}: PIT ECDF - uniform", fontsize=8)
         _save(fig, out / "pit_ecdf.png")
-        _overlay(out / "overlay_hdi.png", collected, trials, cal, horizon)
+        _overlay(out / "overlay_hdi.png", collected, trials, cal, horizon, rate_hz)
         result["figures"] = ["coverage_per_step.png", "pit_ecdf.png", "overlay_hdi.png"]
     write_text(out / "calibration.json", json.dumps(result, indent=1))
     return result
@@ -146,7 +158,7 @@ def _save(fig, path: Path):
     plt.close(fig)
 
 
-def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int):
+def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int, rate_hz: float):
     """Sampled vs observed trajectories with 90 % HDI bands, one trial, three anchors, per joint."""
     import arviz as az
     import matplotlib.pyplot as plt
@@ -162,10 +174,10 @@ def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int)
     fig, axes = plt.subplots(7, 1, figsize=(9, 12), sharex=True)
     for j in range(7):
         ax = axes[j]
-        ax.plot(np.arange(len(R)) / 40.0, R[:, j], "k", lw=0.9)
+        ax.plot(np.arange(len(R)) / rate_hz, R[:, j], "k", lw=0.9)
         for i in picks:
             a = c.index[i][1]
-            tt = (a + np.arange(horizon)) / 40.0
+            tt = (a + np.arange(horizon)) / rate_hz
             hdi = az.hdi(S[:, i, :, j][:, None, :].transpose(1, 0, 2), hdi_prob=0.9)   # (H, 2)
             ax.fill_between(tt, hdi[:, 0], hdi[:, 1], color="C0", alpha=0.3)
             ax.plot(tt, np.median(S[:, i, :, j], 0), color="C0", lw=1)
@@ -176,9 +188,24 @@ def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int)
     _save(fig, path)
 
 
+def ppc_of(ev, out) -> dict:
+    """Posterior predictive checks of an :class:`~evaluation.evaluate.Evaluation` that drew
+    samples (``spec.samples >= 2``): no method is fitted or sampled again."""
+    if ev.spec.samples < 2:
+        raise ValueError(f"posterior predictive checks need samples >= 2, got {ev.spec.samples}")
+    tests = list(ev.setup.tests)
+    sampling = {m.name for m in ev.setup.methods if m.samples}
+    collected = {k: c for k, c in ev.collected["anchors"].items() if k in sampling}
+    result = write_ppc(Path(out), collected, tests, horizon=ev.spec.horizon, rate_hz=ev.setup.main.rate_hz)
+    result["test_trials"] = [str(r.trial) for r in tests]
+    result["runs"] = {k: str(r.path) for k, r in ev.setup.by_role.items()}
+    write_text(Path(out) / "calibration.json", json.dumps(result, indent=1))
+    return result
+
+
 def run_ppc(runs: list, hri: str, out, *, spec=None, fit_missing: bool = True, progress: bool = True) -> dict:
     """``ibg ppc``: posterior-predictive samples of every sampling method on the test trials."""
-    from .evaluate import setup
+    from .evaluate import Evaluation, setup
     from .protocol import ProtocolSpec, run_protocols
 
     spec = spec or ProtocolSpec(samples=100)
@@ -188,8 +215,5 @@ def run_ppc(runs: list, hri: str, out, *, spec=None, fit_missing: bool = True, p
     st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
     methods = [m for m in st.methods if m.samples]
     res = run_protocols(methods, list(st.tests), spec, protocols=("anchors",))
-    result = write_ppc(out, res["anchors"], list(st.tests), horizon=spec.horizon)
-    result["test_trials"] = [str(r.trial) for r in st.tests]
-    result["runs"] = {k: str(r.path) for k, r in st.by_role.items()}
-    write_text(out / "calibration.json", json.dumps(result, indent=1))
-    return result
+    st.methods = methods
+    return ppc_of(Evaluation({}, res, st, spec, {}), out)

@@ -1,4 +1,4 @@
-"""The evaluation protocols, run for every method on the same test trials (``docs/evaluation.md``).
+"""The open-loop evaluation protocols, run for every method on the same test trials.
 
 ``anchors`` (the default): for every test trial, anchors every ``every`` frames (from
 frame ``start`` while the anchor frame is active and a full horizon remains); at each
@@ -6,13 +6,12 @@ anchor the methods have observed the true human and robot frames before it and p
 the next ``horizon`` frames.
 
 ``paper_blocks`` (our reading of the paper's text): observe ``observe`` true frames,
-predict the next ``predict`` frames feeding predictions back, and repeat block after block
-to the end of the trial. The models' recurrent states carry their own predictions from one
-block into the next; baselines see only the true blocks.
+predict the next ``predict`` frames, let them pass unobserved (``advance``: the models'
+recurrent states carry their own predictions from one block into the next; baselines
+see only the true blocks), and repeat block after block to the end of the trial.
 
-Methods are adapters with two calls, :meth:`anchors` and :meth:`blocks`; the model-based
-ones (``hme``, ``raw_hr``, ``raw_r``) wrap :class:`~evaluation.generation.Generator`, the
-others a :class:`~evaluation.baselines.Baseline`.
+Every method is driven through the one interface (:class:`evaluation.baselines.Method`):
+``reset``, ``observe`` frame by frame, ``predict``, ``advance``.
 """
 from __future__ import annotations
 
@@ -22,7 +21,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import metrics as M
-from .generation import Generator, block_starts
 
 PROTOCOLS = ("anchors", "paper_blocks")
 
@@ -41,6 +39,8 @@ class ProtocolSpec:
         for f in ("every", "horizon", "start", "observe", "predict"):
             if getattr(self, f) < 1:
                 raise ValueError(f"protocol option {f} must be >= 1, got {getattr(self, f)}")
+        if self.samples < 0:
+            raise ValueError(f"protocol option samples must be >= 0, got {self.samples}")
 
 
 def anchors_for(n_frames: int, n_active: int, spec: ProtocolSpec) -> list[int]:
@@ -49,68 +49,55 @@ def anchors_for(n_frames: int, n_active: int, spec: ProtocolSpec) -> list[int]:
     return list(range(spec.start, last + 1, spec.every))
 
 
-class ModelMethod:
-    """A trained run (the paper's method or a stage-4 variant) as an evaluated method."""
-
-    samples = True
-
-    def __init__(self, name: str, generator: Generator, *, stride: int | None = None):
-        self.name, self.g, self.stride = name, generator, stride
-        self.predicts_human = generator.input == "dynamics"
-
-    def anchors(self, rec, anchors, spec: ProtocolSpec) -> dict:
-        out = self.g.predict_anchors(rec.streams["human"], rec.streams["robot"], anchors, spec.horizon,
-                                     samples=spec.samples, stride=self.stride,
-                                     seed=spec.seed + zlib.crc32(str(rec.trial).encode()) % 9973)
-        if not self.predicts_human:
-            out.pop("human", None)
-            out.pop("human_samples", None)
-        return out
-
-    def blocks(self, rec, spec: ProtocolSpec) -> dict:
-        out = self.g.predict_blocks(rec.streams["human"], rec.streams["robot"], observe=spec.observe,
-                                    predict=spec.predict, stride=self.stride)
-        if not self.predicts_human:
-            out.pop("human", None)
-        return out
+def block_starts(n_frames: int, observe: int, predict: int) -> list[int]:
+    """First frames of the ``paper_blocks`` protocol's blocks: ``0, observe + predict, ...``
+    while the block's observed frames are followed by at least one frame."""
+    return list(range(0, max(n_frames - observe, 0), observe + predict))
 
 
-class BaselineMethod:
-    """A fitted :class:`~evaluation.baselines.Baseline` as an evaluated method."""
+def trial_seed(spec: ProtocolSpec, rec) -> int:
+    """The draws' seed of one trial: the same for every method."""
+    return spec.seed + zlib.crc32(str(rec.trial).encode()) % 9973
 
-    predicts_human = False
 
-    def __init__(self, baseline):
-        self.b, self.name, self.samples = baseline, baseline.name, baseline.samples
+def predict_at_anchors(method, rec, anchors: list[int], horizon: int, *, samples: int = 0, seed: int = 0) -> dict:
+    """Drive ``method`` along the trial's true frames; at each anchor ``a`` (increasing) it
+    has observed frames ``< a`` and predicts ``horizon`` frames.
 
-    def anchors(self, rec, anchors, spec: ProtocolSpec) -> dict:
-        H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
-        T = len(R)
-        rng = np.random.default_rng(spec.seed)
-        means, samples = [], []
-        for a in anchors:
-            m, s = self.b.predict(H, R, rec.action, a, spec.horizon, np.arange(T) < a,
-                                  n_samples=spec.samples if self.samples else 0, rng=rng)
-            means.append(m)
-            if s is not None:
-                samples.append(s)
-        out = {"robot": np.stack(means)}
-        if samples:
-            out["robot_samples"] = np.stack(samples, 1)
-        return out
+    Returns ``robot (A, H, Dr)``, optionally ``robot_samples (S, A, H, Dr)``, ``human (A, H, Dh)``
+    and ``human_samples``.
+    """
+    if list(anchors) != sorted(set(anchors)):
+        raise ValueError(f"anchors must be increasing without repeats, got {list(anchors)}")
+    H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
+    method.reset(action=rec.action, seed=seed)
+    outs, t = [], 0
+    for a in anchors:
+        while t < a:
+            method.observe(H[t], R[t])
+            t += 1
+        outs.append(method.predict(horizon, samples=samples if method.samples else 0))
+    res = {k: np.stack([o[k] for o in outs], 1 if k.endswith("_samples") else 0)
+           for k in ("robot", "robot_samples", "human", "human_samples") if outs and k in outs[0]}
+    return res
 
-    def blocks(self, rec, spec: ProtocolSpec) -> dict:
-        H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
-        T = len(R)
-        observed = np.zeros(T, bool)
-        starts, preds = [], []
-        for b in block_starts(T, spec.observe, spec.predict):
-            observed[b:b + spec.observe] = True
-            a = b + spec.observe
-            m, _ = self.b.predict(H, R, rec.action, a, spec.predict, observed)
-            starts.append(a)
-            preds.append(m)
-        return {"starts": starts, "robot": np.stack(preds) if preds else np.zeros((0, spec.predict, 7))}
+
+def predict_blocks(method, rec, spec: ProtocolSpec) -> dict:
+    """The ``paper_blocks`` protocol on one trial: ``starts`` and ``robot (K, P, Dr)``
+    (``human (K, P, Dh)`` for methods that predict the human)."""
+    H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
+    method.reset(action=rec.action, seed=trial_seed(spec, rec))
+    starts, outs = [], []
+    for b in block_starts(len(R), spec.observe, spec.predict):
+        for t in range(b, b + spec.observe):
+            method.observe(H[t], R[t])
+        outs.append(method.predict(spec.predict))
+        starts.append(b + spec.observe)
+        method.advance(spec.predict)
+    res = {"starts": starts, "robot": np.stack([o["robot"] for o in outs]) if outs else np.zeros((0, spec.predict, R.shape[1]))}
+    if outs and "human" in outs[0]:
+        res["human"] = np.stack([o["human"] for o in outs])
+    return res
 
 
 @dataclass
@@ -142,8 +129,23 @@ class Collected:
             return None
         return np.concatenate(parts, axis=1 if name.endswith("_samples") else 0)
 
+    def add(self, trial: str, starts, out: dict, truth_r, mask, truth_h=None):
+        self.robot_err2.append((out["robot"] - truth_r) ** 2 * mask[..., None])
+        self.robot_mask.append(mask)
+        self.robot_pred.append(out["robot"])
+        self.robot_true.append(truth_r)
+        self.index += [(trial, int(s)) for s in starts]
+        if "robot_samples" in out:
+            self.robot_samples.append(out["robot_samples"])
+        if "human_samples" in out:
+            self.human_samples.append(out["human_samples"])
+        if "human" in out and truth_h is not None:
+            self.human_pred.append(out["human"])
+            self.human_true.append(truth_h)
+            self.human_mask.append(mask)
 
-def _truth(x: np.ndarray, starts, H: int) -> tuple[np.ndarray, np.ndarray]:
+
+def truth_after(x: np.ndarray, starts, H: int) -> tuple[np.ndarray, np.ndarray]:
     """``(n, H, D)`` true frames after each start (zero-padded) and the ``(n, H)`` mask."""
     T, D = x.shape
     out, mask = np.zeros((len(starts), H, D)), np.zeros((len(starts), H), bool)
@@ -155,51 +157,32 @@ def _truth(x: np.ndarray, starts, H: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_protocols(methods: list, trials, spec: ProtocolSpec, *, progress=None, protocols=PROTOCOLS) -> dict:
-    """``{protocol: {method name: Collected}}`` over ``trials`` (prepared test recordings)."""
+    """``{protocol: {method name: Collected}}`` over ``trials`` (test recordings in the run's
+    representation), for the requested protocols only."""
     bad = [p for p in protocols if p not in PROTOCOLS]
     if bad:
         raise ValueError(f"unknown protocol(s) {bad}; allowed: {PROTOCOLS}")
-    res = {p: {m.name: Collected() for m in methods} for p in PROTOCOLS}
+    res = {p: {m.name: Collected() for m in methods} for p in protocols}
     for k, rec in enumerate(trials):
         if progress:
             progress(k, rec)
         R, Hm = rec.streams["robot"].astype(float), rec.streams["human"].astype(float)
-        anchors = anchors_for(len(R), int(rec.active.sum()), spec)
-        if not anchors:
-            continue
-        truth_r, mask_a = _truth(R, anchors, spec.horizon)
-        truth_h, _ = _truth(Hm, anchors, spec.horizon)
-        for m in methods:
-            c = res["anchors"][m.name]
-            out = m.anchors(rec, anchors, spec)
-            c.robot_err2.append((out["robot"] - truth_r) ** 2)
-            c.robot_mask.append(mask_a)
-            c.robot_pred.append(out["robot"])
-            c.robot_true.append(truth_r)
-            c.index += [(str(rec.trial), a) for a in anchors]
-            if "robot_samples" in out:
-                c.robot_samples.append(out["robot_samples"])
-            if "human_samples" in out:
-                c.human_samples.append(out["human_samples"])
-            if "human" in out:
-                c.human_pred.append(out["human"])
-                c.human_true.append(truth_h)
-                c.human_mask.append(mask_a)
-            if "paper_blocks" not in protocols:
-                continue
-            b = m.blocks(rec, spec)
-            if not b["starts"]:
-                continue
-            tr, mk = _truth(R, b["starts"], spec.predict)
-            cb = res["paper_blocks"][m.name]
-            cb.robot_err2.append((b["robot"] - tr) ** 2 * mk[..., None])
-            cb.robot_mask.append(mk)
-            cb.robot_pred.append(b["robot"])
-            cb.robot_true.append(tr)
-            cb.index += [(str(rec.trial), s) for s in b["starts"]]
-            if "human" in b:
-                th, _ = _truth(Hm, b["starts"], spec.predict)
-                cb.human_pred.append(b["human"])
-                cb.human_true.append(th)
-                cb.human_mask.append(mk)
+        trial = str(rec.trial)
+        if "anchors" in protocols:
+            anchors = anchors_for(len(R), int(rec.active.sum()), spec)
+            if anchors:
+                truth_r, mask_a = truth_after(R, anchors, spec.horizon)
+                truth_h, _ = truth_after(Hm, anchors, spec.horizon)
+                for m in methods:
+                    out = predict_at_anchors(m, rec, anchors, spec.horizon, samples=spec.samples,
+                                             seed=trial_seed(spec, rec))
+                    res["anchors"][m.name].add(trial, anchors, out, truth_r, mask_a, truth_h)
+        if "paper_blocks" in protocols:
+            for m in methods:
+                b = predict_blocks(m, rec, spec)
+                if not b["starts"]:
+                    continue
+                tr, mk = truth_after(R, b["starts"], spec.predict)
+                th, _ = truth_after(Hm, b["starts"], spec.predict)
+                res["paper_blocks"][m.name].add(trial, b["starts"], b, tr, mk, th)
     return res

@@ -69,7 +69,7 @@ def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path
         timings[f"train_{name}_s"] = round(time.perf_counter() - t, 1)
         runs.append(run)
     t = time.perf_counter()
-    result = evaluate(runs, str(test_path), out / "report", hhi=str(hhi), spec=spec, progress=progress)
+    result = evaluate(runs, str(test_path), out / "report", hhi=str(hhi), spec=spec, progress=progress).metrics
     timings["evaluate_s"] = round(time.perf_counter() - t, 1)
     timings["total_s"] = round(time.perf_counter() - t0, 1)
     result["reproduce"] = {"timings": timings, "test_fraction": test_fraction, "seed": seed,

@@ -36,8 +36,17 @@ def prepare_humans(ds: InteractionDataset, v: Variant) -> InteractionDataset:
     if v.data.human_frame == "shoulder":
         ds = ds.map(shoulder_frame)
     if v.data.scale_arm:
-        ds = ds.map(scale_arm)
+        frames = v.data.arm_scale_frames
+        ds = ds.map(lambda r: scale_arm(r, frames=frames))
     return ds
+
+
+def online_representation(v: Variant):
+    """The same representation as :func:`prepare_humans`, applied frame by frame (causal)."""
+    from recordings.transforms import OnlineHumanFrame
+
+    return OnlineHumanFrame(shoulder=v.data.human_frame == "shoulder", scale=v.data.scale_arm,
+                            frames=v.data.arm_scale_frames)
 
 
 def training_trials(ds: InteractionDataset) -> InteractionDataset:
@@ -119,6 +128,14 @@ def window_tensor(ds: InteractionDataset, streams: tuple[str, ...], norm: Normal
         _, wn, w = _windows(ds, s, norm, s, window, origin)
         parts.append(wn[w.step_mask])
     return _t(np.concatenate(parts, axis=0).astype(np.float32))
+
+
+def target_windows(ds: InteractionDataset, stream: str, norm: Normaliser, window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Absolute normalised windows ``(B, T, w, D)`` of ``stream`` and their frame mask
+    ``(B, T, w)`` (False past each trial's end): the targets of free-running training."""
+    w = ds.windows(stream, window)
+    wn = norm.transform(stream, w.x) * w.frame_mask[..., None]
+    return _t(wn.astype(np.float32)), _t(w.frame_mask)
 
 
 def sequence_tensors(ds: InteractionDataset, stream: str, norm: Normaliser, norm_stream: str,

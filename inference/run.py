@@ -1,75 +1,170 @@
-"""``train_run``: variant + data sources -> a complete run directory."""
+"""``train_run``: variant + data sources -> a complete, self-contained run directory."""
 from __future__ import annotations
 
 import dataclasses
-import tomllib
+import shutil
 from pathlib import Path
 from typing import Iterable
 
+import numpy as np
+
+from recordings import InteractionDataset, Normaliser
+from recordings.dataset import channel_ranges
+from recordings.importers._common import StreamKey, load_back_to_back, save_back_to_back
+
 from . import checkpoint as ckpt
-from .data import load_source, prepare
+from .data import Prepared, load_source, prepare
 from .staged import STAGES, train_stages
 from .svi import FitResult
-from .variant import Variant, VariantError, dump_variant, variant_from_dict
+from .variant import Variant, VariantError, dump_variant
+
+#: Gestures whose first robot pose defines the shared ``home`` start (they agree within 0.15 rad).
+HOME_GESTURES = ("hand_shake", "rocket", "parachute")
 
 
-def resolve_sources(v: Variant, hhi: str | None, hri: str | None) -> Variant:
-    """The variant with its data sources replaced by the given ones (paths made absolute)."""
-    def norm(spec):
+def resolve_sources(v: Variant, hhi, hri) -> Variant:
+    """The variant with its data sources replaced by the given paths (made absolute) or
+    ``"synthetic"``; a dataset object leaves the variant's source as a description."""
+    def norm(spec, old):
+        if spec is None:
+            spec = old
+        if isinstance(spec, InteractionDataset):
+            return f"<dataset {spec.name}>"
         return spec if spec == "synthetic" else str(Path(spec).resolve())
-    data = dataclasses.replace(v.data, hhi=norm(hhi or v.data.hhi), hri=norm(hri or v.data.hri))
+    data = dataclasses.replace(v.data, hhi=norm(hhi, v.data.hhi), hri=norm(hri, v.data.hri))
     return dataclasses.replace(v, data=data)
 
 
-def train_run(v: Variant, out: str | Path, *, hhi: str | None = None, hri: str | None = None,
-              stages: Iterable[int] = STAGES, resume: bool = False, progress: bool = True,
-              allow_pickle: bool = False) -> dict[int, FitResult | None]:
-    """Resolve the variant, write ``RUN/config.toml``, load and prepare the data, fit the stages."""
+def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterable[int] = STAGES,
+              resume: bool = False, progress: bool = True, allow_pickle: bool = False) -> dict[int, FitResult | None]:
+    """Resolve the variant, write ``RUN/config.toml``, load and prepare the data, store the
+    run's data (manifest and HRI trials), fit the stages.
+
+    ``hhi``/``hri``: paths, ``"synthetic"`` or :class:`~recordings.InteractionDataset` objects
+    (default: the variant's sources).
+    """
     out = Path(out)
-    v = resolve_sources(v, hhi, hri)
+    v_res = resolve_sources(v, hhi, hri)
     cfg = out / "config.toml"
     if resume and cfg.exists():
-        old = variant_from_dict(tomllib.loads(cfg.read_text()))
-        if old != v:
+        if ckpt.read_config(out) != v_res:
             raise VariantError(f"file {cfg}: --resume with a different variant or data than the run was started "
                                "with; use a new --out directory")
     out.mkdir(parents=True, exist_ok=True)
-    ckpt.write_config(out, dump_variant(v))
-    data, _ = load_run_data(v, allow_pickle=allow_pickle)
-    return train_stages(v, data, out, stages=stages, resume=resume, progress=progress)
+    ckpt.write_config(out, dump_variant(v_res))
+    data, hri_raw = load_run_data(v_res, hhi=hhi, hri=hri, allow_pickle=allow_pickle)
+    write_run_data(out, v_res, data, hri_raw)
+    return train_stages(v_res, data, out, stages=stages, resume=resume, progress=progress)
 
 
-def load_run_data(v: Variant, *, allow_pickle: bool = False):
-    """Re-load and prepare a run's training data from the sources its config records."""
+def load_run_data(v: Variant, *, hhi=None, hri=None, allow_pickle: bool = False):
+    """Load and prepare a variant's training data (given datasets take precedence over the
+    sources its config records)."""
     scale = v.data.synthetic_scale
-    hhi_ds = load_source(v.data.hhi, "hhi", seed=v.seed, scale=scale, allow_pickle=allow_pickle) \
-        if v.data.dynamics_data == "hhi" else None
-    hri_ds = load_source(v.data.hri, "hri", seed=v.seed, scale=scale, allow_pickle=allow_pickle)
+
+    def source(given, spec, kind):
+        if isinstance(given, InteractionDataset):
+            return given
+        return load_source(spec, kind, seed=v.seed, scale=scale, allow_pickle=allow_pickle)
+    hhi_ds = source(hhi, v.data.hhi, "hhi") if v.data.dynamics_data == "hhi" else None
+    hri_ds = source(hri, v.data.hri, "hri")
     return prepare(v, hhi_ds, hri_ds), hri_ds
 
 
+# ------------------------------------------------------------------ run data
+def _stream_keys(data: Prepared) -> tuple[StreamKey, ...]:
+    h, r = data.human_norm.channels["human"], data.robot_norm.channels["robot"]
+    return (StreamKey("human", "human", len(h), "human_columns", tuple(h), "m"),
+            StreamKey("robot", "robot", len(r), "robot_columns", tuple(r), "rad"))
+
+
+def home_pose(trials) -> list[float]:
+    """The mean first robot pose of the training trials of :data:`HOME_GESTURES` (all
+    trials where none of those gestures is present)."""
+    firsts = [r.streams["robot"][0] for r in trials if r.action in HOME_GESTURES]
+    if not firsts:
+        firsts = [r.streams["robot"][0] for r in trials]
+    return np.mean(np.asarray(firsts, float), 0).tolist()
+
+
+def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw) -> None:
+    """``RUN/run.json`` and the stored HRI trials (see :mod:`inference.checkpoint`)."""
+    run = Path(run)
+    keys = _stream_keys(data)
+    train = list(data.hri_train) + list(data.hri_val)
+    for name, ds in (("hri_train", data.hri_train), ("hri_val", data.hri_val)):
+        if len(ds):
+            save_back_to_back(ds, run / f"{name}.npz", keys, "run")
+        else:
+            (run / f"{name}.npz").unlink(missing_ok=True)
+    digests = sorted({ckpt.trial_digest(r, "robot") for r in hri_raw if "robot" in r.streams and r.split != "test"})
+    ckpt.write_manifest(run, {
+        "channels": {"human": list(keys[0].default_columns), "robot": list(keys[1].default_columns)},
+        "channel_counts": {"human": keys[0].width, "robot": keys[1].width},
+        "human_streams": list(data.human_streams),
+        "rate_hz": float(v.rate_hz),
+        "representation": {"human_frame": v.data.human_frame, "scale_arm": v.data.scale_arm,
+                           "arm_scale_frames": v.data.arm_scale_frames,
+                           "note": "human streams relative to the shoulder at the first frame, scaled causally to "
+                                   "the reference arm length (recordings.transforms)"},
+        "joint_ranges_rad": channel_ranges(train, "robot").tolist(),
+        "home_pose_rad": home_pose(train),
+        "gestures": sorted({r.action for r in train}),
+        "trials": {"hri_train": len(data.hri_train), "hri_val": len(data.hri_val),
+                   "human_train": len(data.human_train), "human_val": len(data.human_val)},
+        "training_digests": {"hri_robot": digests},
+        "sources": {"hhi": v.data.hhi, "hri": v.data.hri},
+        "files": {"hri_train": "hri_train.npz", "hri_val": "hri_val.npz"},
+    })
+
+
+def load_run_trials(run: Path, which: str = "both") -> InteractionDataset:
+    """The HRI trials stored in a run (``"train"``, ``"val"`` or ``"both"``), in its representation."""
+    run = Path(run)
+    m = ckpt.read_manifest(run)
+    ch, n = m["channels"], m["channel_counts"]
+    keys = (StreamKey("human", "human", n["human"], "human_columns", tuple(ch["human"]), "m"),
+            StreamKey("robot", "robot", n["robot"], "robot_columns", tuple(ch["robot"]), "rad"))
+    recs = []
+    for name in (("hri_train", "hri_val") if which == "both" else (f"hri_{which}",)):
+        path = run / f"{name}.npz"
+        if path.exists():
+            recs += list(load_back_to_back(path, keys, max_gap=0))
+        elif m["trials"][name]:
+            raise ckpt.RunError(f"the run's stored {name} trials are missing", source=str(path))
+    return InteractionDataset(recs, name=f"{run} training trials")
+
+
+def stored_prepared(run: Path) -> Prepared:
+    """The run's human-robot data and normalisations as :class:`Prepared` (no human-human
+    trials): what fitting stage 4 again needs, without the original files."""
+    payload = ckpt.load_stage(run, 3)
+    norms = {k: Normaliser.from_state_dict(s) for k, s in payload["normalisers"].items()}
+    empty = InteractionDataset([], name="(not stored)")
+    return Prepared(empty, empty, tuple(payload["human_streams"]), load_run_trials(run, "train"),
+                    load_run_trials(run, "val"), norms["human"], norms["robot"])
+
+
 def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *, name: str | None = None,
-                          progress: bool = True, data=None) -> Path:
+                          progress: bool = True, changes: dict | None = None) -> Path:
     """A run that shares ``run``'s stages 1-3 and refits stage 4 with another input.
 
-    The stage-1..3 checkpoints are copied (frozen, bit-identical); stage 4 is fitted on
-    the same training data (the sources in ``run``'s config) with ``stage4_input``
-    (``human_raw`` for "Raw HR", ``none`` for "Raw R"). A complete ``out`` is reused.
+    The stage-1..3 checkpoints, the manifest and the stored trials are copied (frozen,
+    bit-identical); stage 4 is fitted on the run's stored training trials with
+    ``stage4_input`` (``human_raw`` for "Raw HR", ``none`` for "Raw R") and any other
+    ``changes`` to ``[model]`` (e.g. the objective). A complete ``out`` is reused.
     """
-    import shutil
-
     run, out = Path(run), Path(out)
-    base = variant_from_dict(tomllib.loads((run / "config.toml").read_text()))
+    base = ckpt.read_config(run)
     v = dataclasses.replace(base, name=name or stage4_input,
-                            model=dataclasses.replace(base.model, stage4_input=stage4_input))
+                            model=dataclasses.replace(base.model, stage4_input=stage4_input, **(changes or {})))
     if (out / "config.toml").exists() and ckpt.stage_path(out, 4).exists():
-        if variant_from_dict(tomllib.loads((out / "config.toml").read_text())) == v:
+        if ckpt.read_config(out) == v:
             return out
     out.mkdir(parents=True, exist_ok=True)
-    for s in (1, 2, 3):
-        shutil.copyfile(ckpt.stage_path(run, s), ckpt.stage_path(out, s))
+    for f in ["stage1.pt", "stage2.pt", "stage3.pt", "run.json", "hri_train.npz", "hri_val.npz"]:
+        if (run / f).exists():
+            shutil.copyfile(run / f, out / f)
     ckpt.write_config(out, dump_variant(v))
-    if data is None:
-        data, _ = load_run_data(v)
-    train_stages(v, data, out, stages=[4], progress=progress)
+    train_stages(v, stored_prepared(run), out, stages=[4], progress=progress)
     return out

@@ -11,17 +11,18 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Callable, Iterable
 
 import torch
 
 from pgm import EmbodimentMapping, MotionEmbedding, TaskDynamics
+from pgm.dynamics import select
 from recordings import Normaliser
 
 from . import checkpoint as ckpt
-from .data import Prepared, sequence_tensors, window_tensor
+from .data import Prepared, sequence_tensors, target_windows, window_tensor
 from .svi import FitResult, fit_stage
-from .variant import Variant, dump_variant, variant_from_dict
+from .variant import Variant, dump_variant
 
 STAGES = (1, 2, 3, 4)
 STAGE_NAMES = {1: "human motion embedding", 2: "task dynamics", 3: "robot motion embedding",
@@ -41,12 +42,13 @@ class Models:
         return {1: self.human, 2: self.dynamics, 3: self.robot, 4: self.embodiment}[stage]
 
 
-def stage4_input_dim(v: Variant, human_channels: int = 9) -> int:
+def stage4_input_dim(v: Variant, human_channels: int) -> int:
     return {"dynamics": v.model.d_dim, "human_raw": human_channels, "none": 0}[v.model.stage4_input]
 
 
-def build_models(v: Variant, human_channels: int = 9, robot_channels: int = 7) -> Models:
-    """The four modules, initialised from ``v.seed`` alone (independent of the global RNG state)."""
+def build_models(v: Variant, human_channels: int, robot_channels: int) -> Models:
+    """The four modules for ``human_channels`` / ``robot_channels`` (the data's), initialised
+    from ``v.seed`` alone (independent of the global RNG state)."""
     with torch.random.fork_rng():
         torch.manual_seed(v.seed)
         return _build_models(v, human_channels, robot_channels)
@@ -80,19 +82,51 @@ def encode_sequence_windows(emb: MotionEmbedding, windows: torch.Tensor) -> tupl
 
 
 # ------------------------------------------------------------------ stage data
-def stage_inputs(stage: int, v: Variant, data: Prepared, models: Models):
-    """``(train, val, train_units, val_units, batch_size)`` of one stage."""
+@dataclass
+class StageProblem:
+    """What :func:`~inference.svi.fit_stage` needs for one stage."""
+
+    model: Callable
+    guide: Callable
+    train_args: Callable[[int], tuple[tuple, dict]]
+    val_args: Callable[[], tuple[tuple, dict]] | None
+    train_units: int
+    val_units: int
+
+
+def _subsample(B: int, batch_size: int) -> torch.Tensor | None:
+    """Trials of one SVI step (Pyro's seeded torch RNG); ``None``: all of them."""
+    return None if batch_size >= B else torch.randperm(B)[:batch_size]
+
+
+def _sequence_problem(module, model, guide, train: dict, val: dict | None, units: tuple[int, int],
+                      batch_size: int, inputs: Callable) -> StageProblem:
+    B = train["mask"].shape[0]
+    return StageProblem(model, guide, lambda step: inputs(train, _subsample(B, batch_size)),
+                        (lambda: inputs(val, None)) if val is not None else None, units[0], max(units[1], 1))
+
+
+def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> StageProblem:
+    """Model, guide and per-step arguments of one stage on the prepared data."""
     spec = v.stage_train(stage)
-    w = v.window
-    origin = v.model.window_origin
+    w, origin = v.window, v.model.window_origin
     if stage in (1, 3):
+        emb = models.module(stage)
         if stage == 1:
             tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w, origin)
             va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
         else:
             tr = window_tensor(data.hri_train, ("robot",), data.robot_norm, w, origin)
             va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w, origin)
-        return tr, (va if len(va) else None), len(tr), max(len(va), 1), min(spec.batch_size, len(tr))
+        bs = min(spec.batch_size, len(tr))
+
+        def kl_weight(step):
+            warm = min(1.0, step / spec.kl_anneal_steps) if spec.kl_anneal_steps else 1.0
+            return spec.kl_weight * warm
+
+        val = (lambda: ((va,), {"batch_size": None, "kl_weight": spec.kl_weight})) if len(va) else None
+        return StageProblem(emb.model, emb.guide, lambda step: ((tr,), {"batch_size": bs, "kl_weight": kl_weight(step)}),
+                            val, len(tr), max(len(va), 1))
     if stage == 2:
         def batch(ds):
             if len(ds) == 0:
@@ -104,26 +138,59 @@ def stage_inputs(stage: int, v: Variant, data: Prepared, models: Models):
                 out[f"q{s}_loc"], out[f"q{s}_scale"] = encode_sequence_windows(models.human, win)
                 out["mask"] = mask
             return out, int(out["mask"].sum())
-        tr, nt = batch(data.human_train)
-        va, nv = batch(data.human_val)
-        return tr, va, nt, nv, min(spec.batch_size, len(data.human_train))
+        (tr, nt), (va, nv) = batch(data.human_train), batch(data.human_val)
+        dyn = models.dynamics
+        return _sequence_problem(dyn, dyn.model, dyn.guide, tr, va, (nt, nv), spec.batch_size, dyn.svi_inputs)
+    return _stage4_problem(v, data, models, spec.batch_size)
 
-    def batch4(ds):
+
+def _stage4_problem(v: Variant, data: Prepared, models: Models, batch_size: int) -> StageProblem:
+    w, origin, m = v.window, v.model.window_origin, v.model
+    emb = models.embodiment
+    relative = origin == "previous_frame"
+
+    def batch(ds):
         if len(ds) == 0:
             return None, 1
         xr, win, mask = sequence_tensors(ds, "robot", data.robot_norm, "robot", w, origin)
         qloc, qscale = encode_sequence_windows(models.robot, win)
         xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w, origin)
-        u = human_input(v, models, xh)
-        return {"xr": xr, "u": u, "qr_loc": qloc, "qr_scale": qscale, "mask": mask}, int(mask.sum())
-    tr, nt = batch4(data.hri_train)
-    va, nv = batch4(data.hri_val)
-    return tr, va, nt, nv, min(spec.batch_size, len(data.hri_train))
+        out = {"xr": xr, "u": human_input(v, models, xh), "qr_loc": qloc, "qr_scale": qscale, "mask": mask}
+        if m.stage4_objective != "teacher_forced":
+            out["target"], out["target_mask"] = target_windows(ds, "robot", data.robot_norm, w)
+        return out, int(mask.sum())
+
+    (tr, nt), (va, nv) = batch(data.hri_train), batch(data.hri_val)
+    fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent)
+    if m.stage4_objective == "teacher_forced":
+        return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs)
+
+    def inputs(b, idx):
+        if m.stage4_objective == "free_running":
+            return (b,), {"idx": idx, "size": b["mask"].shape[0]}
+        _, kw = emb.svi_inputs(b, idx)
+        return (b,), {**kw, "idx": idx}
+
+    if m.stage4_objective == "free_running":
+        def model(b, *, pass_=None, size=None, idx=None):
+            emb.free_running_model(b, idx=idx, size=size, **fr)
+
+        def guide(b, *, pass_=None, size=None, idx=None):
+            emb.free_running_guide(b, idx=idx, size=size, **fr)
+    else:   # both: the paper's teacher-forced KL plus the free-running likelihood
+        def model(b, *, pass_=None, size=None, idx=None):
+            emb.model(select(b, idx), pass_=pass_, size=size)
+            emb.free_running_model(b, idx=idx, size=size, **fr)
+
+        def guide(b, *, pass_=None, size=None, idx=None):
+            emb.guide(select(b, idx), pass_=pass_, size=size)
+            emb.free_running_guide(b, idx=idx, size=size, **fr)
+    return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs)
 
 
 @torch.no_grad()
 def human_input(v: Variant, models: Models, xh: torch.Tensor) -> torch.Tensor:
-    """Stage 4's input stream ``u (B, T, U)`` from the normalised human frames ``xh (B, T, 9)``."""
+    """Stage 4's input stream ``u (B, T, U)`` from the normalised human frames ``xh (B, T, Dh)``."""
     kind = v.model.stage4_input
     if kind == "dynamics":
         loc, _ = models.dynamics.dynamics(xh)
@@ -147,6 +214,11 @@ def _payload(stage: int, v: Variant, models: Models, data: Prepared, fit: FitRes
     }
 
 
+def data_channels(data: Prepared) -> tuple[int, int]:
+    """``(human, robot)`` channel counts of the prepared data."""
+    return len(data.human_norm.channels["human"]), len(data.robot_norm.channels["robot"])
+
+
 def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int] = STAGES, resume: bool = False,
                  progress: bool = True) -> dict[int, FitResult | None]:
     """Fit the requested stages in order, writing ``RUN/stage{k}.pt`` after each.
@@ -159,7 +231,7 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
     bad = [s for s in stages if s not in STAGES]
     if bad:
         raise ValueError(f"--stages: unknown stage(s) {bad}; allowed: 1, 2, 3, 4")
-    models = build_models(v)
+    models = build_models(v, *data_channels(data))
     log = ckpt.JsonlLog(run / "log.jsonl")
     results: dict[int, FitResult | None] = {}
     try:
@@ -172,17 +244,16 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
                 if not done:
                     raise FileNotFoundError(f"{ckpt.stage_path(run, stage)}: stage {stage} ({STAGE_NAMES[stage]}) "
                                             f"is needed by a later stage; run it first (--stages {stage},...)")
-                module.load_state_dict(ckpt.load_stage(run, stage)["state_dict"])
+                ckpt.load_into(run, stage, module)
                 freeze(module)
                 results[stage] = None
                 continue
-            spec = v.stage_train(stage)
-            train, val, nt, nv, bs = stage_inputs(stage, v, data, models)
+            problem = stage_problem(stage, v, data, models)
             module.train()
             module.requires_grad_(True)
-            fit = fit_stage(stage, module, module.model, module.guide, train=train, val=val, train_units=nt,
-                            val_units=nv, spec=spec, seed=v.seed * 1000 + stage, batch_size=bs,
-                            anneal_kl=stage in (1, 3), log=log, progress=progress)
+            fit = fit_stage(stage, module, problem.model, problem.guide, train_args=problem.train_args,
+                            val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
+                            spec=v.stage_train(stage), seed=v.seed * 1000 + stage, log=log, progress=progress)
             freeze(module)
             ckpt.save_stage(run, stage, _payload(stage, v, models, data, fit))
             results[stage] = fit
@@ -192,15 +263,17 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
 
 
 def load_models(run: Path, stages: Iterable[int] = STAGES) -> tuple[Variant, Models, dict[str, Normaliser]]:
-    """Rebuild the frozen modules of a run directory from its checkpoints."""
-    import tomllib
+    """Rebuild the frozen modules of a run directory from its checkpoints (channel counts,
+    normalisations and names come from the checkpoints; errors name the file)."""
     run = Path(run)
-    v = variant_from_dict(tomllib.loads((run / "config.toml").read_text()))
-    models = build_models(v)
+    v = ckpt.read_config(run)
+    stages = list(stages)
+    first = ckpt.load_stage(run, stages[0])
+    channels = first["channels"]
+    models = build_models(v, len(channels["human"]), len(channels["robot"]))
     norms = {}
     for stage in stages:
-        payload = ckpt.load_stage(run, stage)
-        models.module(stage).load_state_dict(payload["state_dict"])
+        payload = ckpt.load_into(run, stage, models.module(stage))
         freeze(models.module(stage))
         norms = {k: Normaliser.from_state_dict(s) for k, s in payload["normalisers"].items()}
     return v, models, norms

@@ -47,15 +47,17 @@ def make_optimizer(spec: TrainSpec):
     return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm})
 
 
-def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *, train: Any, val: Any | None,
-              train_units: int, val_units: int, spec: TrainSpec, seed: int, batch_size: int | None,
-              anneal_kl: bool = False, log: Callable[[dict], None] | None = None,
-              progress: bool = True) -> FitResult:
+def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *,
+              train_args: Callable[[int], tuple[tuple, dict]], val_args: Callable[[], tuple[tuple, dict]] | None,
+              train_units: int, val_units: int, spec: TrainSpec, seed: int,
+              log: Callable[[dict], None] | None = None, progress: bool = True) -> FitResult:
     """Fit ``module``'s parameters by SVI on ``model``/``guide``.
 
-    ``train``/``val`` are the single positional argument of model and guide; losses are
-    reported per unit (window or valid time step: ``train_units``/``val_units``).
-    ``anneal_kl`` passes a linearly warmed-up ``kl_weight`` to model and guide.
+    ``train_args(step)`` gives the ``(args, kwargs)`` of model and guide for SVI step
+    ``step`` (1-based; a minibatch, a shared recurrent pass, the KL weight of the warm-up);
+    ``val_args()`` those of the validation loss (computed afresh at each evaluation, under
+    ``torch.no_grad``). Losses are reported per unit (window or valid time step:
+    ``train_units``/``val_units``).
     """
     pyro.clear_param_store()
     pyro.set_rng_seed(seed)
@@ -67,11 +69,8 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
                dynamic_ncols=True, leave=True)
     step = 0
     for step in bar:
-        kwargs: dict = {"batch_size": batch_size}
-        if anneal_kl:
-            warm = min(1.0, step / spec.kl_anneal_steps) if spec.kl_anneal_steps else 1.0
-            kwargs["kl_weight"] = spec.kl_weight * warm
-        loss = svi.step(train, **kwargs) / train_units
+        args, kwargs = train_args(step)
+        loss = svi.step(*args, **kwargs) / train_units
         if not math.isfinite(loss) or loss > spec.max_loss:
             module.load_state_dict(best_state)
             bar.close()
@@ -79,12 +78,10 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
                                    f"{'not finite' if not math.isfinite(loss) else f'above max_loss={spec.max_loss:g}'}; "
                                    "stopped, the last good parameters are kept (try a smaller lr)")
         rec = {"stage": stage, "step": step, "loss": loss}
-        if val is not None and (step % spec.eval_every == 0 or step == spec.steps):
+        if val_args is not None and (step % spec.eval_every == 0 or step == spec.steps):
             with torch.no_grad():
-                vk = {"batch_size": None}
-                if anneal_kl:
-                    vk["kl_weight"] = spec.kl_weight
-                v = elbo.loss(model, guide, val, **vk) / val_units
+                vargs, vkwargs = val_args()
+                v = elbo.loss(model, guide, *vargs, **vkwargs) / val_units
             rec["val_loss"] = v
             if v < best_val:
                 best_val, best_state, bad = v, copy.deepcopy(module.state_dict()), 0
@@ -101,7 +98,7 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
         if stopped:
             break
     bar.close()
-    if val is not None and math.isfinite(best_val):
+    if val_args is not None and math.isfinite(best_val):
         module.load_state_dict(best_state)
     else:
         best_val = None

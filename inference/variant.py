@@ -8,10 +8,10 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
 * top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
-  ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+  ``arm_scale_frames``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``
@@ -26,7 +26,7 @@ from typing import Any, Mapping, get_type_hints
 
 from pgm.dynamics import KL_DIRECTIONS
 from pgm.embedding import LIKELIHOODS
-from pgm.embodiment import STAGE4_INPUTS
+from pgm.embodiment import ROLLOUT_LATENTS, STAGE4_INPUTS, STAGE4_OBJECTIVES
 
 WINDOW_ORIGINS = ("absolute", "previous_frame")
 
@@ -49,6 +49,8 @@ class DataSpec:
     hri: str = "synthetic"            #: human-robot data: a path, or "synthetic"
     human_frame: str = choice("shoulder", "as_recorded", default="shoulder")
     scale_arm: bool = True            #: rescale each human to a reference arm length (HHI <-> HRI transfer)
+    #: frames over which the (causal) arm scale is estimated, then fixed (20 = 0.5 s at 40 Hz)
+    arm_scale_frames: int = bounded(20, lo=1)
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
     dynamics_data: str = choice("hhi", "hri", default="hhi")  #: what stages 1-2 are fitted on
     synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
@@ -71,6 +73,13 @@ class ModelSpec:
     #: what a window x_{t:t+w} is measured from: "absolute" (the normalised frames) or
     #: "previous_frame" (displacements from x_{t-1}, the last frame before the window)
     window_origin: str = choice(*WINDOW_ORIGINS, default="absolute")
+    #: stage 4's objective: "teacher_forced" (the paper's KL on the recorded robot past),
+    #: "free_running" (the chain generates its own past; recorded windows scored), or "both"
+    stage4_objective: str = choice(*STAGE4_OBJECTIVES, default="teacher_forced")
+    #: free-running rollouts draw z^r: its "mean", or "sample" (loc + scale * eps, eps a latent site)
+    rollout_latent: str = choice(*ROLLOUT_LATENTS, default="mean")
+    #: frames of each decoded window fed back in rollouts (evaluation); 0: the whole window
+    rollout_stride: int = bounded(0, lo=0)
 
 
 @dataclass(frozen=True)

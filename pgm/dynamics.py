@@ -20,6 +20,10 @@ reparameterised samples and enters as the factor ``jsd``. Data with one human on
 (the human side of human-robot trials, ``hri_only``) has no JSD term. Time is vectorised
 (``pyro.plate("time")``): given the observed frames, the ``d_t`` are conditionally
 independent, because ``h_t`` depends on observations only.
+
+Model and guide need the same recurrent pass. :meth:`TaskDynamics.svi_inputs` computes it
+once per SVI step (both humans in one batched pass) and hands it to both as ``pass_``;
+called without it, model and guide compute it themselves.
 """
 from __future__ import annotations
 
@@ -30,6 +34,7 @@ from torch import nn
 
 from .divergences import jsd_mc
 from .nets import GaussianHead, Recurrent, shift_right
+from .ops import TORCH
 
 KL_DIRECTIONS = ("pq", "qp")
 
@@ -44,7 +49,36 @@ def check_sequence_batch(batch: dict, keys: tuple[str, ...]) -> tuple[int, int]:
     return B, T
 
 
-class TaskDynamics(nn.Module):
+def select(batch: dict, idx: torch.Tensor | None) -> dict:
+    """The trials ``idx`` of a batch of padded sequences (all of them for ``None``)."""
+    return batch if idx is None else {k: v[idx] for k, v in batch.items()}
+
+
+class DynamicsSteps:
+    """One step of the dynamics, one definition for the torch module and its numpy mirror:
+    needs ``rnn`` (a :class:`~pgm.nets.Recurrent` or its mirror), ``d_head``, ``z_head``,
+    ``channels`` and ``ops``. Shapes: ``x (B, D)``, ``d (B, d)``."""
+
+    ops = TORCH
+
+    def initial_state(self, B: int, like=None):
+        """``h_0 = f(0, 0)``: the state before any frame (the sequence pass's ``shift_right``)."""
+        return self.rnn.step(self.ops.zeros(B, self.channels, like=like), self.rnn.zero_state(B))
+
+    def step(self, state, x):
+        """Consume one frame: ``h_{t+1} = f(h_t, x_t)``."""
+        return self.rnn.step(x, state)
+
+    def emit(self, state):
+        """``loc, scale (B, d)`` of ``p(d_t | h_t)``."""
+        return self.d_head(self.rnn.output(state))
+
+    def z_given_d(self, d):
+        """``d (..., d) -> loc, scale (..., Z)`` of ``p(z_t | d_t)``."""
+        return self.z_head(d)
+
+
+class TaskDynamics(DynamicsSteps, nn.Module):
     """The shared task dynamics ``d`` of two interacting humans.
 
     ``batch`` (see :meth:`model`) holds, for the two humans ``s = 1, 2``:
@@ -64,78 +98,69 @@ class TaskDynamics(nn.Module):
         self.rnn = Recurrent(channels, rnn_hidden, cell)
         self.d_head = GaussianHead(rnn_hidden, d_dim, hidden)
         self.z_head = GaussianHead(d_dim, z_dim, hidden)
-        self._memo: dict = {}
-
-    def _fingerprint(self) -> float:
-        return float(sum(p.detach().sum() for p in self.parameters()))
-
-    def _dynamics_of(self, batch: dict, s: int, idx: torch.Tensor, *, from_guide: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        """``p(d_t | h^s_t)`` of the subsampled trials, computed once per SVI step.
-
-        The guide and the model need the same recurrent pass. The guide (which SVI runs
-        first) leaves its result in a one-shot memo; the model takes it if it is for the
-        same batch, the same subsample and unchanged parameters, which halves the cost of
-        a step. Otherwise the model recomputes.
-        """
-        key = (id(batch), s)
-        if not from_guide:
-            hit = self._memo.pop(key, None)
-            if hit is not None and torch.equal(hit[0], idx) and hit[1] == self._fingerprint():
-                return hit[2], hit[3]
-        loc, scale = self.dynamics(batch[f"x{s}"][idx])
-        if from_guide:
-            self._memo = {k: v for k, v in self._memo.items() if k[0] == key[0]}
-            self._memo[key] = (idx, self._fingerprint(), loc, scale)
-        return loc, scale
 
     def dynamics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``x (B, T, D) -> loc, scale (B, T, d)`` of ``p(d_t | h_t)``, ``h_t`` from ``x_{<t}``."""
         assert x.shape[-1] == self.channels, x.shape
         return self.d_head(self.rnn(shift_right(x)))
 
-    def z_given_d(self, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``d (..., d) -> loc, scale (..., Z)`` of ``p(z_t | d_t)``."""
-        return self.z_head(d)
-
     @staticmethod
     def humans(batch: dict) -> tuple[int, ...]:
         """The humans present in ``batch``: (1, 2), or (1,) for single-human data (no JSD term)."""
         return (1, 2) if "x2" in batch else (1,)
 
-    def model(self, batch: dict, *, batch_size: int | None = None) -> None:
+    def recurrent_pass(self, batch: dict) -> dict:
+        """``{s: (loc, scale) (b, T, d)}`` of ``p(d_t | h^s_t)`` for every human, in one pass."""
+        humans = self.humans(batch)
+        x = torch.cat([batch[f"x{s}"] for s in humans], 0)
+        loc, scale = self.dynamics(x)
+        b = batch["mask"].shape[0]
+        return {s: (loc[k * b:(k + 1) * b], scale[k * b:(k + 1) * b]) for k, s in enumerate(humans)}
+
+    def svi_inputs(self, batch: dict, idx: torch.Tensor | None = None) -> tuple[tuple, dict]:
+        """Arguments of one SVI step on the trials ``idx``: the sub-batch and its recurrent pass."""
+        sub = select(batch, idx)
+        return (sub,), {"pass_": self.recurrent_pass(sub), "size": batch["mask"].shape[0]}
+
+    def _plate(self, batch, size):
+        b = batch["mask"].shape[0]
+        return pyro.plate("trials", size or b, subsample=torch.arange(b), dim=-2)
+
+    def model(self, batch: dict, *, pass_: dict | None = None, size: int | None = None) -> None:
+        """``batch``: the trials of this step; ``size``: all trials (the likelihood's scale)."""
         pyro.module(self.name, self)
         humans = self.humans(batch)
         B, T = check_sequence_batch(batch, tuple(f"x{s}" for s in humans) + tuple(f"q{s}_loc" for s in humans))
-        with pyro.plate("trials", B, subsample_size=batch_size, dim=-2) as idx:
-            m = batch["mask"][idx]
+        pass_ = pass_ if pass_ is not None else self.recurrent_pass(batch)
+        with self._plate(batch, size):
+            m = batch["mask"]
             with pyro.plate("time", T, dim=-1):
                 p_d = []
                 for s in humans:
-                    loc, scale = self._dynamics_of(batch, s, idx, from_guide=False)
-                    pd = dist.Normal(loc, scale).to_event(1)
+                    pd = dist.Normal(*pass_[s]).to_event(1)
                     p_d.append(pd)
                     d = pyro.sample(f"d_{s}", pd.mask(m))
                     z_loc, z_scale = self.z_given_d(d)
                     if self.kl_direction == "qp":
                         pyro.sample(f"z_{s}", dist.Normal(z_loc, z_scale).to_event(1).mask(m))
                     else:
-                        q = dist.Normal(batch[f"q{s}_loc"][idx], batch[f"q{s}_scale"][idx]).to_event(1)
+                        q = dist.Normal(batch[f"q{s}_loc"], batch[f"q{s}_scale"]).to_event(1)
                         kl = torch.distributions.kl_divergence(dist.Normal(z_loc, z_scale).to_event(1), q)
                         pyro.factor(f"kl_{s}", -kl * m)
                 if len(p_d) == 2:
                     jsd = jsd_mc(p_d[0], p_d[1], self.jsd_samples)  # (b, T)
                     pyro.factor("jsd", -self.jsd_weight * jsd * m)
 
-    def guide(self, batch: dict, *, batch_size: int | None = None) -> None:
+    def guide(self, batch: dict, *, pass_: dict | None = None, size: int | None = None) -> None:
         pyro.module(self.name, self)
         humans = self.humans(batch)
         B, T = check_sequence_batch(batch, tuple(f"x{s}" for s in humans))
-        with pyro.plate("trials", B, subsample_size=batch_size, dim=-2) as idx:
-            m = batch["mask"][idx]
+        pass_ = pass_ if pass_ is not None else self.recurrent_pass(batch)
+        with self._plate(batch, size):
+            m = batch["mask"]
             with pyro.plate("time", T, dim=-1):
                 for s in humans:
-                    loc, scale = self._dynamics_of(batch, s, idx, from_guide=True)
-                    pyro.sample(f"d_{s}", dist.Normal(loc, scale).to_event(1).mask(m))
+                    pyro.sample(f"d_{s}", dist.Normal(*pass_[s]).to_event(1).mask(m))
                     if self.kl_direction == "qp":
-                        q = dist.Normal(batch[f"q{s}_loc"][idx], batch[f"q{s}_scale"][idx]).to_event(1)
+                        q = dist.Normal(batch[f"q{s}_loc"], batch[f"q{s}_scale"]).to_event(1)
                         pyro.sample(f"z_{s}", q.mask(m))

@@ -21,11 +21,34 @@ from pyro import poutine
 from torch import nn
 
 from .nets import GaussianHead, mlp
+from .ops import TORCH, standard_noise
 
 LIKELIHOODS = ("normal", "laplace", "student_t")
 
 
-class MotionEmbedding(nn.Module):
+class EmbeddingSteps:
+    """The decoder side of the embedding, one definition for the torch module and its numpy
+    mirror (:mod:`pgm.lean`): needs ``decoder``, ``window``, ``channels``, ``likelihood``,
+    ``log_obs_scale`` and ``ops``."""
+
+    ops = TORCH
+
+    def decode(self, z):
+        """``z (..., Z) -> mean window (..., w, D)``."""
+        y = self.decoder(z)
+        return y.reshape(tuple(y.shape[:-1]) + (self.window, self.channels))
+
+    def obs_scale(self):
+        """``(D,)`` the observation scale ``sigma`` (normalised units)."""
+        return self.ops.exp(self.log_obs_scale)
+
+    def obs_noise(self, shape, gen=None, like=None):
+        """Observation noise of ``p(x | z)`` around its location: ``shape`` ending in ``D``,
+        drawn from the declared likelihood (normal, Laplace or Student-t) times ``sigma``."""
+        return standard_noise(self.ops, self.likelihood, shape, gen, like) * self.obs_scale()
+
+
+class MotionEmbedding(EmbeddingSteps, nn.Module):
     """VAE over windows of one agent's motion.
 
     Parameters (keyword-only)
@@ -65,11 +88,6 @@ class MotionEmbedding(nn.Module):
         assert x.shape[-2:] == (self.window, self.channels), x.shape
         h = torch.nn.functional.elu(self.encoder_body(x.flatten(-2)))
         return self.encoder_head(h)
-
-    def decode(self, z: torch.Tensor) -> torch.Tensor:
-        """``z (..., Z) -> mean window (..., w, D)``."""
-        assert z.shape[-1] == self.z_dim, z.shape
-        return self.decoder(z).unflatten(-1, (self.window, self.channels))
 
     def obs_dist(self, loc: torch.Tensor) -> dist.Distribution:
         """The likelihood ``L(x | loc, sigma)`` with batch shape of ``loc`` (..., w, D)."""

@@ -4,14 +4,27 @@ For a human-robot trial, over its frames ``t``::
 
     h^r_t = f_r(h^r_{t-1}, x^r_{t-1}, u_{t-1})
     z^r_t ~ p(z^r_t | h^r_t) = N(nu(h^r_t), diag tau(h^r_t)^2)
+    x^r_{t:t+w} ~ p(x^r | z^r_t)                     (the frozen stage-3 decoder)
 
-Objective: KL(p(z^r_t | h^r_t) || q(z^r_t | x^r_{t:t+w})) with ``q`` the frozen stage-3
-encoder (direction declared as in stage 2). The input ``u`` is a declared variant:
+The input ``u`` is a declared variant:
 
 * ``dynamics``  -- the mean of ``p(d_t | h^{s1}_t)`` of the frozen stage-2 model run on the
   human of the human-robot trial (the paper's method, "Human Motion Embedding");
 * ``human_raw`` -- the raw (normalised) human pose ("Raw Data HR");
 * ``none``      -- no input: the robot's own past only ("Raw Data R").
+
+Two objectives (``stage4_objective``), as two Pyro programs:
+
+* ``teacher_forced`` (the paper's): ``x^r_{t-1}`` is the *recorded* robot; the loss is
+  KL(p(z^r_t | h^r_t) || q(z^r_t | x^r_{t:t+w})) with ``q`` the frozen stage-3 encoder
+  (direction declared as in stage 2) -- :meth:`EmbodimentMapping.model` / ``guide``.
+* ``free_running``: the robot chain generates its own past, as it must in closed loop.
+  From ``h^r_0`` the chain draws ``z^r_t`` (its mean, or ``loc + scale * eps_t`` with the
+  standard-normal ``eps_t`` the program's latent site, whose guide is its prior), decodes
+  the window, feeds the window's first frame back as ``x^r_t`` and goes on; every decoded
+  window is scored against the recorded window under the decoder's likelihood --
+  :meth:`EmbodimentMapping.free_running_model` / ``free_running_guide``. ``both`` adds the
+  two objectives.
 """
 from __future__ import annotations
 
@@ -20,15 +33,49 @@ import pyro.distributions as dist
 import torch
 from torch import nn
 
-from .dynamics import KL_DIRECTIONS, check_sequence_batch
+from .dynamics import KL_DIRECTIONS, check_sequence_batch, select
 from .nets import GaussianHead, Recurrent, shift_right
+from .ops import TORCH
 
 STAGE4_INPUTS = ("dynamics", "human_raw", "none")
+STAGE4_OBJECTIVES = ("teacher_forced", "free_running", "both")
+ROLLOUT_LATENTS = ("mean", "sample")
 
 
-class EmbodimentMapping(nn.Module):
-    """``batch``: ``xr (B, T, R)`` normalised robot joints, ``u (B, T, U)`` the input stream
-    (``U = 0`` for ``none``), ``qr_loc, qr_scale (B, T, Z)`` and ``mask (B, T)``."""
+class EmbodimentSteps:
+    """One step of the robot chain, one definition for the torch module and its numpy mirror:
+    needs ``rnn``, ``z_head``, ``robot_channels``, ``input_dim`` and ``ops``.
+    Shapes: ``xr (B, R)``, ``u (B, U)``."""
+
+    ops = TORCH
+
+    def initial_state(self, B: int, like=None):
+        """``h^r_0 = f_r(0, 0)``: the state before any frame."""
+        zero = self.ops.zeros(B, self.robot_channels + self.input_dim, like=like)
+        return self.rnn.step(zero, self.rnn.zero_state(B))
+
+    def step(self, state, xr, u):
+        """Consume one robot frame and the input that came with it."""
+        return self.rnn.step(self.ops.cat([xr, u]) if self.input_dim else xr, state)
+
+    def emit(self, state):
+        """``loc, scale (B, Z)`` of ``p(z^r_t | h^r_t)``."""
+        return self.z_head(self.rnn.output(state))
+
+    def next_window(self, state, decoder, last, *, eps=None, relative: bool = False):
+        """The window ``x^r_{t:t+w}`` ``(B, w, R)`` decoded from ``z^r_t``: its mean
+        (``eps=None``) or ``loc + scale * eps`` (``eps (B, Z)``); with ``relative`` windows
+        the decoder's output is a displacement from ``last (B, R)``, the last frame consumed."""
+        loc, scale = self.emit(state)
+        z = loc if eps is None else loc + scale * eps
+        win = decoder.decode(z)
+        return win + last[:, None] if relative else win
+
+
+class EmbodimentMapping(EmbodimentSteps, nn.Module):
+    """Teacher-forced ``batch``: ``xr (B, T, R)`` normalised robot joints, ``u (B, T, U)`` the
+    input stream (``U = 0`` for ``none``), ``qr_loc, qr_scale (B, T, Z)`` and ``mask (B, T)``.
+    Free-running ``batch``: ``xr``, ``u``, ``valid (B, T)`` (frames inside the trial)."""
 
     def __init__(self, *, robot_channels: int, input_dim: int, z_dim: int, rnn_hidden: int = 64,
                  hidden: int = 64, cell: str = "gru", kl_direction: str = "pq", name: str = "embodiment"):
@@ -40,32 +87,91 @@ class EmbodimentMapping(nn.Module):
         self.rnn = Recurrent(robot_channels + input_dim, rnn_hidden, cell)
         self.z_head = GaussianHead(rnn_hidden, z_dim, hidden)
 
+    # ------------------------------------------------------------ teacher forced
     def prior(self, xr: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``xr (B, T, R), u (B, T, U) -> loc, scale (B, T, Z)`` of ``p(z^r_t | h^r_t)``."""
         assert xr.shape[-1] == self.robot_channels and u.shape[-1] == self.input_dim, (xr.shape, u.shape)
         inp = torch.cat([xr, u], dim=-1) if self.input_dim else xr
         return self.z_head(self.rnn(shift_right(inp)))
 
-    def model(self, batch: dict, *, batch_size: int | None = None) -> None:
+    def svi_inputs(self, batch: dict, idx: torch.Tensor | None = None) -> tuple[tuple, dict]:
+        """Arguments of one teacher-forced SVI step on the trials ``idx`` (the prior computed once)."""
+        sub = select(batch, idx)
+        return (sub,), {"pass_": self.prior(sub["xr"], sub["u"]), "size": batch["mask"].shape[0]}
+
+    def model(self, batch: dict, *, pass_=None, size: int | None = None) -> None:
         pyro.module(self.name, self)
         B, T = check_sequence_batch(batch, ("xr", "u", "qr_loc"))
-        with pyro.plate("trials", B, subsample_size=batch_size, dim=-2) as idx:
-            m = batch["mask"][idx]
+        loc, scale = pass_ if pass_ is not None else self.prior(batch["xr"], batch["u"])
+        with pyro.plate("trials", size or B, subsample=torch.arange(B), dim=-2):
+            m = batch["mask"]
             with pyro.plate("time", T, dim=-1):
-                loc, scale = self.prior(batch["xr"][idx], batch["u"][idx])
                 p = dist.Normal(loc, scale).to_event(1)
                 if self.kl_direction == "qp":
                     pyro.sample("z_r", p.mask(m))
                 else:
-                    q = dist.Normal(batch["qr_loc"][idx], batch["qr_scale"][idx]).to_event(1)
+                    q = dist.Normal(batch["qr_loc"], batch["qr_scale"]).to_event(1)
                     pyro.factor("kl_r", -torch.distributions.kl_divergence(p, q) * m)
 
-    def guide(self, batch: dict, *, batch_size: int | None = None) -> None:
+    def guide(self, batch: dict, *, pass_=None, size: int | None = None) -> None:
         pyro.module(self.name, self)
         B, T = check_sequence_batch(batch, ("xr",))
-        with pyro.plate("trials", B, subsample_size=batch_size, dim=-2) as idx:
-            m = batch["mask"][idx]
+        with pyro.plate("trials", size or B, subsample=torch.arange(B), dim=-2):
+            m = batch["mask"]
             with pyro.plate("time", T, dim=-1):
                 if self.kl_direction == "qp":
-                    q = dist.Normal(batch["qr_loc"][idx], batch["qr_scale"][idx]).to_event(1)
+                    q = dist.Normal(batch["qr_loc"], batch["qr_scale"]).to_event(1)
                     pyro.sample("z_r", q.mask(m))
+
+    # ------------------------------------------------------------ free running
+    def free_run(self, xr0: torch.Tensor, u: torch.Tensor, decoder, *, relative: bool,
+                 eps: torch.Tensor | None = None, start=None) -> torch.Tensor:
+        """The robot chain on its own: ``xr0 (B, R)`` the first recorded frame, ``u (B, T, U)``.
+
+        At ``t = 0`` the window is decoded from ``h^r_0`` (relative windows are measured from
+        ``xr0``); every later step consumes the previous window's first frame. Returns the
+        decoded windows ``(B, T, w, R)``; ``eps (B, T, Z)`` draws ``z^r_t = loc + scale * eps_t``
+        (``None``: the means).
+        """
+        B, T = u.shape[:2]
+        state = self.initial_state(B, like=xr0) if start is None else start
+        last = xr0
+        wins = []
+        for t in range(T):
+            win = self.next_window(state, decoder, last, eps=None if eps is None else eps[:, t], relative=relative)
+            wins.append(win)
+            last = win[:, 0]
+            state = self.step(state, last, u[:, t])
+        return torch.stack(wins, 1)
+
+    def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
+                           idx: torch.Tensor | None = None, size: int | None = None) -> None:
+        """The robot chain's generative program, scored against the recorded windows.
+
+        ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, ``target (B, T, w, R)`` the recorded
+        windows (absolute, normalised) and ``target_mask (B, T, w)``; ``decoder`` the frozen
+        stage-3 embedding.
+        """
+        pyro.module(self.name, self)
+        sub = select(batch, idx)
+        B, T = sub["xr"].shape[:2]
+        with pyro.plate("trials", size or B, subsample=torch.arange(B), dim=-2):
+            with pyro.plate("time", T, dim=-1):
+                eps = None
+                if latent == "sample":
+                    eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
+                wins = self.free_run(sub["xr"][:, 0], sub["u"], decoder, relative=relative, eps=eps)
+                fm = sub["target_mask"]
+                obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
+                pyro.sample("x_r", obs, obs=sub["target"])
+
+    def free_running_guide(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
+                           idx: torch.Tensor | None = None, size: int | None = None) -> None:
+        pyro.module(self.name, self)
+        if latent != "sample":
+            return
+        sub = select(batch, idx)
+        B, T = sub["xr"].shape[:2]
+        with pyro.plate("trials", size or B, subsample=torch.arange(B), dim=-2):
+            with pyro.plate("time", T, dim=-1):
+                pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))

@@ -1,4 +1,10 @@
-"""Small neural building blocks shared by the models (plain ``torch.nn``)."""
+"""Small neural building blocks shared by the models (plain ``torch.nn``), and their one-step API.
+
+Every recurrent block runs in two ways that compute the same thing: over whole sequences
+(``nn.GRU``/``nn.LSTM``, for training) and one step at a time (:meth:`Recurrent.step`,
+for rollouts, the closed loop and free-running training). A recurrent *state* is a
+``(B, H)`` tensor for a GRU and a pair ``((B, H), (B, H))`` for an LSTM.
+"""
 from __future__ import annotations
 
 import torch
@@ -6,6 +12,7 @@ from torch import nn
 from torch.nn import functional as F
 
 MIN_SCALE = 1e-3
+CELLS = ("gru", "lstm")
 
 
 def mlp(sizes: list[int], activation: type[nn.Module] = nn.ELU) -> nn.Sequential:
@@ -36,7 +43,8 @@ class GaussianHead(nn.Module):
 
 
 class Recurrent(nn.Module):
-    """A GRU or LSTM run over whole sequences: ``(B, T, in) -> (B, T, hidden)``.
+    """A single-layer GRU or LSTM: ``(B, T, in) -> (B, T, hidden)`` over whole sequences, or
+    one step ``(B, in), state -> state``.
 
     ``h_t`` is computed from inputs ``u_0 .. u_t``; callers shift inputs so that
     ``h_t = f(h_{t-1}, x_{t-1})`` (see :func:`shift_right`).
@@ -44,15 +52,47 @@ class Recurrent(nn.Module):
 
     def __init__(self, in_dim: int, hidden: int, cell: str = "gru"):
         super().__init__()
-        if cell not in ("gru", "lstm"):
+        if cell not in CELLS:
             raise ValueError(f"cell must be 'gru' or 'lstm', got {cell!r}")
         self.cell = cell
         self.rnn = (nn.GRU if cell == "gru" else nn.LSTM)(in_dim, hidden, batch_first=True)
         self.hidden = hidden
+        self.in_dim = in_dim
 
-    def forward(self, u: torch.Tensor) -> torch.Tensor:
-        out, _ = self.rnn(u)
+    def forward(self, u: torch.Tensor, state=None) -> torch.Tensor:
+        out, _ = self.rnn(u, self._batch_first_state(state))
         return out
+
+    def run(self, u: torch.Tensor, state=None):
+        """``(B, T, in)`` from ``state`` (default zeros) -> outputs ``(B, T, H)`` and the final state."""
+        out, last = self.rnn(u, self._batch_first_state(state))
+        if self.cell == "lstm":
+            return out, (last[0][0], last[1][0])
+        return out, last[0]
+
+    def _batch_first_state(self, state):
+        if state is None:
+            return None
+        if self.cell == "lstm":
+            return state[0][None].contiguous(), state[1][None].contiguous()
+        return state[None].contiguous()
+
+    def zero_state(self, B: int):
+        h = self.rnn.weight_hh_l0.new_zeros(B, self.hidden)
+        return (h, h.clone()) if self.cell == "lstm" else h
+
+    def step(self, x: torch.Tensor, state):
+        """One step ``x (B, in)`` -> the next state (the same weights as the sequence pass)."""
+        r = self.rnn
+        w = (r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0)
+        if self.cell == "lstm":
+            return torch.lstm_cell(x, state, *w)
+        return torch.gru_cell(x, state, *w)
+
+    @staticmethod
+    def output(state) -> torch.Tensor:
+        """The cell's output ``h`` of a state (``(B, H)``)."""
+        return state[0] if isinstance(state, tuple) else state
 
 
 def shift_right(x: torch.Tensor) -> torch.Tensor:

@@ -179,3 +179,12 @@ class InteractionDataset(Sequence[Recording]):
         """Machine-readable summary (see :func:`recordings.info.summarise`)."""
         from .info import summarise
         return summarise(self)
+
+
+def channel_ranges(trials, stream: str = "robot") -> np.ndarray:
+    """``(D,)`` max - min of each channel of ``stream`` over the given trials."""
+    X = np.concatenate([r.streams[stream] for r in trials]).astype(float)
+    rng = X.max(0) - X.min(0)
+    if np.any(rng <= 0):
+        raise ValueError(f"a {stream} channel is constant over the training trials; its range is 0")
+    return rng

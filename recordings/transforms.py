@@ -7,8 +7,11 @@ are put into the same representation:
 
 * :func:`shoulder_frame` -- positions relative to the right shoulder at the trial's
   first frame (the YuMi file's convention);
-* :func:`scale_arm` -- positions scaled so that the trial's median arm length
-  (upper arm + forearm) equals a reference length.
+* :func:`scale_arm` -- positions scaled so that the arm length (upper arm + forearm)
+  equals a reference length. The scale is causal: at frame ``t`` it is computed from the
+  frames up to ``t`` (at most the first ``frames`` of them, after which it is fixed), so
+  the same transform can run online, frame by frame (:class:`OnlineHumanFrame`), and
+  no frame is ever scaled by what comes after it.
 """
 from __future__ import annotations
 
@@ -47,15 +50,75 @@ def arm_length(x: np.ndarray) -> float:
     return float(np.median(upper + fore))
 
 
-def scale_arm(rec: Recording, streams=HUMAN_STREAMS, reference_m: float = REFERENCE_ARM_M) -> Recording:
-    """Every human stream scaled about the origin to a median arm length of ``reference_m``."""
+#: Frames over which the causal arm scale is estimated (0.5 s at 40 Hz); fixed afterwards.
+SCALE_FRAMES = 20
+
+
+def arm_lengths(x: np.ndarray) -> np.ndarray:
+    """``(T,)`` upper-arm + forearm length (m) of every frame of a ``(T, 9)`` arm stream."""
+    return np.linalg.norm(x[:, 3:6] - x[:, 0:3], axis=1) + np.linalg.norm(x[:, 6:9] - x[:, 3:6], axis=1)
+
+
+def causal_arm_scale(x: np.ndarray, frames: int = SCALE_FRAMES, reference_m: float = REFERENCE_ARM_M) -> np.ndarray:
+    """``(T,)`` scale factors: ``reference_m`` over the median arm length of frames
+    ``0 .. min(t, frames - 1)`` (NaN frames skipped; 1 until a finite frame is seen)."""
+    lengths = arm_lengths(np.asarray(x, float))
+    out = np.ones(len(lengths))
+    seen: list[float] = []
+    for t, length in enumerate(lengths):
+        if len(seen) < frames and np.isfinite(length):
+            seen.append(float(length))
+        if seen:
+            out[t] = reference_m / max(float(np.median(seen)), 1e-3)
+    return out
+
+
+def scale_arm(rec: Recording, streams=HUMAN_STREAMS, reference_m: float = REFERENCE_ARM_M,
+              frames: int = SCALE_FRAMES) -> Recording:
+    """Every human stream scaled about the origin to an arm length of ``reference_m``,
+    estimated causally over the first ``frames`` frames (:func:`causal_arm_scale`)."""
     out = dict(rec.streams)
     for s in streams:
         if s in rec.streams:
             x = _check(rec, s)
-            length = arm_length(x)
+            length = float(np.median(arm_lengths(x[:frames])))
             if not length > 1e-3:
-                raise DataError(f"degenerate arm (median length {length:.4f} m)", source=rec.source,
-                                field=s, trial=rec.trial)
-            out[s] = x * (reference_m / length)
+                raise DataError(f"degenerate arm (median length {length:.4f} m over the first {frames} frames)",
+                                source=rec.source, field=s, trial=rec.trial)
+            out[s] = (x * causal_arm_scale(x, frames, reference_m)[:, None]).astype(x.dtype)
     return rec.with_streams(out)
+
+
+class OnlineHumanFrame:
+    """The human representation applied frame by frame, causally (the online loop).
+
+    ``shoulder``: positions relative to the shoulder at the first finite frame; ``scale``:
+    the causal arm scale of :func:`causal_arm_scale`. ``frame (9,)`` as recorded ->
+    ``(9,)`` in the model's representation (NaN in, NaN out). Fed a whole trial frame by
+    frame it gives exactly what :func:`shoulder_frame` then :func:`scale_arm` give.
+    """
+
+    def __init__(self, *, shoulder: bool = True, scale: bool = True, frames: int = SCALE_FRAMES,
+                 reference_m: float = REFERENCE_ARM_M):
+        self.shoulder, self.scale, self.frames, self.reference_m = shoulder, scale, frames, reference_m
+        self.reset()
+
+    def reset(self) -> None:
+        self.origin: np.ndarray | None = None
+        self.lengths: list[float] = []
+        self.factor = 1.0
+
+    def __call__(self, frame) -> np.ndarray:
+        x = np.asarray(frame, float).reshape(9)
+        if not np.all(np.isfinite(x)):
+            return np.full(9, np.nan)
+        if self.shoulder:
+            if self.origin is None:
+                self.origin = np.tile(x[0:3], 3)
+            x = x - self.origin
+        if self.scale:
+            if len(self.lengths) < self.frames:
+                self.lengths.append(float(arm_lengths(x[None])[0]))
+                self.factor = self.reference_m / max(float(np.median(self.lengths)), 1e-3)
+            x = x * self.factor
+        return x

@@ -1,19 +1,21 @@
-"""Baselines evaluated beside the paper's method, on the same anchors (see :mod:`.base`).
+"""Baselines and floors, on the one method interface (:mod:`.base`).
 
-* ``gaussian``  -- the paper's DTW-aligned full-covariance Gaussian per gesture and joint;
-* ``promp``     -- an interaction ProMP per gesture, with phase estimation;
-* ``hold``, ``const_vel`` -- sanity floors.
+* ``gaussian``      -- the paper's DTW-aligned full-covariance Gaussian per gesture and joint
+  (told the gesture in the open-loop tables, as in the paper; inferring it in closed loop);
+* ``promp``         -- an interaction ProMP per gesture, with phase and gesture estimation;
+* ``hold``, ``const_vel``, ``hold_first`` -- sanity floors;
+* ``gesture_mean``  -- the per-gesture mean trajectory, told the gesture.
 
-``raw_hr`` and ``raw_r`` are stage-4 variants of the paper's model; they run through
-:class:`evaluation.generation.Generator` like the method itself.
+``raw_hr`` and ``raw_r`` are stage-4 variants of the paper's model; they run through the
+same generative chain as the method itself (:class:`evaluation.methods.ModelMethod`).
 """
-from .base import Baseline
-from .floors import ConstantVelocity, HoldLastPose
+from .base import Method, OnlineBaseline
+from .floors import ConstantVelocity, GestureMean, HoldFirstPose, HoldLastPose
 from .gaussian import DTWGaussian, dtw_align
 from .promp import InteractionProMP
 
 BASELINES = {"gaussian": DTWGaussian, "promp": InteractionProMP, "hold": HoldLastPose,
-             "const_vel": ConstantVelocity}
+             "const_vel": ConstantVelocity, "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
 
-__all__ = ["BASELINES", "Baseline", "ConstantVelocity", "DTWGaussian", "HoldLastPose", "InteractionProMP",
-           "dtw_align"]
+__all__ = ["BASELINES", "ConstantVelocity", "DTWGaussian", "GestureMean", "HoldFirstPose", "HoldLastPose",
+           "InteractionProMP", "Method", "OnlineBaseline", "dtw_align"]

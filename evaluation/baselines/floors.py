@@ -1,30 +1,42 @@
-"""Sanity floors: hold the last observed robot pose; extrapolate its last velocity."""
+"""Floors every learned method must beat: hold a pose, extrapolate, replay the gesture's mean.
+
+* ``hold``        -- ``x_{a+h} = x_{last}``: the last observed robot pose;
+* ``const_vel``   -- the last observed velocity, extrapolated (clipped to the joint limits);
+* ``hold_first``  -- the first observed pose for the whole trial (in closed loop: stand still);
+* ``gesture_mean``-- the per-gesture mean of the training trajectories, frame by frame from
+  the trial's onset (trials shorter than others hold their last frame), *told the gesture*
+  and blind to the person.
+"""
 from __future__ import annotations
 
 import numpy as np
 
-from .base import last_observed
+from .base import OnlineBaseline
 
 
-class HoldLastPose:
-    """``x_{a+h} = x_{last}``: what any predictor must beat to be useful."""
-
+class HoldLastPose(OnlineBaseline):
     name = "hold"
-    samples = False
 
-    def fit(self, train) -> "HoldLastPose":
-        return self
-
-    def predict(self, human, robot, action, anchor, horizon, observed, *, n_samples=0, rng=None):
-        k = last_observed(observed, anchor)
-        return np.repeat(robot[k][None], horizon, 0), None
+    def predict(self, horizon, *, samples=0):
+        _, r = self.last_robot()
+        return {"robot": np.repeat(r[None], horizon, 0)}
 
 
-class ConstantVelocity:
+class HoldFirstPose(OnlineBaseline):
+    name = "hold_first"
+
+    def predict(self, horizon, *, samples=0):
+        R = self.R
+        ok = np.flatnonzero(np.all(np.isfinite(R), 1))
+        if len(ok) == 0:
+            raise ValueError("hold_first: no robot frame observed yet")
+        return {"robot": np.repeat(R[ok[0]][None], horizon, 0)}
+
+
+class ConstantVelocity(OnlineBaseline):
     """``x_{a+h} = x_{last} + (h + gap) * (x_{last} - x_{last-1})``, clipped to the joint limits."""
 
     name = "const_vel"
-    samples = False
 
     def __init__(self, lower: np.ndarray | None = None, upper: np.ndarray | None = None):
         self.lower, self.upper = lower, upper
@@ -36,8 +48,36 @@ class ConstantVelocity:
             self.lower, self.upper = facts().lower, facts().upper
         return self
 
-    def predict(self, human, robot, action, anchor, horizon, observed, *, n_samples=0, rng=None):
-        k = last_observed(observed, anchor)
-        v = robot[k] - robot[k - 1] if k >= 1 and observed[k - 1] else np.zeros(robot.shape[1])
-        steps = np.arange(anchor - k, anchor - k + horizon)[:, None]
-        return np.clip(robot[k] + steps * v, self.lower, self.upper), None
+    def predict(self, horizon, *, samples=0):
+        k, r = self.last_robot()
+        R = self.R
+        v = r - R[k - 1] if k >= 1 and np.all(np.isfinite(R[k - 1])) else np.zeros_like(r)
+        steps = np.arange(self.t - k, self.t - k + horizon)[:, None]
+        return {"robot": np.clip(r + steps * v, self.lower, self.upper)}
+
+
+class GestureMean(OnlineBaseline):
+    """Per-gesture mean robot trajectory, indexed by the frame since the trial's onset."""
+
+    name = "gesture_mean"
+    told_gesture = True
+
+    def fit(self, train) -> "GestureMean":
+        by: dict[str, list[np.ndarray]] = {}
+        for r in train:
+            by.setdefault(r.action, []).append(r.streams["robot"].astype(float))
+        self.means = {}
+        for action, trajs in by.items():
+            T = max(len(x) for x in trajs)
+            padded = np.stack([np.concatenate([x, np.repeat(x[-1:], T - len(x), 0)]) for x in trajs])
+            self.means[action] = padded.mean(0)
+        return self
+
+    def trajectory(self, action: str, frames: np.ndarray) -> np.ndarray:
+        if action not in self.means:
+            raise KeyError(f"gesture_mean has no training trials of {action!r} (fitted: {sorted(self.means)})")
+        m = self.means[action]
+        return m[np.clip(frames, 0, len(m) - 1)]
+
+    def predict(self, horizon, *, samples=0):
+        return {"robot": self.trajectory(self.need_gesture(), np.arange(self.t, self.t + horizon))}

@@ -7,8 +7,14 @@ trial's joint ``j`` is aligned to the reference's joint ``j`` by dynamic time wa
 ``(n_trials, T_DTW)`` matrix of each joint gets a Gaussian with a full ``T_DTW x T_DTW``
 covariance (Ledoit-Wolf shrinkage: a handful of trials cannot estimate it unshrunk).
 Predictions are non-adaptive: whole trajectories started at the trial's onset (frame 0),
-read at the anchor's frames, without looking at the human; past ``T_DTW`` the last value
-holds.
+read at the predicted frames, without looking at the robot; past ``T_DTW`` the last value
+holds. Samples are whole trajectories, drawn once per trial at ``reset`` (a sample is one
+coherent behaviour).
+
+The paper's model is told the gesture (``told_gesture=True``, the default here, and said
+so in every table); with ``told_gesture=False`` the gesture is inferred from the observed
+human by the interaction ProMP's human model (as in closed loop, where only the
+``gesture_mean`` floor is told).
 """
 from __future__ import annotations
 
@@ -17,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from dtaidistance import dtw
 from sklearn.covariance import LedoitWolf
+
+from .base import OnlineBaseline
 
 
 def dtw_align(reference: np.ndarray, series: np.ndarray) -> np.ndarray:
@@ -36,16 +44,17 @@ class _JointGaussian:
     chol: np.ndarray       # (T_DTW, T_DTW)
 
 
-class DTWGaussian:
+class DTWGaussian(OnlineBaseline):
     """Per gesture and joint: a full-covariance Gaussian over DTW-aligned trajectories."""
 
     name = "gaussian"
     samples = True
 
-    def __init__(self, *, stream: str = "robot"):
-        self.stream = stream
+    def __init__(self, *, stream: str = "robot", told_gesture: bool = True, refresh: int = 10):
+        self.stream, self.told_gesture, self.refresh = stream, told_gesture, refresh
         self.models: dict[str, list[_JointGaussian]] = {}
         self.aligned: dict[str, np.ndarray] = {}
+        self.recogniser = None
 
     def fit(self, train) -> "DTWGaussian":
         by_action: dict[str, list[np.ndarray]] = {}
@@ -67,6 +76,10 @@ class DTWGaussian:
                 cov = cov + 1e-8 * np.eye(len(mean))
                 joints.append(_JointGaussian(mean, np.linalg.cholesky(cov)))
             self.models[action] = joints
+        if not self.told_gesture:
+            from .promp import InteractionProMP
+
+            self.recogniser = InteractionProMP(refresh=self.refresh).fit(train)
         return self
 
     def _model(self, action: str) -> list[_JointGaussian]:
@@ -86,15 +99,36 @@ class DTWGaussian:
         js = self._model(action)
         return np.stack([g.mean + rng.standard_normal((n, len(g.mean))) @ g.chol.T for g in js], -1)
 
-    def predict(self, human, robot, action, anchor, horizon, observed, *, n_samples=0, rng=None):
-        frames = np.arange(anchor, anchor + horizon)
-        mean = self.trajectory(action, frames)
-        if not n_samples:
-            return mean, None
-        rng = rng or np.random.default_rng(0)
-        key = (id(robot), action, n_samples)          # one set of whole trajectories per test trial
-        if getattr(self, "_cache_key", None) != key:
-            self._cache_key, self._cache = key, self.sample_trajectories(action, n_samples, rng)
-        S = self._cache
-        idx = np.clip(frames, 0, S.shape[1] - 1)
-        return mean, S[:, idx]
+    # ------------------------------------------------------------------ online
+    def reset(self, *, action=None, seed=0):
+        super().reset(action=action, seed=seed)
+        self._paths: dict = {}
+        if self.recogniser is not None:
+            self.recogniser.reset(seed=seed)
+
+    def observe(self, human, robot):
+        super().observe(human, robot)
+        if self.recogniser is not None:
+            self.recogniser.observe(human, robot)
+
+    def advance(self, n):
+        super().advance(n)
+        if self.recogniser is not None:
+            self.recogniser.advance(n)
+
+    def gesture(self) -> str:
+        if self.told_gesture:
+            return self.need_gesture()
+        return self.recogniser.estimate()[0]
+
+    def predict(self, horizon, *, samples=0):
+        action = self.gesture()
+        frames = np.arange(self.t, self.t + horizon)
+        out = {"robot": self.trajectory(action, frames), "gesture": action}
+        if samples:
+            key = (action, samples)
+            if key not in self._paths:       # one set of whole trajectories per trial and gesture
+                self._paths[key] = self.sample_trajectories(action, samples, self.rng)
+            S = self._paths[key]
+            out["robot_samples"] = S[:, np.clip(frames, 0, S.shape[1] - 1)]
+        return out

@@ -15,14 +15,15 @@ residual variance. At an anchor the trial's duration ``T`` is estimated (maximum
 marginal likelihood of the observed human frames over a grid around the training
 durations), then ``w`` is conditioned on the observed human and robot frames (at most
 ``max_obs`` of them, the most recent), and the robot's future is read at the future
-phases (clipped at the end).
+phases (clipped at the end). The gesture is inferred the same way (the gesture whose
+best duration explains the observed human best), unless the method is told it.
 """
 from __future__ import annotations
 
 import numpy as np
 from sklearn.covariance import LedoitWolf
 
-from .base import last_observed
+from .base import OnlineBaseline
 
 
 def basis(phase: np.ndarray, n: int, width: float | None = None) -> np.ndarray:
@@ -33,16 +34,26 @@ def basis(phase: np.ndarray, n: int, width: float | None = None) -> np.ndarray:
     return B / B.sum(1, keepdims=True)
 
 
-class InteractionProMP:
-    """Joint human-robot ProMP per gesture with phase estimation and conditioning."""
+class InteractionProMP(OnlineBaseline):
+    """Joint human-robot ProMP per gesture with phase estimation and conditioning.
+
+    Args:
+        told_gesture: use the trial's gesture label (``reset(action=...)``); by default the
+            gesture is inferred from the observed human (maximum marginal likelihood over
+            gestures and durations), as in closed loop.
+        refresh: frames between re-estimates of gesture and phase (1: at every prediction);
+            the estimate uses every other one of the last ``max_obs`` observed frames.
+    """
 
     name = "promp"
     samples = True
 
     def __init__(self, *, n_basis: int = 15, ridge: float = 1e-6, max_obs: int = 20, durations: int = 21,
-                 condition_robot: bool = True):
+                 condition_robot: bool = True, told_gesture: bool = False, refresh: int = 1):
         self.n_basis, self.ridge, self.max_obs = n_basis, ridge, max_obs
         self.n_durations, self.condition_robot = durations, condition_robot
+        self.told_gesture, self.refresh = told_gesture, max(1, int(refresh))
+        self.estimate_stride = 2     # every other observed frame for gesture and phase (a 4x cheaper search)
         self.g: dict[str, dict] = {}
 
     def fit(self, train) -> "InteractionProMP":
@@ -69,6 +80,10 @@ class InteractionProMP:
                               "durations": np.linspace(0.7 * lens.min(), 1.3 * lens.max(), self.n_durations)}
         return self
 
+    def reset(self, *, action=None, seed=0):
+        super().reset(action=action, seed=seed)
+        self._estimate = None       # (frame, gesture, duration)
+
     def _design(self, phases: np.ndarray, channels: np.ndarray, C: int) -> np.ndarray:
         """Rows: one per (phase, channel) observation; columns: the stacked weights."""
         P = basis(np.clip(phases, 0, 1), self.n_basis)
@@ -77,44 +92,65 @@ class InteractionProMP:
             Psi[k::len(channels), c * self.n_basis:(c + 1) * self.n_basis] = P
         return Psi
 
-    def _observations(self, human, robot, observed, anchor):
-        idx = np.flatnonzero(observed[:anchor])[-self.max_obs:]
-        return idx, np.concatenate([human[idx], robot[idx]], 1)
+    def _human_fit(self, g: dict, idx: np.ndarray, y_h: np.ndarray) -> tuple[float, float]:
+        """The duration that best explains the observed human frames, and its log likelihood
+        (all candidate durations at once, on the human channels' weights only)."""
+        n_h = y_h.shape[1] * self.n_basis
+        mu, cov = g["mu"][:n_h], g["cov"][:n_h, :n_h]
+        y = y_h.reshape(-1)
+        noise = np.tile(g["noise"][:y_h.shape[1]], len(idx))
+        Psi = np.stack([self._design(idx / (T - 1), np.arange(y_h.shape[1]), y_h.shape[1])
+                        for T in g["durations"]])                                   # (K, n, n_h)
+        S = Psi @ cov @ Psi.transpose(0, 2, 1) + np.eye(len(y)) * noise            # (K, n, n)
+        L = np.linalg.cholesky(S)
+        r = y[None] - Psi @ mu                                                      # (K, n)
+        a = np.linalg.solve(L, r[..., None])[..., 0]
+        ll = -0.5 * (a ** 2).sum(-1) - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(-1)
+        ll = np.where(np.isfinite(ll), ll, -np.inf)
+        k = int(np.argmax(ll))
+        return float(g["durations"][k]), float(ll[k])
 
-    def predict(self, human, robot, action, anchor, horizon, observed, *, n_samples=0, rng=None):
-        if action not in self.g:
-            raise KeyError(f"the ProMP has no training trials of {action!r} (fitted: {sorted(self.g)})")
+    def _observations(self):
+        ok = np.flatnonzero(self.observed())[-self.max_obs:]
+        if len(ok) == 0:
+            raise ValueError(f"{self.name}: no frame observed yet")
+        return ok, self.H[ok], self.R[ok]
+
+    def estimate(self) -> tuple[str, float]:
+        """The gesture (told, or inferred) and the trial's duration, re-estimated every ``refresh`` frames."""
+        if self._estimate is not None and self.t - self._estimate[0] < self.refresh:
+            return self._estimate[1], self._estimate[2]
+        idx, Hh, _ = self._observations()
+        idx, Hh = idx[::self.estimate_stride], Hh[::self.estimate_stride]
+        candidates = [self.need_gesture()] if self.told_gesture else sorted(self.g)
+        missing = [a for a in candidates if a not in self.g]
+        if missing:
+            raise KeyError(f"the ProMP has no training trials of {missing[0]!r} (fitted: {sorted(self.g)})")
+        fits = {a: self._human_fit(self.g[a], idx, Hh) for a in candidates}
+        action = max(fits, key=lambda a: fits[a][1])
+        self._estimate = (self.t, action, fits[action][0])
+        return action, fits[action][0]
+
+    def predict(self, horizon, *, samples=0):
+        action, T = self.estimate()
         g = self.g[action]
-        C, Dh = g["C"], human.shape[1]
-        last_observed(observed, anchor)
-        idx, Y = self._observations(human, robot, observed, anchor)
-        hum = np.arange(Dh)
-        chans = np.arange(C) if self.condition_robot else hum
-        # phase estimate: the duration that best explains the observed human frames
-        best, best_ll = float(np.median(g["durations"])), -np.inf
-        y_h = Y[:, hum].reshape(-1)
-        for T in g["durations"]:
-            Psi = self._design(idx / (T - 1), hum, C)
-            S = Psi @ g["cov"] @ Psi.T + np.diag(np.tile(g["noise"][hum], len(idx)))
-            r = y_h - Psi @ g["mu"]
-            L = np.linalg.cholesky(S)
-            a = np.linalg.solve(L, r)
-            ll = -0.5 * a @ a - np.log(np.diag(L)).sum()
-            if np.isfinite(ll) and ll > best_ll:
-                best, best_ll = T, ll
-        Psi = self._design(idx / (best - 1), chans, C)
+        C = g["C"]
+        idx, Hh, Rr = self._observations()
+        Dh = Hh.shape[1]
+        Y = np.concatenate([Hh, Rr], 1)
+        chans = np.arange(C) if self.condition_robot else np.arange(Dh)
+        Psi = self._design(idx / (T - 1), chans, C)
         y = Y[:, chans].reshape(-1)
         S = Psi @ g["cov"] @ Psi.T + np.diag(np.tile(g["noise"][chans], len(idx)))
         K = np.linalg.solve(S, Psi @ g["cov"]).T
         mu = g["mu"] + K @ (y - Psi @ g["mu"])
         cov = g["cov"] - K @ Psi @ g["cov"]
         rob = np.arange(Dh, C)
-        Pf = self._design(np.arange(anchor, anchor + horizon) / (best - 1), rob, C)
-        mean = (Pf @ mu).reshape(horizon, len(rob))
-        if not n_samples:
-            return mean, None
-        rng = rng or np.random.default_rng(0)
-        cov = 0.5 * (cov + cov.T) + 1e-9 * np.eye(len(mu))
-        ws = rng.multivariate_normal(mu, cov, size=n_samples, method="cholesky")
-        noise = rng.standard_normal((n_samples, horizon, len(rob))) * np.sqrt(g["noise"][rob])
-        return mean, (ws @ Pf.T).reshape(n_samples, horizon, len(rob)) + noise
+        Pf = self._design(np.arange(self.t, self.t + horizon) / (T - 1), rob, C)
+        out = {"robot": (Pf @ mu).reshape(horizon, len(rob)), "gesture": action}
+        if samples:
+            cov = 0.5 * (cov + cov.T) + 1e-9 * np.eye(len(mu))
+            ws = self.rng.multivariate_normal(mu, cov, size=samples, method="cholesky")
+            noise = self.rng.standard_normal((samples, horizon, len(rob))) * np.sqrt(g["noise"][rob])
+            out["robot_samples"] = (ws @ Pf.T).reshape(samples, horizon, len(rob)) + noise
+        return out

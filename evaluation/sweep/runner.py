@@ -54,7 +54,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
     spec = ProtocolSpec(every=int(evaluation.get("every", 10)), samples=int(evaluation.get("samples", 30)),
                         horizon=int(evaluation.get("horizon", 40)), seed=seed)
     res = evaluate([d / "run"], data["hri_test"], d / "eval", hhi=data.get("hhi_test"), spec=spec,
-                   fit_missing=False, figures=False, progress=False)
+                   fit_missing=False, figures=False, progress=False).metrics
     role = next(iter(res["methods"]))
     methods = {}
     for name, e in res["methods"].items():

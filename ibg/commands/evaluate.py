@@ -55,7 +55,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from evaluation.evaluate import evaluate
 
     res = evaluate(args.runs, args.hri, args.out, hhi=args.hhi, spec=_spec(args), fit_missing=not args.no_fit,
-                   progress=not args.quiet)
+                   progress=not args.quiet).metrics
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'metrics.json'} and {len(res.get('figures', []))} figures ({res['seconds']} s)")
     return 0

@@ -65,7 +65,7 @@ def load_robot(path: str, args) -> tuple[np.ndarray, float, object]:
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    from evaluation.simulation import play
+    from simulation import play
 
     Q, rate, rec = load_robot(args.robot, args)
     human = None

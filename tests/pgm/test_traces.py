@@ -38,7 +38,8 @@ def test_embedding_trace_and_registration():
 def test_dynamics_trace_has_jsd_factor(direction, expected):
     pyro.clear_param_store()
     m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8, kl_direction=direction)
-    tr = poutine.trace(m.model).get_trace(_seq_batch(), batch_size=3)
+    args, kwargs = m.svi_inputs(_seq_batch(), torch.tensor([0, 2, 4]))
+    tr = poutine.trace(m.model).get_trace(*args, **kwargs)
     names = {n for n, s in tr.nodes.items() if s["type"] == "sample" and n not in ("trials", "time")}
     assert names == expected
     assert tr.nodes["d_1"]["value"].shape == (3, T, D_)
@@ -47,6 +48,26 @@ def test_dynamics_trace_has_jsd_factor(direction, expected):
     # the factor is -weight * (Monte-Carlo JSD); single estimates may dip below 0, their mean not
     assert tr.nodes["jsd"]["log_prob"].mean() < 0
     assert any(k.startswith("task_dynamics$$$rnn") for k in pyro.get_param_store().keys())
+
+
+def test_model_and_guide_share_one_recurrent_pass():
+    """The guide's p(d | h) is the model's own (its KL term is zero), computed once per step."""
+    m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8)
+    calls = []
+    original = m.dynamics
+    m.dynamics = lambda x: (calls.append(x.shape), original(x))[1]
+    args, kwargs = m.svi_inputs(_seq_batch(), torch.tensor([1, 3]))
+    assert len(calls) == 1 and calls[0][0] == 4          # both humans of 2 trials in one pass
+    g = poutine.trace(m.guide).get_trace(*args, **kwargs)
+    tr = poutine.trace(poutine.replay(m.model, trace=g)).get_trace(*args, **kwargs)
+    assert len(calls) == 1
+    for s in (1, 2):
+        assert torch.equal(g.nodes[f"d_{s}"]["fn"].base_dist.base_dist.loc, tr.nodes[f"d_{s}"]["fn"].base_dist.base_dist.loc)
+    # the subsample scales the likelihood by all trials / trials of this step
+    assert tr.nodes["jsd"]["scale"] == 5 / 2
+    # called without a precomputed pass, model and guide compute it themselves
+    plain = poutine.trace(m.model).get_trace(_seq_batch())
+    assert plain.nodes["d_1"]["value"].shape == (B, T, D_)
 
 
 def test_single_human_dynamics_has_no_jsd():
@@ -64,6 +85,39 @@ def test_embodiment_trace(direction, site):
     assert site in tr.nodes and tr.nodes[site]["fn"].batch_shape == (B, T)
     with pytest.raises(AssertionError):
         m.prior(b["xr"], torch.randn(B, T, D_ + 1))
+
+
+@pytest.mark.parametrize("latent", ["mean", "sample"])
+@pytest.mark.parametrize("relative", [False, True])
+def test_free_running_program(latent, relative):
+    """The robot chain generates its own past; every decoded window is scored against the recorded one."""
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    emb.requires_grad_(False)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8)
+    xr = torch.randn(B, T, 7)
+    target = torch.randn(B, T, 4, 7)
+    tmask = torch.ones(B, T, 4, dtype=torch.bool)
+    tmask[0, -3:] = False
+    b = {"xr": xr, "u": torch.randn(B, T, D_), "target": target, "target_mask": tmask,
+         "mask": torch.ones(B, T, dtype=torch.bool)}
+    kw = dict(decoder=emb, relative=relative, latent=latent)
+    g = poutine.trace(m.free_running_guide).get_trace(b, **kw)
+    tr = poutine.trace(poutine.replay(m.free_running_model, trace=g)).get_trace(b, **kw)
+    assert tr.nodes["x_r"]["is_observed"] and tr.nodes["x_r"]["fn"].event_shape == (4, 7)
+    assert tr.nodes["x_r"]["fn"].batch_shape == (B, T)
+    assert ("eps_r" in tr.nodes) == (latent == "sample") and ("eps_r" in g.nodes) == (latent == "sample")
+    # the recorded robot past is never read after the first frame: changing it changes nothing
+    b2 = dict(b, xr=torch.cat([xr[:, :1], torch.randn(B, T - 1, 7)], 1))
+    tr2 = poutine.trace(poutine.replay(m.free_running_model, trace=g)).get_trace(b2, **kw)
+    tr.compute_log_prob()
+    tr2.compute_log_prob()
+    assert torch.equal(tr.nodes["x_r"]["log_prob"], tr2.nodes["x_r"]["log_prob"])
+    # masked frames do not count
+    b3 = dict(b, target=target.clone())
+    b3["target"][0, -3:] += 100.0
+    tr3 = poutine.trace(poutine.replay(m.free_running_model, trace=g)).get_trace(b3, **kw)
+    tr3.compute_log_prob()
+    assert torch.allclose(tr.nodes["x_r"]["log_prob_sum"], tr3.nodes["x_r"]["log_prob_sum"])
 
 
 def test_causality_of_the_recurrent_prior():

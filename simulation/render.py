@@ -1,6 +1,6 @@
 """Off-screen rendering to MP4 (imageio's ffmpeg plugin) or PNG frames.
 
-``MUJOCO_GL`` defaults to ``egl`` (head-less) when :mod:`evaluation.simulation` is
+``MUJOCO_GL`` defaults to ``egl`` (head-less) when :mod:`simulation` is
 imported; set it to ``osmesa`` or ``glfw`` beforehand to choose otherwise. Files are written to a temporary name and renamed when complete.
 """
 from __future__ import annotations

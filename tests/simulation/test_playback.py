@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from evaluation.simulation import HumanPlacement, YumiSim, build_scene, play
+from simulation import HumanPlacement, YumiSim, build_scene, play
 from recordings import load
 from robot import SafetyLimits, facts
 

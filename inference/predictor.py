@@ -1,0 +1,143 @@
+"""A trained run as an online predictor in recording units: reset, observe, predict.
+
+:class:`ChainPredictor` wraps the generative chain (:class:`pgm.chain.Chain`) of a run
+with its normalisations. It is the one way a trained model is driven, frame by frame:
+by the evaluation protocols (open loop: it observes the recorded robot), by the closed
+loop (it observes the simulator's joints) and by :meth:`ibg.api.TrainedModel.predict`.
+
+* :meth:`observe` consumes one frame: ``human (Dh,)`` in the run's human representation,
+  ``robot (Dr,)`` rad. A human frame that is missing (``None`` or non-finite) leaves the
+  human state where it was (the robot is then driven by the last ``d``).
+* :meth:`predict` rolls out ``horizon`` frames from a copy of the state (the state itself
+  does not move): the mean, and with ``samples = S`` posterior-predictive draws.
+* :meth:`advance` lets ``n`` frames pass unobserved: the state consumes the model's own
+  mean predictions (the ``paper_blocks`` protocol between blocks).
+
+Posterior-predictive draws are ``paths`` by default: one standard-normal draw per
+sample and latent kind, kept from :meth:`reset` to the end of the trial, so sample ``k``
+is one coherent behaviour over the whole interaction; ``draws="sample"`` redraws every
+window. Shapes: ``predict`` returns ``robot (H, Dr)``, ``robot_samples (S, H, Dr)`` and,
+for the paper's method, ``human (H, Dh)``, ``human_samples (S, H, Dh)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pgm.chain import Chain, ChainState, Draws
+
+
+class ChainPredictor:
+    """Online filtering and prediction of one trained run (a :class:`evaluation.baselines.Method`).
+
+    Args:
+        chain: the run's generative chain (torch or numpy stages).
+        human_norm, robot_norm: ``(mean, std)`` pairs of ``(Dh,)``, ``(Dr,)`` arrays.
+        stride: frames of each decoded window fed back in a rollout (default the window).
+        obs_noise: add the decoder's observation noise to the sampled futures (the
+            predictive of one observation); ``False``: the predictive of the mean trajectory.
+        draws: ``"paths"`` (default) or ``"sample"`` (see the module doc).
+        seed: seeds the draws; :meth:`reset` restarts them.
+    """
+
+    samples = True
+    told_gesture = False
+
+    def __init__(self, chain: Chain, human_norm, robot_norm, *, stride: int | None = None, obs_noise: bool = True,
+                 draws: str = "paths", seed: int = 0, name: str = "model"):
+        self.chain, self.ops = chain, chain.ops
+        self.hm, self.hs = (np.asarray(a, np.float64) for a in human_norm)
+        self.rm, self.rs = (np.asarray(a, np.float64) for a in robot_norm)
+        self.stride, self.obs_noise, self.draw_mode, self.seed = stride, obs_noise, draws, seed
+        self.name = name
+        self._like = None
+        if chain.ops.name == "torch":
+            import torch
+            self._like = torch.zeros(1)
+        self.reset()
+
+    @property
+    def window(self) -> int:
+        return self.chain.window
+
+    @property
+    def predicts_human(self) -> bool:
+        return self.chain.predicts_human
+
+    # --------------------------------------------------------------- units
+    def _norm(self, x, mean, std):
+        return self.ops.asarray(((np.asarray(x, np.float64) - mean) / std)[None], like=self._like)
+
+    def _denorm(self, x, mean, std) -> np.ndarray:
+        return self.ops.to_numpy(x).astype(np.float64) * std + mean
+
+    def _gen(self, seed):
+        if self.ops.name == "torch":
+            import torch
+            return torch.Generator().manual_seed(int(seed))
+        return np.random.default_rng(seed)
+
+    # ------------------------------------------------------------ the loop
+    def fit(self, train) -> "ChainPredictor":
+        return self     # fitted by `ibg train`
+
+    def reset(self, *, action: str | None = None, seed: int | None = None) -> None:
+        """Back to the state before any frame; the draws restart from ``seed``. The gesture
+        (``action``) is never used: the model reads it from the human."""
+        self.state: ChainState = self.chain.initial_state(1, like=self._like)
+        self.frames = 0
+        self.missing = 0
+        s = self.seed if seed is None else seed
+        self._draws = Draws(self.ops, self.draw_mode, self._gen(s))
+        self._noise_gen = self._gen(s + 7919)
+
+    def observe(self, human, robot) -> bool:
+        """Consume one frame; returns False when the human frame was missing (not consumed)."""
+        xr = self._norm(robot, self.rm, self.rs)
+        ok = human is not None and bool(np.all(np.isfinite(human)))
+        xh = self._norm(human, self.hm, self.hs) if ok else self.state.last_human
+        self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
+        self.frames += 1
+        self.missing += int(not ok)
+        return ok
+
+    def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
+        """Consume ``(L, Dh)``, ``(L, Dr)`` frames (all present) in one call."""
+        xh = self.ops.asarray((np.asarray(human, np.float64) - self.hm) / self.hs, like=self._like)[None]
+        xr = self.ops.asarray((np.asarray(robot, np.float64) - self.rm) / self.rs, like=self._like)[None]
+        self.state, _ = self.chain.observe(self.state, xh, xr)
+        self.frames += len(robot)
+
+    def advance(self, n: int) -> None:
+        """``n`` frames pass unobserved: the state consumes the model's own mean predictions."""
+        if n > 0:
+            _, _, self.state = self.chain.rollout(self.state, n, stride=self.stride, human=False)
+            self.frames += n
+
+    def predict(self, horizon: int, *, samples: int = 0, human: bool = True) -> dict:
+        """The next ``horizon`` frames (recording units), from a copy of the state."""
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        if samples < 0:
+            raise ValueError(f"samples must be >= 0, got {samples}")
+        want_h = human and self.predicts_human
+        ph, pr, _ = self.chain.rollout(self.state, horizon, stride=self.stride, human=want_h)
+        out = {"robot": self._denorm(pr[0], self.rm, self.rs)}
+        if want_h:
+            out["human"] = self._denorm(ph[0], self.hm, self.hs)
+        if samples:
+            st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
+            sh, sr, _ = self.chain.rollout(st, horizon, draws=self._draws, stride=self.stride, human=want_h,
+                                           obs_noise=self.obs_noise, gen=self._noise_gen)
+            out["robot_samples"] = self._denorm(sr, self.rm, self.rs)
+            if want_h:
+                out["human_samples"] = self._denorm(sh, self.hm, self.hs)
+        return out
+
+    def next_window(self, *, samples: int = 0) -> np.ndarray:
+        """The robot's next decoded window, rad: ``(w, Dr)`` (mean) or ``(S, w, Dr)`` (paths;
+        no observation noise: these are commands). The fast path of the 40 Hz loop."""
+        if not samples:
+            win = self.chain.robot_window(self.state, Draws(self.ops, "mean"))
+            return self._denorm(win[0], self.rm, self.rs)
+        st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
+        return self._denorm(self.chain.robot_window(st, self._draws), self.rm, self.rs)

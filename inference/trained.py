@@ -1,0 +1,135 @@
+"""A trained run as one object: what notebooks, evaluation and the closed loop load.
+
+:func:`load_run` reads a run directory (checkpoints, config, manifest) into a
+:class:`TrainedRun`, which builds the generative chain on either array library and the
+online predictor, applies the run's human representation to recorded humans, and
+predicts the robot's future at an anchor (:meth:`TrainedRun.predict`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from pgm.chain import Chain
+from pgm.lean import lean
+from pgm.ops import NUMPY, TORCH
+from recordings import InteractionDataset, Recording
+
+from . import checkpoint as ckpt
+from .data import online_representation, prepare_humans
+from .predictor import ChainPredictor
+from .staged import STAGES, Models, load_models
+from .variant import Variant
+
+BACKENDS = ("torch", "numpy")
+
+
+def role_of(v: Variant) -> str:
+    """The part a run plays in a comparison: ``hme`` (the paper's method), ``raw_hr``,
+    ``raw_r``, or ``hri_only`` (dynamics fitted on the HRI humans)."""
+    if v.data.dynamics_data == "hri":
+        return "hri_only"
+    return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r"}[v.model.stage4_input]
+
+
+class TrainedRun:
+    """The four frozen stages of a run with its normalisations and manifest."""
+
+    def __init__(self, path: Path | None, variant: Variant, models: Models, norms: dict, manifest: dict):
+        self.path, self.variant, self.models, self.norms, self.manifest = path, variant, models, norms, manifest
+        self._chains: dict[str, Chain] = {}
+
+    @property
+    def role(self) -> str:
+        return role_of(self.variant)
+
+    @property
+    def name(self) -> str:
+        return self.variant.name
+
+    @property
+    def joint_ranges(self) -> np.ndarray:
+        """``(Dr,)`` the robot's joint ranges over the run's training trials (NRMSD units)."""
+        return np.asarray(self.manifest["joint_ranges_rad"], float)
+
+    @property
+    def home_pose(self) -> np.ndarray:
+        return np.asarray(self.manifest["home_pose_rad"], float)
+
+    @property
+    def rate_hz(self) -> float:
+        return float(self.variant.rate_hz)
+
+    def training_trials(self) -> InteractionDataset:
+        """The HRI training and validation trials stored in the run (its representation)."""
+        from .run import load_run_trials
+        return load_run_trials(self.path)
+
+    # ----------------------------------------------------------- generation
+    def chain(self, backend: str = "torch") -> Chain:
+        """The generative chain on the torch modules or on their numpy mirrors."""
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend not in self._chains:
+            m = self.models
+            stages = (m.human, m.dynamics, m.robot, m.embodiment)
+            if backend == "numpy":
+                stages = tuple(lean(s) for s in stages)
+            self._chains[backend] = Chain(*stages, stage4_input=self.variant.model.stage4_input,
+                                          relative=self.variant.model.window_origin == "previous_frame",
+                                          ops=NUMPY if backend == "numpy" else TORCH)
+        return self._chains[backend]
+
+    def predictor(self, *, backend: str = "numpy", **kwargs) -> ChainPredictor:
+        """An online predictor (:class:`~inference.predictor.ChainPredictor`) of this run;
+        the rollout stride defaults to the variant's ``rollout_stride``."""
+        hn, rn = self.norms["human"], self.norms["robot"]
+        kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
+        return ChainPredictor(self.chain(backend), (hn.mean["human"], hn.std["human"]),
+                              (rn.mean["robot"], rn.std["robot"]), name=self.role, **kwargs)
+
+    def online_representation(self):
+        """The run's human representation, frame by frame (causal)."""
+        return online_representation(self.variant)
+
+    def represent(self, human: np.ndarray, *, rate_hz: float | None = None) -> np.ndarray:
+        """A recorded human arm ``(T, Dh)`` (at the run's rate) in the run's representation."""
+        human = np.asarray(human, np.float32)
+        if human.ndim != 2 or human.shape[1] != self.models.dynamics.channels:
+            raise ValueError(f"human must be (T, {self.models.dynamics.channels}), got {human.shape}")
+        rec = Recording(streams={"human": human}, channels={"human": tuple(self.norms["human"].channels["human"])},
+                        units={"human": "m"}, rate_hz=rate_hz or self.rate_hz, action="hand_shake",
+                        active=np.ones(len(human), bool), source="<array>", trial=0)
+        return prepare_humans(InteractionDataset([rec]), self.variant)[0].streams["human"]
+
+    def predict(self, human: np.ndarray, robot: np.ndarray, *, anchor: int, horizon: int | None = None,
+                samples: int = 0, seed: int = 0, represented: bool = False, backend: str = "torch") -> np.ndarray:
+        """The robot's frames ``anchor .. anchor + horizon - 1`` (rad) after observing the
+        human and robot frames before ``anchor``.
+
+        ``human (T, Dh)`` as recorded (put through the run's representation here, causally)
+        unless ``represented``; ``robot (T, Dr)`` rad. Returns ``(horizon, Dr)`` (the mean,
+        ``samples = 0``) or ``(samples, horizon, Dr)`` posterior-predictive samples.
+        """
+        horizon = horizon or self.variant.horizon
+        human, robot = np.asarray(human, float), np.asarray(robot, float)
+        if len(human) != len(robot):
+            raise ValueError(f"human and robot must have the same frames, got {len(human)} and {len(robot)}")
+        if not 1 <= anchor <= len(robot):
+            raise ValueError(f"anchor must be in 1..{len(robot)} (frames observed before it), got {anchor}")
+        if not represented:
+            human = self.represent(human)
+        p = self.predictor(backend=backend, seed=seed)
+        p.observe_many(human[:anchor], robot[:anchor])
+        out = p.predict(horizon, samples=samples, human=False)
+        return out["robot_samples"] if samples else out["robot"]
+
+
+def load_run(path: str | Path, stages=STAGES) -> TrainedRun:
+    """Read a run directory; every missing, corrupted or incompatible file is named."""
+    path = Path(path)
+    if not (path / "config.toml").exists():
+        raise ckpt.RunError("not a run directory (no config.toml); make one with `ibg train`", source=str(path))
+    v, models, norms = load_models(path, stages)
+    return TrainedRun(path, v, models, norms, ckpt.read_manifest(path))
