@@ -1,140 +1,85 @@
-"""The posterior predictive drives the simulated YuMi online, in closed loop, at 40 Hz.
+"""One closed-loop interaction: a trained run answers one recorded person in the simulator.
 
-Per control step ``t`` (25 ms):
-
-1. the human partner's frame ``t`` (from a recording, streamed one frame at a time) and
-   the simulated robot's measured joints ``q_t`` are consumed by the
-   :class:`~evaluation.online.LeanPredictor` (filtering update);
-2. it predicts the robot's next window from the posterior predictive (the means, or
-   posterior-predictive sample ``k`` of ``S``); its first frame is the command for ``t+1``;
-3. the command goes through the safety filter to the MuJoCo YuMi (:class:`YumiSim`),
-   whose state is the robot's observed past at the next step.
-
-The latency measured is that of steps 1-2 (the model), per step, after a warm-up. The
-video is rendered afterwards from the simulator states recorded every few steps, so the
-renderer's threads never compete with the loop.
+``ibg interact`` and notebook 05 call :func:`interact`: the person's frames stream at the
+trial's rate into :class:`~simulation.env.HumanRobotEnv`; the run acts through
+:class:`~simulation.policies.MethodPolicy` (screening the stream, the causal human
+representation, the numpy chain, the execution mode); every command passes the safety
+filter. The latency measured is the policy's per step, after a warm-up. The video is
+rendered afterwards from simulator states recorded every few steps, so the renderer's
+threads never compete with the loop.
 """
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from recordings.atomic import write_text
+from recordings.atomic import atomic_path, write_text
 
+from .benchmark import ReplayPolicy, episode_metrics, run_episode
+from .env import CONTACT_M, HumanRobotEnv
+from .policies import MethodPolicy
 from .render import FrameWriter, frame_stride
-from .scene import HumanPlacement, build_scene, human_half_lengths, set_human
-from .sim import YumiSim
-
-CONTACT_GESTURES = ("hand_shake", "rocket", "parachute")
 
 
-def _render(scene, snapshots, out_dir, render: str, camera: str, fps: float):
-    """Replay the recorded simulator states into a video (after the loop, off the clock)."""
-    import mujoco
-
-    writer = FrameWriter(scene, Path(out_dir) if out_dir else Path("."), fmt=render if out_dir else "none",
-                         camera=camera, fps=fps, name="interact")
-    for qpos, mpos, mquat in snapshots:
-        scene.data.qpos[:] = qpos
-        scene.data.mocap_pos[:] = mpos
-        scene.data.mocap_quat[:] = mquat
-        mujoco.mj_forward(scene.model, scene.data)
-        writer.capture()
-    return writer.close()
-CONTACT_M = 0.10
-
-
-def interact(predictor, human_model: np.ndarray, human_scene: np.ndarray, *, action: str,
-             rate_hz: float = 40.0, robot_recorded: np.ndarray | None = None, ranges: np.ndarray | None = None,
-             q0: np.ndarray | None = None, n_samples: int = 0, sample_index: int = 0,
+def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_index: int = 0,
+             execution: str = "receding", ensemble_m: float = 0.1, sensor_stream: np.ndarray | None = None,
              out_dir: str | Path | None = None, render: str = "mp4", camera: str = "side", fps: float = 20.0,
-             placement: HumanPlacement | None = None, warmup: int = 20, meta: dict | None = None) -> dict:
-    """Run the closed loop over a recorded human; returns (and writes) ``interact.json``.
+             warmup: int = 20, meta: dict | None = None) -> dict:
+    """Run the closed loop over one recorded trial; returns (and writes) ``interact.json``.
 
     Args:
-        predictor: a :class:`~evaluation.online.LeanPredictor`.
-        human_model: ``(T, 9)`` the human in the model's representation (what it consumes).
-        human_scene: ``(T, 9)`` the same human as recorded (what the scene shows).
-        robot_recorded: ``(T, 7)`` the recorded robot, if any (for ``nrmsd_mean``).
-        ranges: ``(7,)`` joint ranges of the training trials (NRMSD normalisation).
-        n_samples, sample_index: ``0``: command the predictive mean; else sample ``k`` of ``S``.
+        run: a :class:`~inference.trained.TrainedRun`.
+        rec: the trial as recorded (``human``; ``robot`` for the start pose and the scores),
+            at the run's rate.
+        sensor_stream: ``(T, Dh)`` what the tracker delivers, if not the recording itself
+            (faults injected, :class:`~simulation.sensor.SensorFaults`).
+        samples, sample_index: ``0``: command the predictive mean; else path ``k`` of ``S``.
     """
-    Hm, Hs = np.asarray(human_model, float), np.asarray(human_scene, float)
-    if Hm.shape != Hs.shape or Hm.ndim != 2 or Hm.shape[1] != 9:
-        raise ValueError(f"human_model and human_scene must both be (T, 9), got {Hm.shape}, {Hs.shape}")
-    if n_samples and not 0 <= sample_index < n_samples:
-        raise ValueError(f"sample_index must be in 0..{n_samples - 1}, got {sample_index}")
-    T = len(Hm)
-    points = (placement or HumanPlacement()).to_base(Hs)
-    scene = build_scene(human=True, placement=placement)
-    sim = YumiSim(scene, rate_hz=rate_hz)
-    if q0 is None:
-        from recordings.synthetic.teaching import REST_POSES
+    env = HumanRobotEnv([rec], home_pose=run.home_pose, ranges=run.joint_ranges,
+                        sensor=None if sensor_stream is None else (lambda k: sensor_stream))
+    policy = MethodPolicy(run.predictor(backend="numpy"), representation=run.online_representation(),
+                          rate_hz=rec.rate_hz, execution=execution, ensemble_m=ensemble_m, samples=samples,
+                          sample_index=sample_index, window=run.variant.window)
+    stride = frame_stride(rec.rate_hz, fps) if out_dir is not None and render != "none" else 0
+    ep = run_episode(env, policy, 0, start, snapshot_every=stride, warmup=warmup)
+    replay = run_episode(env, ReplayPolicy(env), 0, "recorded")
+    m = episode_metrics(ep, rec.streams["robot"].astype(float), run.joint_ranges, rec.rate_hz, replay)
+    video = None
+    if stride:
+        import mujoco
 
-        q0 = robot_recorded[0] if robot_recorded is not None else np.asarray(REST_POSES[action])
-    sim.reset(q0)
-    set_human(scene, points[0], half_lengths=human_half_lengths(points))
-    # warm-up: the first calls touch every code path and the allocator
-    predictor.reset()
-    for _ in range(warmup):
-        predictor.update(Hm[0], sim.joints())
-        predictor.predict(n_samples)
-    predictor.reset()
-    stride = frame_stride(rate_hz, fps)
-    snapshots = []          # (qpos, mocap_pos, mocap_quat): rendered after the loop, which stays lean
-    lat, commands, sent, executed, tool = [], [], [], [], []
-    executed.append(sim.joints())
-    tool.append(sim.tool_position())
-    for t in range(T - 1):
-        q_t = sim.joints()
-        t0 = time.perf_counter()
-        predictor.update(Hm[t], q_t)
-        win = predictor.predict(n_samples)
-        cmd = win[sample_index, 0] if n_samples else win[0]
-        lat.append(time.perf_counter() - t0)
-        commands.append(cmd)
-        sent.append(sim.step(cmd, points[t + 1]))
-        executed.append(sim.joints())
-        tool.append(sim.tool_position())
-        if t % stride == 0:
-            d = scene.data
-            snapshots.append((d.qpos.copy(), d.mocap_pos.copy(), d.mocap_quat.copy()))
-    video = _render(scene, snapshots, out_dir, render, camera, fps)
-    lat_ms = np.array(lat) * 1e3
-    sent, executed, tool = np.array(sent), np.array(executed), np.array(tool)
-    lim = sim.safety.limits
-    dist = np.linalg.norm(tool - points[:, 2], axis=1)
-    contact = None
-    if action in CONTACT_GESTURES:
-        hit = np.flatnonzero(dist < CONTACT_M)
-        contact = None if len(hit) == 0 else float(hit[0] / rate_hz)
-    nrmsd = None
-    if robot_recorded is not None and ranges is not None:
-        R = np.asarray(robot_recorded, float)[:T]
-        nrmsd = float((np.sqrt(((executed - R) ** 2).mean(0)) / ranges).mean())
+        w = FrameWriter(env.scene, Path(out_dir), fmt=render, camera=camera, fps=fps, name="interact")
+        d = env.scene.data
+        for qpos, mpos, mquat in ep.snapshots:
+            d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = qpos, mpos, mquat
+            mujoco.mj_forward(env.scene.model, d)
+            w.capture()
+        video = w.close()
+    lim = env.sim.safety.limits
+    lat = ep.latency_ms
+    dist = ep.tool_wrist_m
     result = {
-        "steps": int(T - 1), "rate_hz": float(rate_hz), "action": action,
-        "latency_ms": {"p50": float(np.percentile(lat_ms, 50)), "p99": float(np.percentile(lat_ms, 99)),
-                       "max": float(lat_ms.max()), "mean": float(lat_ms.mean())},
-        "samples": int(n_samples), "sample_index": int(sample_index) if n_samples else None,
-        "safety_interventions": int(sim.safety.report.total), "safety": sim.safety.report.to_dict(),
-        "commands_within_limits": bool(np.all(sent >= lim.lower - 1e-9) and np.all(sent <= lim.upper + 1e-9)),
-        "tracking_error_rad": {"mean": float(np.abs(executed[1:] - sent).mean()),
-                               "max": float(np.abs(executed[1:] - sent).max())},
-        "min_tool_wrist_distance_m": float(dist.min()),
-        "min_distance_time_s": float(np.argmin(dist) / rate_hz),
-        "contact_time_s": contact, "contact_threshold_m": CONTACT_M,
-        "tool_wrist_distance_m": dist.round(4).tolist(),
-        "nrmsd_mean": nrmsd, "video": video, **(meta or {}),
+        "steps": int(len(ep.commands)), "rate_hz": float(rec.rate_hz), "action": rec.action, "start": start,
+        "execution": execution,
+        "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                       "max": float(lat.max()), "mean": float(lat.mean())},
+        "samples": int(samples), "sample_index": int(sample_index) if samples else None,
+        "safety_interventions": int(env.sim.safety.report.total), "safety": env.sim.safety.report.to_dict(),
+        "commands_within_limits": bool(np.all(ep.sent >= lim.lower - 1e-9) and np.all(ep.sent <= lim.upper + 1e-9)),
+        "tracking_error_rad": {"mean": float(np.abs(ep.executed[1:] - ep.sent).mean()),
+                               "max": float(np.abs(ep.executed[1:] - ep.sent).max())},
+        "min_tool_wrist_distance_m": float(dist.min()), "min_distance_time_s": float(np.argmin(dist) / rec.rate_hz),
+        "contact_time_s": m["contact_time_s"], "reference_contact_time_s": m["reference_contact_time_s"],
+        "contact_threshold_m": CONTACT_M, "tool_wrist_distance_m": dist.round(4).tolist(),
+        "nrmsd_mean": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "jerk_ratio": m["jerk_ratio"],
+        "imputed": ep.imputed, "video": video, **(meta or {}),
     }
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        from recordings.atomic import atomic_path
-
         with atomic_path(Path(out_dir) / "trajectory.npz") as tmp:
-            np.savez(tmp, commands=np.array(commands), sent=sent, executed=executed, tool=tool, wrist=points[:, 2])
+            np.savez(tmp, commands=ep.commands, sent=ep.sent, executed=ep.executed,
+                     tool_wrist_m=dist, recorded=rec.streams["robot"])
         write_text(Path(out_dir) / "interact.json", json.dumps(result, indent=1))
     return result

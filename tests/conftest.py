@@ -32,3 +32,16 @@ def hhi_path() -> Path:
 @pytest.fixture(scope="session")
 def raw_dir() -> Path:
     return _require(RAW_DIR)
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory) -> Path:
+    """One tiny run (configs/smoke.toml on synthetic data), trained once per test session.
+
+    Tests must not write into it (copy it first)."""
+    from inference.run import train_run
+    from inference.variant import load_variant
+
+    run = tmp_path_factory.mktemp("smoke") / "run"
+    train_run(load_variant(ROOT / "configs" / "smoke.toml"), run, hhi="synthetic", hri="synthetic", progress=False)
+    return run

@@ -1,11 +1,10 @@
-"""``ibg interact RUN --human PATH|synthetic [--trial K] --out DIR``: the closed loop in MuJoCo."""
+"""``ibg interact RUN --human PATH|synthetic [--trial K] --out DIR``: one closed-loop interaction in MuJoCo,
+and ``ibg closed-loop RUN [RUN ...] --hri TEST --out DIR``: the closed-loop benchmark."""
 from __future__ import annotations
 
 import argparse
 import json
 from pathlib import Path
-
-import numpy as np
 
 from recordings.errors import DataError
 
@@ -13,31 +12,70 @@ from .data import add_load_options, load_from_args
 from .play import pick_trial
 
 
+def _loop_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--execution", choices=("receding", "ensemble"), default="receding",
+                   help="command the first frame of each new window (receding, default) or average the windows "
+                        "that cover the next frame (ensemble)")
+    p.add_argument("--ensemble-m", type=float, default=0.1, help="ensemble weights exp(-m * age) (default 0.1)")
+    p.add_argument("--samples", type=int, default=0,
+                   help="posterior-predictive paths per step (default 0: command the mean)")
+    p.add_argument("--sample", type=int, default=0, help="which path to command (default 0)")
+    p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1: the loop's core)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("interact", help="the posterior predictive drives the simulated YuMi online",
+    p = sub.add_parser("interact", help="the trained model drives the simulated YuMi online",
                        description="Stream a human partner's frames at 40 Hz into the trained model one at a "
-                                   "time; each step the robot's next window is predicted (mean or one posterior-"
-                                   "predictive sample) and its next frame sent through the safety filter to the "
-                                   "MuJoCo YuMi, whose state feeds back. Writes a video and DIR/interact.json.")
+                                   "time; each step the robot's next frame is predicted (the mean or one posterior-"
+                                   "predictive path) and sent through the safety filter to the MuJoCo YuMi, whose "
+                                   "joints feed back. Writes a video and DIR/interact.json.")
     p.add_argument("run", metavar="RUN", help="run directory")
     p.add_argument("--human", required=True, metavar="PATH|synthetic",
                    help="recording with a human stream, or 'synthetic' (a fresh synthetic human-robot trial)")
     p.add_argument("--trial", default="0", metavar="K", help="trial index or id (default 0)")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--samples", type=int, default=0,
-                   help="posterior-predictive samples per step (default 0: command the mean)")
-    p.add_argument("--sample", type=int, default=0, help="which sample to command (default 0)")
+    p.add_argument("--start", choices=("recorded", "home"), default="recorded",
+                   help="start at the trial's first recorded robot pose, or at the run's home pose")
+    p.add_argument("--faults", action="store_true",
+                   help="inject sensor faults into the human stream (a NaN frame, a 10-frame burst, a repeated "
+                        "frame, a 0.5 m jump, the stream ending early)")
     p.add_argument("--render", choices=("mp4", "png", "none"), default="mp4")
     p.add_argument("--camera", default="side")
     p.add_argument("--fps", type=float, default=20.0)
-    p.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (default 1: the loop's core)")
+    _loop_options(p)
     add_load_options(p)
     p.set_defaults(func=cmd_interact)
 
+    c = sub.add_parser("closed-loop", help="the closed-loop benchmark on held-out trials",
+                       description="Every method (the paper's method, Raw HR, Raw R, the interaction ProMP, the DTW "
+                                   "Gaussian, the floors hold_first and gesture_mean) drives the simulated YuMi "
+                                   "through the safety filter over every test trial, seeing only the person and the "
+                                   "simulator's joints. Writes DIR/closed_loop.json, DIR/table.md, a figure and one "
+                                   "video per gesture of the paper's method.")
+    c.add_argument("runs", nargs="+", metavar="RUN", help="run directories (the first paper-method run is 'hme')")
+    c.add_argument("--hri", required=True, metavar="TEST", help="held-out human-robot trials (a path or synthetic)")
+    c.add_argument("--out", required=True, metavar="DIR")
+    c.add_argument("--start", choices=("recorded", "home", "both"), default="both",
+                   help="start condition(s) (default both)")
+    c.add_argument("--trials", default=None, metavar="K,K,...", help="test trial indices or ids (default all)")
+    c.add_argument("--methods", default=None, metavar="NAME,...", help="a subset of the methods (default all)")
+    c.add_argument("--no-fit", action="store_true", help="do not fit missing Raw HR / Raw R variants")
+    c.add_argument("--no-videos", action="store_true", help="skip the videos")
+    c.add_argument("--quiet", action="store_true")
+    _loop_options(c)
+    c.set_defaults(func=cmd_closed_loop)
+
+
+def _threads(n: int) -> None:
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(max(1, n))
+    threadpool_limits(max(1, n))
+
 
 def human_trial(spec: str, trial: str, v, args):
-    """The chosen trial, resampled to the model's rate, as recorded and as the model sees it."""
-    from inference.data import prepare_humans
+    """The chosen trial, resampled to the model's rate, as recorded."""
     from recordings import InteractionDataset
     from recordings.synthetic import synth_human_robot
 
@@ -46,45 +84,46 @@ def human_trial(spec: str, trial: str, v, args):
     else:
         ds = load_from_args(spec, args)
     rec = pick_trial(ds, trial, source=spec)
-    if "human" not in rec.streams:
-        raise DataError(f"trial {rec.trial} has no human stream (streams: {sorted(rec.streams)})", source=spec,
-                        field="human")
-    raw = InteractionDataset([rec]).resample(v.rate_hz)[0]
-    model = prepare_humans(InteractionDataset([rec]), v)[0]
-    return raw, model
+    for stream in ("human", "robot"):
+        if stream not in rec.streams:
+            raise DataError(f"trial {rec.trial} has no {stream} stream (streams: {sorted(rec.streams)})", source=spec,
+                            field=stream)
+    return InteractionDataset([rec]).resample(v.rate_hz)[0]
 
 
 def cmd_interact(args: argparse.Namespace) -> int:
-    import torch
+    from inference.trained import load_run
+    from simulation.interact import interact
+    from simulation.sensor import SensorFaults
 
-    from threadpoolctl import threadpool_limits
-
-    torch.set_num_threads(max(1, args.threads))
-    threadpool_limits(max(1, args.threads))
-    from evaluation.evaluate import load_run
-    from evaluation.online import LeanPredictor
-    from evaluation.simulation.interact import interact
-    from evaluation import metrics as M
-    from inference.run import load_run_data
-
+    _threads(args.threads)
     if args.samples < 0 or (args.samples and not 0 <= args.sample < args.samples):
         raise SystemExit("ibg interact: error: --sample must be in 0..--samples-1 (and --samples >= 0)")
     run = load_run(args.run)
-    raw, model = human_trial(args.human, args.trial, run.variant, args)
-    robot = raw.streams.get("robot")
-    ranges = None
-    if robot is not None:
-        try:
-            data, _ = load_run_data(run.variant)
-            ranges = M.joint_ranges(list(data.hri_train) + list(data.hri_val))
-        except (DataError, FileNotFoundError):
-            ranges = np.ptp(robot, 0)
-    pred = LeanPredictor(run.models, run.variant, run.norms)
-    res = interact(pred, model.streams["human"], raw.streams["human"], action=raw.action, rate_hz=raw.rate_hz,
-                   robot_recorded=robot, ranges=ranges, n_samples=args.samples, sample_index=args.sample,
-                   out_dir=args.out, render=args.render, camera=args.camera, fps=args.fps,
-                   meta={"run": str(args.run), "human_source": args.human, "trial": str(raw.trial)})
+    rec = human_trial(args.human, args.trial, run.variant, args)
+    stream = SensorFaults.all_of_them(rec.n_frames).apply(rec.streams["human"]) if args.faults else None
+    res = interact(run, rec, start=args.start, samples=args.samples, sample_index=args.sample,
+                   execution=args.execution, ensemble_m=args.ensemble_m, sensor_stream=stream, out_dir=args.out,
+                   render=args.render, camera=args.camera, fps=args.fps,
+                   meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
+                         "faults": bool(args.faults)})
     print(json.dumps({k: res[k] for k in ("steps", "latency_ms", "safety_interventions", "min_tool_wrist_distance_m",
-                                          "contact_time_s", "nrmsd_mean", "video")}, indent=1))
+                                          "contact_time_s", "nrmsd_mean", "imputed", "video")}, indent=1))
     print(f"wrote {Path(args.out) / 'interact.json'}")
+    return 0
+
+
+def cmd_closed_loop(args: argparse.Namespace) -> int:
+    from simulation.benchmark import METHODS
+    from simulation.closed_loop import closed_loop
+
+    _threads(args.threads)
+    starts = ("recorded", "home") if args.start == "both" else (args.start,)
+    methods = METHODS if not args.methods else tuple(m.strip() for m in args.methods.split(","))
+    res = closed_loop(args.runs, args.hri, args.out, starts=starts, trials=args.trials, execution=args.execution,
+                      ensemble_m=args.ensemble_m, samples=args.samples, sample_index=args.sample,
+                      videos=not args.no_videos, fit_missing=not args.no_fit, methods=methods,
+                      progress=not args.quiet)
+    print((Path(args.out) / "table.md").read_text())
+    print(f"wrote {Path(args.out) / 'closed_loop.json'} ({res['seconds']} s)")
     return 0

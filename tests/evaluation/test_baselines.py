@@ -1,16 +1,19 @@
-"""Baselines on synthetic data with known structure."""
+"""Baselines on synthetic data with known structure, driven through the one method interface."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from evaluation.baselines import ConstantVelocity, DTWGaussian, HoldLastPose, InteractionProMP, dtw_align
+from evaluation.baselines import (ConstantVelocity, DTWGaussian, GestureMean, HoldFirstPose, HoldLastPose,
+                                  InteractionProMP, dtw_align)
+from evaluation.protocol import predict_at_anchors
 from recordings import HUMAN_CHANNELS, ROBOT_CHANNELS, InteractionDataset, Recording
 
 
 def _trial(k, T, rng, action="hand_shake", warp=1.0):
     s = np.linspace(0, 1, T) ** warp
-    base = np.sin(2 * np.pi * s)[:, None]
+    f = {"hand_shake": 1.0, "hand_wave": 3.0}[action]
+    base = np.sin(2 * np.pi * f * s)[:, None]
     robot = base * np.linspace(0.5, 1.5, 7) + 0.01 * rng.standard_normal((T, 7))
     human = np.repeat(base, 9, 1) * 0.2 + 0.005 * rng.standard_normal((T, 9))
     return Recording(streams={"human": human.astype(np.float32), "robot": robot.astype(np.float32)},
@@ -25,6 +28,15 @@ def demos():
                                enumerate(zip(rng.integers(160, 240, 8), rng.uniform(0.8, 1.25, 8)))])
 
 
+def drive(method, rec, anchor, horizon=40, action=None, samples=0):
+    """Reset, observe the frames before ``anchor``, predict."""
+    method.reset(action=action or rec.action)
+    H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
+    for t in range(anchor):
+        method.observe(H[t], R[t])
+    return method.predict(horizon, samples=samples)
+
+
 def test_dtw_alignment_undoes_a_time_warp():
     t = np.linspace(0, 1, 200)
     ref = np.sin(2 * np.pi * t)
@@ -36,6 +48,7 @@ def test_dtw_alignment_undoes_a_time_warp():
 
 def test_gaussian_model_fits_the_aligned_mean_and_samples(demos):
     g = DTWGaussian().fit(demos)
+    assert g.told_gesture
     ref_len = len(g.models["hand_shake"][0].mean)
     mean = g.trajectory("hand_shake", np.arange(ref_len))
     ref = sorted((r.streams["robot"] for r in demos), key=len)[len(demos) // 2]
@@ -46,11 +59,16 @@ def test_gaussian_model_fits_the_aligned_mean_and_samples(demos):
     assert np.abs(S.mean(0) - mean).max() < 0.1
     # non-adaptive: the prediction ignores the observed trial
     rec = demos[0]
-    m1, _ = g.predict(rec.streams["human"], rec.streams["robot"], "hand_shake", 50, 40, np.arange(200) < 50)
-    m2, _ = g.predict(rec.streams["human"] * 0, rec.streams["robot"] * 0, "hand_shake", 50, 40, np.arange(200) < 50)
-    np.testing.assert_array_equal(m1, m2)
+    m1 = drive(g, rec, 50)["robot"]
+    zero = Recording(streams={k: v * 0 for k, v in rec.streams.items()}, channels=rec.channels, units=rec.units,
+                     rate_hz=40.0, action="hand_shake", active=rec.active, source="t", trial=0)
+    np.testing.assert_array_equal(m1, drive(g, zero, 50)["robot"])
     with pytest.raises(KeyError, match="rocket"):
         g.trajectory("rocket", np.arange(3))
+    g.reset()
+    g.observe(rec.streams["human"][0], rec.streams["robot"][0])
+    with pytest.raises(ValueError, match="told the gesture"):
+        g.predict(5)
 
 
 def test_promp_conditioning_beats_its_prior(demos):
@@ -59,23 +77,49 @@ def test_promp_conditioning_beats_its_prior(demos):
     test = _trial(99, 230, rng, warp=1.2)
     p = InteractionProMP().fit(train)
     g = DTWGaussian().fit(train)
-    H, R = test.streams["human"].astype(float), test.streams["robot"].astype(float)
+    R = test.streams["robot"].astype(float)
     e_p, e_g = [], []
     for a in range(40, 190, 10):
-        obs = np.arange(len(R)) < a
-        e_p.append(((p.predict(H, R, "hand_shake", a, 40, obs)[0] - R[a:a + 40]) ** 2).mean())
-        e_g.append(((g.predict(H, R, "hand_shake", a, 40, obs)[0] - R[a:a + 40]) ** 2).mean())
+        e_p.append(((drive(p, test, a)["robot"] - R[a:a + 40]) ** 2).mean())
+        e_g.append(((drive(g, test, a)["robot"] - R[a:a + 40]) ** 2).mean())
     assert np.mean(e_p) < np.mean(e_g)          # phase estimation and conditioning adapt to the warp
-    mean, S = p.predict(H, R, "hand_shake", 100, 40, np.arange(len(R)) < 100, n_samples=50)
-    assert S.shape == (50, 40, 7) and np.all(np.isfinite(S))
+    out = drive(p, test, 100, samples=50)
+    assert out["robot_samples"].shape == (50, 40, 7) and np.all(np.isfinite(out["robot_samples"]))
 
 
-def test_floors_by_hand():
+def test_promp_and_online_gaussian_infer_the_gesture_from_the_human(demos):
+    rng = np.random.default_rng(7)
+    waves = [_trial(20 + k, int(T), rng, action="hand_wave") for k, T in enumerate(rng.integers(160, 240, 6))]
+    train = InteractionDataset(list(demos) + waves)
+    p = InteractionProMP().fit(train)
+    g = DTWGaussian(told_gesture=False).fit(train)
+    assert not p.told_gesture and not g.told_gesture
+    for action in ("hand_shake", "hand_wave"):
+        test = _trial(99, 200, rng, action=action)
+        assert drive(p, test, 60, action="hand_shake")["gesture"] == action      # the label given is not used
+        assert drive(g, test, 60, action="hand_shake")["gesture"] == action
+
+
+def test_anchor_protocol_refuses_unsorted_anchors(demos):
+    with pytest.raises(ValueError, match="increasing"):
+        predict_at_anchors(HoldLastPose(), demos[0], [30, 10], 5)
+    with pytest.raises(ValueError, match="increasing"):
+        predict_at_anchors(HoldLastPose(), demos[0], [10, 10], 5)
+
+
+def test_floors_by_hand(demos):
     R = np.cumsum(np.ones((20, 7)), 0)
-    H = np.zeros((20, 9))
-    obs = np.arange(20) < 10
-    hold, _ = HoldLastPose().fit(None).predict(H, R, "hand_wave", 10, 3, obs)
-    np.testing.assert_array_equal(hold, np.tile(R[9], (3, 1)))
+    rec = Recording(streams={"human": np.zeros((20, 9), np.float32), "robot": R.astype(np.float32)},
+                    channels={"human": HUMAN_CHANNELS, "robot": ROBOT_CHANNELS}, units={"human": "m", "robot": "rad"},
+                    rate_hz=40.0, action="hand_wave", active=np.ones(20, bool), source="t", trial=0)
+    np.testing.assert_array_equal(drive(HoldLastPose().fit(None), rec, 10, 3)["robot"], np.tile(R[9], (3, 1)))
+    np.testing.assert_array_equal(drive(HoldFirstPose().fit(None), rec, 10, 3)["robot"], np.tile(R[0], (3, 1)))
     cv = ConstantVelocity(lower=np.full(7, -100.0), upper=np.full(7, 100.0)).fit(None)
-    pred, _ = cv.predict(H, R, "hand_wave", 10, 3, obs)
-    np.testing.assert_array_equal(pred, R[10:13])
+    np.testing.assert_array_equal(drive(cv, rec, 10, 3)["robot"], R[10:13])
+    gm = GestureMean().fit(demos)
+    assert gm.told_gesture
+    shake = [r.streams["robot"].astype(float) for r in demos]
+    T = max(len(x) for x in shake)
+    padded = np.stack([np.concatenate([x, np.repeat(x[-1:], T - len(x), 0)]) for x in shake])
+    out = drive(gm, demos[0], 30, 5, action="hand_shake")["robot"]
+    np.testing.assert_allclose(out, padded.mean(0)[30:35])

@@ -50,17 +50,43 @@ def test_table_and_figures(report):
         assert (report / "report" / fig).stat().st_size > 1000
 
 
-def test_training_trials_are_refused_as_test_data(report, tmp_path, capsys):
+def test_numbers_agree_with_an_independent_computation(report):
+    """The hold floor's NRMSD recomputed from the test trials themselves."""
+    import numpy as np
+
+    from inference.data import prepare_humans
+    from inference.trained import load_run
+    from evaluation.evaluate import load_test_trials
+    from evaluation.protocol import ProtocolSpec, anchors_for
+
+    m = json.loads((report / "report" / "metrics.json").read_text())
+    run = load_run(report / "run")
+    tests, _ = load_test_trials("synthetic", run.variant)
+    spec = ProtocolSpec(every=20)
+    err2, mask = [], []
+    for rec in tests:
+        R = rec.streams["robot"].astype(float)
+        for a in anchors_for(len(R), int(rec.active.sum()), spec):
+            err2.append((R[a:a + 40] - R[a - 1]) ** 2)
+    err2 = np.stack(err2)
+    ranges = np.asarray(m["data"]["joint_ranges_rad"])
+    expect = float((np.sqrt(err2.mean((0, 1))) / ranges).mean())
+    assert abs(m["methods"]["hold"]["nrmsd_mean"] - expect) < 1e-6
+    assert m["methods"]["gaussian"]["told_gesture"] and not m["methods"]["hme"]["told_gesture"]
+    assert not m["methods"]["promp"]["told_gesture"]
+    assert "told the gesture" in (report / "report" / "table.md").read_text()
+
+
+def test_training_trials_are_refused_as_test_data(tmp_path, capsys):
     from recordings import save_hri
     from recordings.synthetic import synth_human_robot
 
-    # the run was trained on synthetic:hri(seed=0, scale=0.1); the same trials are not test data
-    path = save_hri(synth_human_robot(seed=0, scale=0.1), tmp_path / "same.npz")
-    cfg = (report / "run" / "config.toml").read_text().replace('hri = "synthetic"', f'hri = "{path}"')
-    (report / "run" / "config.toml").write_text(cfg)
-    try:
-        assert main(["evaluate", str(report / "run"), "--hri", str(path), "--out", str(tmp_path / "r"),
-                     "--no-fit", "--quiet"]) == 2
-        assert "also training trials" in capsys.readouterr().err
-    finally:
-        (report / "run" / "config.toml").write_text(cfg.replace(f'hri = "{path}"', 'hri = "synthetic"'))
+    path = save_hri(synth_human_robot(seed=0, scale=0.1), tmp_path / "train.npz")
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(f'base = "{ROOT / "configs" / "smoke.toml"}"\n[train]\nsteps = 2\neval_every = 2\n'
+                   "[train.stage2]\nsteps = 2\neval_every = 2\n[train.stage4]\nsteps = 2\neval_every = 2\n")
+    assert main(["train", "--config", str(cfg), "--hhi", "synthetic", "--hri", str(path), "--out",
+                 str(tmp_path / "run"), "--quiet"]) == 0
+    assert main(["evaluate", str(tmp_path / "run"), "--hri", str(path), "--out", str(tmp_path / "r"),
+                 "--no-fit", "--quiet"]) == 2
+    assert "also training trials" in capsys.readouterr().err

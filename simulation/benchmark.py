@@ -1,0 +1,175 @@
+"""The closed-loop benchmark: every method drives the simulated YuMi over every test trial.
+
+``ibg closed-loop RUN [RUN ...] --hri TEST --out DIR [--start recorded|home|both] [--trials ...]``
+
+Each method (the names of ``closed_loop.json``) acts as a policy
+(:class:`~simulation.policies.MethodPolicy`) in :class:`~simulation.env.HumanRobotEnv`,
+seeing only the person (through the tracker's stream) and the simulator's joints:
+
+* ``hme`` (the paper's method), ``raw_hr``, ``raw_r``: trained runs (Raw HR / Raw R fitted
+  from the main run's stored trials when not given, as ``ibg evaluate`` does);
+* ``promp``: the interaction ProMP conditioned online on what it observed, with online
+  phase and gesture estimation; ``gaussian``: the DTW Gaussian, its gesture inferred online
+  from the person (by the ProMP's human model);
+* the floors ``hold_first`` (stand still at the first pose) and ``gesture_mean`` (replay the
+  per-gesture mean training trajectory; the only method *told the gesture*).
+
+Per trial (:func:`episode_metrics`): NRMSD of the executed against the recorded joints
+over the whole trial (RMSD / joint range, mean over joints), and after DTW alignment
+within one second (a correct answer a little late is not scored as wrong); position
+clamps and every other safety intervention; for the shake and fist bumps, contact (the
+tool point within 0.10 m of the person's wrist) and its time error against the recorded
+robot's own contact, replayed in the same scene -- counted over the trials where that
+replay makes contact itself; the jerk of the executed motion relative to the recorded
+one; the closest approach. Aggregated per method and start condition, and per gesture.
+The recorded robot replayed through the filter is reported beside the methods
+(``reference.recorded``): its interventions are the yardstick of the trims.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from dtaidistance import dtw_ndim
+
+from recordings.atomic import atomic_path, write_text
+
+from .env import CONTACT_GESTURES, STARTS, HumanRobotEnv
+from .policies import MethodPolicy
+
+SCHEMA = "ibg.closed_loop/1"
+METHODS = ("hme", "raw_hr", "raw_r", "promp", "gaussian", "hold_first", "gesture_mean")
+
+
+@dataclass
+class Episode:
+    """One closed-loop run of one policy over one trial."""
+
+    method: str
+    start: str
+    trial: str
+    action: str
+    executed: np.ndarray             # (T, 7) measured joints, frame 0 = the start pose
+    commands: np.ndarray             # (T-1, 7) what the policy asked
+    sent: np.ndarray                 # (T-1, 7) what the filter let through
+    tool_wrist_m: np.ndarray         # (T,)
+    safety: dict                     # the filter's counts per kind (totals)
+    latency_ms: np.ndarray           # (T-1,) select_action time per step
+    imputed: dict = field(default_factory=dict)
+    snapshots: list = field(default_factory=list)
+
+
+def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int = 0, snapshot_every: int = 0,
+                warmup: int = 0) -> Episode:
+    """Reset ``env`` at ``trial`` and ``start`` and let ``policy`` act until the trial ends."""
+    obs, info = env.reset(options={"trial": trial, "start": start})
+    if warmup:      # touch every code path before timing (the same first frame, then reset)
+        policy.reset(action=info["action"], seed=seed)
+        for _ in range(warmup):
+            policy.select_action(obs)
+    policy.reset(action=info["action"], seed=seed)
+    executed, dist, commands, sent, lat, snaps = [obs["robot"]], [info["tool_wrist_m"]], [], [], [], []
+    done = False
+    while not done:
+        t0 = time.perf_counter()
+        a = policy.select_action(obs)
+        lat.append(time.perf_counter() - t0)
+        obs, _, done, _, info = env.step(a)
+        commands.append(a)
+        sent.append(info["sent"])
+        executed.append(obs["robot"])
+        dist.append(info["tool_wrist_m"])
+        if snapshot_every and env.t % snapshot_every == 0:
+            snaps.append(env.snapshot())
+    counts = {k: int(sum(v)) for k, v in env.sim.safety.report.counts.items()}
+    guard = getattr(policy, "guard", None)
+    return Episode(policy.name, start, str(env.rec.trial), env.rec.action, np.asarray(executed),
+                   np.asarray(commands), np.asarray(sent), np.asarray(dist), counts, np.asarray(lat) * 1e3,
+                   guard.report() if guard is not None else {}, snaps)
+
+
+class ReplayPolicy:
+    """The recorded robot trajectory itself, through the same filter (the reference)."""
+
+    name = "recorded"
+
+    def __init__(self, env: HumanRobotEnv):
+        self.env = env
+
+    def reset(self, *, action=None, seed=0):
+        pass
+
+    def select_action(self, obs):
+        return self.env.recorded[self.env.t + 1]
+
+
+def nrmsd(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray) -> float:
+    """Whole-trial NRMSD: per joint RMSD / range, mean over joints."""
+    return float((np.sqrt(((executed - recorded) ** 2).mean(0)) / ranges).mean())
+
+
+def nrmsd_dtw(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int) -> float:
+    """NRMSD after aligning the executed to the recorded joints by DTW (on range-normalised
+    joints, warping at most ``window`` frames: a little late is not wrong)."""
+    a = np.ascontiguousarray(executed / ranges, dtype=np.double)
+    b = np.ascontiguousarray(recorded / ranges, dtype=np.double)
+    path = np.asarray(dtw_ndim.warping_path(a, b, window=int(window)))
+    return nrmsd(executed[path[:, 0]], recorded[path[:, 1]], ranges)
+
+
+def mean_jerk(x: np.ndarray) -> float:
+    """Mean absolute third difference (rad per frame^3) of a ``(T, 7)`` trajectory."""
+    return float(np.abs(np.diff(x, 3, axis=0)).mean()) if len(x) > 3 else 0.0
+
+
+def first_contact_s(dist: np.ndarray, rate_hz: float, threshold: float = 0.10) -> float | None:
+    hit = np.flatnonzero(dist < threshold)
+    return None if len(hit) == 0 else float(hit[0] / rate_hz)
+
+
+def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_hz: float,
+                    replay: Episode | None) -> dict:
+    """The per-trial numbers of ``closed_loop.json`` (see the module doc)."""
+    T = min(len(ep.executed), len(recorded))
+    ex, rec = ep.executed[:T], recorded[:T]
+    out = {"trial": ep.trial, "action": ep.action, "start": ep.start,
+           "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": nrmsd_dtw(ex, rec, ranges, int(rate_hz)),
+           "position_clamps": ep.safety.get("position", 0), "safety_interventions": int(sum(ep.safety.values())),
+           "safety": ep.safety, "jerk_ratio": mean_jerk(ex) / max(mean_jerk(rec), 1e-12),
+           "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0)}
+    contact = first_contact_s(ep.tool_wrist_m, rate_hz)
+    out["contact_time_s"] = contact
+    ref = None if replay is None else first_contact_s(replay.tool_wrist_m, rate_hz)
+    out["reference_contact_time_s"] = ref
+    counted = ep.action in CONTACT_GESTURES and ref is not None
+    out["contact_counted"] = counted
+    out["contact"] = bool(contact is not None) if counted else None
+    out["contact_time_error_s"] = (abs(contact - ref) if contact is not None else None) if counted else None
+    return out
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """Means and totals of per-trial rows (one method, one start), plus per gesture."""
+    def agg(rs):
+        if not rs:
+            return {}
+        counted = [r for r in rs if r["contact_counted"]]
+        errs = [r["contact_time_error_s"] for r in counted if r["contact_time_error_s"] is not None]
+        return {"trials": len(rs),
+                "nrmsd_mean": float(np.mean([r["nrmsd"] for r in rs])),
+                "nrmsd_dtw_mean": float(np.mean([r["nrmsd_dtw"] for r in rs])),
+                "position_clamps": int(sum(r["position_clamps"] for r in rs)),
+                "safety_interventions": int(sum(r["safety_interventions"] for r in rs)),
+                "contact_trials": len(counted),
+                "contact_rate": (float(np.mean([r["contact"] for r in counted])) if counted else None),
+                "contact_time_error_median_s": float(np.median(errs)) if errs else None,
+                "jerk_ratio": float(np.mean([r["jerk_ratio"] for r in rs])),
+                "closest_approach_mean_m": float(np.mean([r["closest_approach_m"] for r in rs])),
+                "imputed_human_frames": int(sum(r["imputed_human_frames"] for r in rs))}
+    out = agg(rows)
+    out["per_gesture"] = {a: agg([r for r in rows if r["action"] == a]) for a in dict.fromkeys(r["action"] for r in rows)}
+    out["per_trial"] = rows
+    return out

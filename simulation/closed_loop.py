@@ -1,0 +1,234 @@
+"""``closed_loop``: the benchmark of :mod:`simulation.benchmark` over runs, methods, starts and trials.
+
+Writes ``DIR/closed_loop.json`` (schema ``ibg.closed_loop/1``, documented in
+``docs/evaluation.md``), ``DIR/table.md``, ``DIR/closed_loop.png`` (executed vs recorded
+joints, one trial per gesture) and one video per gesture of the paper's method
+(``DIR/videos/<gesture>.mp4``). The same test trials and seeds for every method; test
+trials that are training trials of the run are refused, as ``ibg evaluate`` refuses them.
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from evaluation.baselines import DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP
+from evaluation.evaluate import MODEL_ROLES, fit_comparison_runs, load_test_trials
+from inference.trained import load_run
+from recordings import InteractionDataset
+from recordings.atomic import write_text
+from recordings.errors import DataError
+
+from .benchmark import METHODS, SCHEMA, ReplayPolicy, aggregate, episode_metrics, run_episode
+from .env import STARTS, HumanRobotEnv
+from .policies import MethodPolicy
+from .render import FrameWriter, frame_stride
+
+LABELS = {"hme": "paper's method (hme)", "raw_hr": "Raw HR", "raw_r": "Raw R", "promp": "interaction ProMP",
+          "gaussian": "DTW Gaussian", "hold_first": "hold the first pose (floor)",
+          "gesture_mean": "per-gesture mean (floor)", "recorded": "recorded robot, replayed"}
+
+
+def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
+    """Trial indices from ``--trials`` (``"0,3,5"`` indices or trial ids; ``None``: all)."""
+    if not spec:
+        return list(range(len(tests)))
+    ids = [str(r.trial) for r in tests]
+    out = []
+    for tok in spec.split(","):
+        tok = tok.strip()
+        if tok in ids:
+            out.append(ids.index(tok))
+        elif tok.isdigit() and int(tok) < len(tests):
+            out.append(int(tok))
+        else:
+            raise DataError(f"no test trial {tok!r} (ids: {ids})", field="--trials")
+    return out
+
+
+def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str, ensemble_m: float,
+                   samples: int, sample_index: int, methods=METHODS) -> dict:
+    """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
+    out = {}
+    rep = main.online_representation
+    for role in MODEL_ROLES:
+        if role in runs and role in methods:
+            r = runs[role]
+            out[role] = MethodPolicy(r.predictor(backend="numpy"), representation=r.online_representation(),
+                                     rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m, samples=samples,
+                                     sample_index=sample_index, window=r.variant.window)
+    baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
+                 "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
+    for name, make in baselines.items():
+        if name in methods:
+            out[name] = MethodPolicy(make().fit(train), representation=rep(), rate_hz=rate_hz,
+                                     execution="receding")
+    return out
+
+
+def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None = None, execution: str = "receding",
+                ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0, videos: bool = True,
+                figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
+                progress: bool = True, sensor=None) -> dict:
+    """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content."""
+    t_start = time.perf_counter()
+    say = print if progress else (lambda *a, **k: None)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    bad = [s for s in starts if s not in STARTS]
+    if bad:
+        raise DataError(f"unknown start condition(s) {bad}; allowed: {STARTS}", field="--start")
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise DataError(f"unknown method(s) {bad}; allowed: {METHODS}", field="--methods")
+    loaded = [load_run(r) for r in runs]
+    if not loaded:
+        raise DataError("no run given", field="RUN")
+    main = next((r for r in loaded if r.role == "hme"), loaded[0])
+    by_role: dict = {}
+    for r in loaded:
+        by_role.setdefault(r.role, r)
+    if main.role not in MODEL_ROLES:          # a variant under study plays the paper's method's part
+        by_role["hme"] = main
+    wanted = [m for m in ("raw_hr", "raw_r") if m in methods]
+    fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing and wanted else {}
+    _, raw = load_test_trials(hri, main.variant, run=main)
+    tests = raw.resample(main.rate_hz)
+    picks = select_trials(tests, trials)
+    train = main.training_trials()
+    ranges = main.joint_ranges
+    policies = build_policies(by_role, main, train, rate_hz=main.rate_hz, execution=execution,
+                              ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods)
+    env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
+    say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
+    replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
+    result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}}
+    ref_rows = [episode_metrics(replays[k], tests[k].streams["robot"], ranges, main.rate_hz, replays[k]) for k in picks]
+    result["reference"]["recorded"] = aggregate(ref_rows)
+    shown = {}
+    for k in picks:
+        shown.setdefault(tests[k].action, k)
+    stride = frame_stride(main.rate_hz, 20.0)
+    episodes: dict = {}
+    for name, pol in policies.items():
+        result["told_gesture"][name] = bool(getattr(pol.method, "told_gesture", False))
+        result["methods"][name] = {}
+        for start in starts:
+            rows = []
+            t0 = time.perf_counter()
+            for k in picks:
+                keep = videos and name == "hme" and start == starts[0] and shown.get(tests[k].action) == k
+                ep = run_episode(env, pol, k, start, seed=seed + k, snapshot_every=stride if keep else 0,
+                                 warmup=20 if name == "hme" and k == picks[0] else 0)
+                episodes[(name, start, k)] = ep
+                rows.append(episode_metrics(ep, tests[k].streams["robot"], ranges, main.rate_hz, replays[k]))
+            result["methods"][name][start] = aggregate(rows)
+            a = result["methods"][name][start]
+            say(f"  {name:<13} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}), "
+                f"clamps {a['position_clamps']}, contact {a['contact_rate']}, {time.perf_counter() - t0:.1f} s")
+    if "hme" in policies:
+        lat = np.concatenate([episodes[("hme", s, k)].latency_ms for s in starts for k in picks])
+        result["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                                "max": float(lat.max()), "steps": int(len(lat)), "samples": int(samples),
+                                "execution": execution, "note": "the paper's method's select_action per step "
+                                "(screen, representation, filtering update, prediction, ensembling), one thread"}
+    result["test_trials"] = {"source": hri, "trials": [str(tests[k].trial) for k in picks],
+                             "actions": [tests[k].action for k in picks], "count": len(picks)}
+    result["runs"] = {role: str(r.path) for role, r in by_role.items()}
+    result["runs_fitted_here"] = fitted
+    result["options"] = {"starts": list(starts), "execution": execution, "ensemble_m": ensemble_m,
+                         "samples": samples, "sample_index": sample_index, "seed": seed,
+                         "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),
+                         "contact_m": 0.10, "dtw_window_s": 1.0}
+    if videos and "hme" in policies:
+        result["videos"] = write_videos(env, episodes, shown, starts[0], out / "videos")
+    if figures:
+        result["figures"] = [write_figure(out / "closed_loop.png", episodes, tests, shown, starts[0], main.rate_hz)]
+    result["seconds"] = round(time.perf_counter() - t_start, 1)
+    write_text(out / "table.md", table(result))
+    write_text(out / "closed_loop.json", json.dumps(result, indent=1))
+    return result
+
+
+def write_videos(env: HumanRobotEnv, episodes: dict, shown: dict, start: str, folder: Path) -> dict:
+    """One MP4 per gesture of the paper's method, replayed from recorded simulator states."""
+    import mujoco
+
+    videos = {}
+    for action, k in shown.items():
+        ep = episodes.get(("hme", start, k))
+        if ep is None or not ep.snapshots:
+            continue
+        w = FrameWriter(env.scene, folder, fmt="mp4", camera="side", fps=20.0, name=action)
+        d = env.scene.data
+        for qpos, mpos, mquat in ep.snapshots:
+            d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = qpos, mpos, mquat
+            mujoco.mj_forward(env.scene.model, d)
+            w.capture()
+        videos[action] = w.close()
+    return videos
+
+
+def figure(episodes: dict, tests, shown: dict, start: str, rate_hz: float):
+    """Executed vs recorded joints (the 3 most varying), one trial per gesture, every method."""
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(n for n, s, _ in episodes if s == start))
+    fig, axes = plt.subplots(len(shown), 3, figsize=(12, 2.6 * len(shown)), squeeze=False)
+    for row, (action, k) in enumerate(shown.items()):
+        R = tests[k].streams["robot"]
+        t = np.arange(len(R)) / rate_hz
+        for col, j in enumerate(np.argsort(R.var(0))[::-1][:3]):
+            ax = axes[row, col]
+            ax.plot(t, R[:, j], "k", lw=1.6, label="recorded")
+            for c, n in enumerate(names):
+                ep = episodes[(n, start, k)]
+                ax.plot(t[:len(ep.executed)], ep.executed[:, j], lw=0.9, color=f"C{c}", label=n)
+            ax.set_title(f"{action} (trial {tests[k].trial}), joint {j + 1}", fontsize=8)
+    axes[0, 0].legend(fontsize=6, ncol=2)
+    fig.suptitle(f"closed loop from the {start} start: executed joints (rad) vs the recorded robot", fontsize=9)
+    return fig
+
+
+def write_figure(path: Path, episodes, tests, shown, start, rate_hz) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from evaluation.report import save_png
+
+    return save_png(figure(episodes, tests, shown, start, rate_hz), path)
+
+
+def _f(x, nd=3):
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def table(result: dict) -> str:
+    """Markdown: one row per method and start."""
+    starts = result["options"]["starts"]
+    lines = ["# Closed loop: the simulated YuMi answers held-out people", "",
+             f"Test trials: {result['test_trials']['count']} ({result['test_trials']['source']}). NRMSD of the "
+             "executed against the recorded joints over the whole trial (RMSD / joint range, mean over joints); DTW: "
+             "after alignment within 1 s. Contact: tool within 0.10 m of the wrist, over the shake and fist-bump "
+             "trials where the replayed recorded robot makes contact. *Told the gesture*: only the gesture_mean floor.",
+             "", "| method | told the gesture | start | NRMSD | NRMSD (DTW) | position clamps | interventions | "
+             "contact | contact time error (median, s) | jerk ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
+    ref = result["reference"]["recorded"]
+    lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
+                 f"{ref['position_clamps']} | {ref['safety_interventions']} | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
+    for name, by_start in result["methods"].items():
+        for s in starts:
+            a = by_start.get(s)
+            if not a:
+                continue
+            told = "yes" if result["told_gesture"].get(name) else "no"
+            lines.append(f"| {LABELS.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
+                         f"{a['position_clamps']} | {a['safety_interventions']} | {_f(a['contact_rate'], 2)} | "
+                         f"{_f(a['contact_time_error_median_s'], 2)} | {_f(a['jerk_ratio'], 2)} |")
+    if "latency_ms" in result:
+        lat = result["latency_ms"]
+        lines += ["", f"Latency of the paper's method per step (one thread): p50 {lat['p50']:.3f} ms, "
+                      f"p99 {lat['p99']:.3f} ms ({lat['samples']} samples, {lat['execution']})."]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,95 @@
+"""Methods acting as policies in the closed loop (LeRobot's interface: ``reset``, ``select_action``).
+
+:class:`MethodPolicy` turns any method of the one interface (a trained run's
+:class:`~inference.predictor.ChainPredictor`, a baseline or a floor) into a policy of
+:class:`~simulation.env.HumanRobotEnv`. Per step it
+
+1. screens the tracker's human frame (:class:`~simulation.sensor.HumanGuard`) and puts it
+   into the method's human representation, causally (shoulder frame from the first frame,
+   arm scale from the first frames: :class:`recordings.transforms.OnlineHumanFrame`);
+2. lets the method observe it with the simulator's joint readings;
+3. predicts the robot's next frames and commands the next one, by one of the
+   execution modes (:data:`EXECUTIONS`):
+
+   * ``receding`` -- the first frame of the newest predicted window (predict again next step);
+   * ``ensemble`` -- temporal ensembling (as ACT executes its action chunks): the command
+     for ``t+1`` averages what every window still covering ``t+1`` predicted for it,
+     weighted ``exp(-m * age)`` (``age`` in steps; ``m = ensemble_m``), which smooths the
+     switch from one window to the next.
+
+With ``samples = S`` a model commands posterior-predictive path ``sample_index`` of ``S``
+(one coherent behaviour: its latent draws are kept for the whole episode) instead of the
+mean. Only methods that are told the gesture (the ``gesture_mean`` floor) receive it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .sensor import HumanGuard
+
+EXECUTIONS = ("receding", "ensemble")
+
+
+class MethodPolicy:
+    """A method as a closed-loop policy.
+
+    Args:
+        method: any object of the method interface (``reset``/``observe``/``predict``).
+        representation: the method's online human representation (``None``: identity).
+        guard: the human-stream screen (default :class:`HumanGuard` at ``rate_hz``).
+        execution, ensemble_m: see the module doc.
+        samples, sample_index: command posterior-predictive path ``sample_index`` of ``samples``.
+    """
+
+    def __init__(self, method, *, representation=None, guard: HumanGuard | None = None, rate_hz: float = 40.0,
+                 execution: str = "receding", ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0,
+                 window: int | None = None):
+        if execution not in EXECUTIONS:
+            raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
+        if samples < 0 or (samples and not 0 <= sample_index < samples):
+            raise ValueError(f"sample_index must be in 0..samples-1 (samples={samples}), got {sample_index}")
+        if samples and not getattr(method, "samples", False):
+            raise ValueError(f"method {method.name!r} draws no posterior-predictive samples")
+        self.method, self.name = method, method.name
+        self.rep = representation
+        self.guard = guard or HumanGuard(rate_hz=rate_hz)
+        self.execution, self.m = execution, float(ensemble_m)
+        self.samples, self.k = samples, sample_index
+        self.window = window or getattr(method, "window", 10)
+        self._fast = hasattr(method, "next_window")
+
+    def reset(self, *, action: str | None = None, seed: int = 0) -> None:
+        """A new episode; ``action`` reaches only a method told the gesture."""
+        self.method.reset(action=action if getattr(self.method, "told_gesture", False) else None, seed=seed)
+        self.guard.reset()
+        if self.rep is not None:
+            self.rep.reset()
+        self._windows: list[tuple[int, np.ndarray]] = []     # (step predicted, (w, 7) window)
+        self.t = 0
+
+    def _window(self, horizon: int) -> np.ndarray:
+        if self._fast:
+            win = self.method.next_window(samples=self.samples)
+            return win[self.k] if self.samples else win
+        out = self.method.predict(horizon, samples=self.samples)
+        return out["robot_samples"][self.k] if self.samples else out["robot"]
+
+    def select_action(self, obs: dict) -> np.ndarray:
+        """The command for the next frame (rad) from the tracker's frame and the joint readings."""
+        frame = self.guard(obs["human"])
+        if frame is not None and self.rep is not None:
+            frame = self.rep(frame)
+        self.method.observe(frame, obs["robot"])
+        horizon = 1 if self.execution == "receding" else self.window
+        win = self._window(horizon)
+        self.t += 1
+        if self.execution == "receding":
+            return np.asarray(win[0], float)
+        self._windows = [(s, w) for s, w in self._windows if self.t - s < len(w)] + [(self.t, np.asarray(win, float))]
+        num, den = 0.0, 0.0
+        for s, w in self._windows:      # window predicted at step s covers steps s .. s + w - 1
+            age = self.t - s
+            wt = np.exp(-self.m * age)
+            num = num + wt * w[age]
+            den += wt
+        return num / den

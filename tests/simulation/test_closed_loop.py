@@ -1,0 +1,209 @@
+"""The closed loop: the Gymnasium environment, policies, the sensor guard, the benchmark."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from inference.trained import load_run
+from recordings import InteractionDataset, save_hri
+from recordings.synthetic import synth_human_robot
+from robot import SafetyLimits
+from simulation.benchmark import (Episode, ReplayPolicy, episode_metrics, mean_jerk, nrmsd, nrmsd_dtw,
+                                  run_episode)
+from simulation.env import HumanRobotEnv
+from simulation.policies import MethodPolicy
+from simulation.sensor import HumanGuard, SensorFaults
+
+
+@pytest.fixture(scope="module")
+def run(smoke_run):
+    return load_run(smoke_run)
+
+
+@pytest.fixture(scope="module")
+def trials():
+    return list(synth_human_robot(seed=31, scale=0.1))[:2]
+
+
+def test_environment_follows_the_gymnasium_api(run, trials):
+    from gymnasium.utils.env_checker import check_env
+
+    env = HumanRobotEnv(trials, home_pose=run.home_pose, ranges=run.joint_ranges)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(options={"trial": 1, "start": "home"})
+    np.testing.assert_allclose(obs["robot"], run.home_pose, atol=1e-6)
+    obs, info = env.reset(options={"trial": 0})
+    np.testing.assert_allclose(obs["robot"], trials[0].streams["robot"][0], atol=1e-6)
+    assert set(info) >= {"t", "safety", "tool_wrist_m", "contact", "action", "sent"}
+    # replaying the recorded robot tracks it: reward near zero, no position clamps
+    rewards, done = [], False
+    while not done:
+        obs, r, done, trunc, info = env.step(env.recorded[env.t + 1])
+        rewards.append(r)
+        assert not trunc and info["safety"]["position"] == 0
+    assert env.t == len(trials[0].streams["robot"]) - 1 and max(rewards) <= 0 and np.mean(rewards) > -0.01
+    with pytest.raises(RuntimeError, match="ended"):
+        env.step(env.recorded[0])
+    with pytest.raises(ValueError, match="start"):
+        env.reset(options={"start": "sideways"})
+    with pytest.raises(ValueError, match="home"):
+        HumanRobotEnv(trials).reset(options={"start": "home"})
+
+
+def test_guard_screens_each_fault():
+    g = HumanGuard(rate_hz=40.0)
+    x = np.zeros(9)
+    assert g(x) is not None
+    assert g(np.full(9, np.nan)) is None and g.counts["missing"] == 1
+    assert g(None) is None and g.counts["missing"] == 2
+    step = x + 0.01
+    assert g(step) is not None
+    assert g(step.copy()) is None and g.counts["duplicate"] == 1          # delivered twice
+    jump = step.copy()
+    jump[0::3] += 0.5
+    assert g(jump) is None and g.counts["outlier"] == 1                    # 0.5 m in a frame: not a person
+    assert g(step + 0.02) is not None                                      # the real stream goes on
+    # a real fast motion that keeps going is re-acquired, never locked out
+    g2 = HumanGuard(rate_hz=40.0, reacquire=3)
+    g2(x)
+    far = [g2(x + 1.0 + 0.001 * k) for k in range(5)]
+    assert far[:3] == [None, None, None] and far[3] is not None
+
+
+def test_guard_accepts_every_frame_of_the_real_trials(hri_path):
+    """The outlier bound is above what the real people do: no real frame is screened out."""
+    from recordings import load
+
+    for rec in load(hri_path):
+        g = HumanGuard(rate_hz=rec.rate_hz)
+        for frame in rec.streams["human"]:
+            g(frame)
+        assert g.counts["outlier"] == 0, rec.trial
+
+
+def test_the_loop_survives_its_sensor(run, trials, tmp_path):
+    """A NaN frame, a burst of 10, a repeated frame, a 0.5 m jump and the stream ending early:
+    the predictor is never poisoned, the robot keeps within its limits, the imputed frames are counted."""
+    from simulation.interact import interact
+
+    rec = InteractionDataset([trials[0]]).resample(run.rate_hz)[0]
+    T = rec.n_frames
+    faults = SensorFaults.all_of_them(T)
+    stream = faults.apply(rec.streams["human"])
+    res = interact(run, rec, sensor_stream=stream, out_dir=tmp_path, render="none")
+    traj = np.load(tmp_path / "trajectory.npz")
+    assert np.all(np.isfinite(traj["commands"])) and np.all(np.isfinite(traj["executed"]))
+    lim = SafetyLimits.default()
+    assert np.all(traj["sent"] >= lim.lower - 1e-9) and np.all(traj["sent"] <= lim.upper + 1e-9)
+    imp = res["imputed"]
+    assert imp["missing"] == 1 + 10 + (T - int(0.8 * T)) - (1 if T - 1 >= int(0.8 * T) else 0)
+    assert imp["duplicate"] == 1 and imp["outlier"] >= 1
+    assert json.loads((tmp_path / "interact.json").read_text())["imputed"]["imputed"] == imp["imputed"]
+    # the model was driven from the frames it accepted: without faults the commands differ
+    clean = interact(run, rec, render="none")
+    assert clean["imputed"]["imputed"] == 0 and clean["nrmsd_mean"] != res["nrmsd_mean"]
+
+
+class _Const:
+    """A fake method predicting a known window: frame k of the window predicted at step s is 100 s + k."""
+
+    name, samples, told_gesture, window = "const", False, False, 3
+
+    def reset(self, *, action=None, seed=0):
+        self.s, self.action = 0, action
+
+    def observe(self, human, robot):
+        self.s += 1
+
+    def predict(self, horizon, *, samples=0):
+        return {"robot": np.tile((100.0 * self.s + np.arange(horizon))[:, None], (1, 7))}
+
+
+def test_ensemble_execution_by_hand():
+    pol = MethodPolicy(_Const(), execution="ensemble", ensemble_m=0.5, window=3)
+    pol.reset(action="hand_wave")
+    obs = {"human": np.zeros(9), "robot": np.zeros(7)}
+    a1 = pol.select_action(obs)[0]
+    assert a1 == 100.0
+    a2 = pol.select_action(obs)[0]
+    w = np.exp(-0.5 * np.arange(2))          # newest (age 0) predicts 200, the window of step 1 predicts 101
+    assert a2 == pytest.approx((w[0] * 200 + w[1] * 101) / w.sum())
+    pol.select_action(obs)
+    a4 = pol.select_action(obs)[0]           # windows of steps 2..4 cover step 4; step 1's has run out
+    w = np.exp(-0.5 * np.arange(3))
+    assert a4 == pytest.approx((w[0] * 400 + w[1] * 301 + w[2] * 202) / w.sum())
+    rec = MethodPolicy(_Const(), execution="receding")
+    rec.reset()
+    assert rec.select_action(obs)[0] == 100.0 and rec.select_action(obs)[0] == 200.0
+    assert pol.method.action is None          # not told the gesture
+    with pytest.raises(ValueError, match="execution"):
+        MethodPolicy(_Const(), execution="chunked")
+    with pytest.raises(ValueError, match="samples"):
+        MethodPolicy(_Const(), samples=3)
+
+
+def test_metrics_by_hand():
+    t = np.linspace(0, 4 * np.pi, 200)
+    rec = np.stack([np.sin(t + k) for k in range(7)], 1)
+    late = np.concatenate([np.repeat(rec[:1], 8, 0), rec[:-8]])          # the same motion, 0.2 s late
+    ranges = np.full(7, 2.0)
+    assert nrmsd(rec, rec, ranges) == 0.0
+    assert nrmsd_dtw(late, rec, ranges, window=40) < 0.3 * nrmsd(late, rec, ranges)
+    assert mean_jerk(np.zeros((10, 7))) == 0.0 and mean_jerk(rec) > 0
+    d = np.full(200, 0.3)
+    d[50:] = 0.05
+    ep = Episode("m", "recorded", "0", "hand_shake", late, late[1:], late[1:], d, {"position": 0, "velocity": 2},
+                 np.ones(199))
+    ref = Episode("recorded", "recorded", "0", "hand_shake", rec, rec[1:], rec[1:], np.where(np.arange(200) < 40, 0.3, 0.05),
+                  {}, np.ones(199))
+    m = episode_metrics(ep, rec, ranges, 40.0, ref)
+    assert m["contact"] and m["contact_time_error_s"] == pytest.approx(10 / 40)
+    assert m["safety_interventions"] == 2 and m["position_clamps"] == 0
+    wave = Episode("m", "recorded", "0", "hand_wave", late, late[1:], late[1:], d, {}, np.ones(199))
+    assert episode_metrics(wave, rec, ranges, 40.0, ref)["contact"] is None      # not a contact gesture
+
+
+def test_benchmark_end_to_end(smoke_run, tmp_path):
+    from simulation.closed_loop import closed_loop
+
+    test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]), tmp_path / "test.npz")
+    res = closed_loop([smoke_run], str(test), tmp_path / "cl", methods=("hme", "hold_first", "gesture_mean"),
+                      fit_missing=False, progress=False)
+    data = json.loads((tmp_path / "cl" / "closed_loop.json").read_text())
+    assert data["schema"] == "ibg.closed_loop/1"
+    for m in ("hme", "hold_first", "gesture_mean"):
+        for s in ("recorded", "home"):
+            e = data["methods"][m][s]
+            assert {"nrmsd_mean", "nrmsd_dtw_mean", "position_clamps", "safety_interventions", "contact_rate",
+                    "contact_time_error_median_s", "jerk_ratio", "per_trial"} <= set(e)
+            assert isinstance(e["position_clamps"], int) and len(e["per_trial"]) == 2
+    assert data["told_gesture"] == {"hme": False, "hold_first": False, "gesture_mean": True}
+    assert data["latency_ms"]["p50"] <= data["latency_ms"]["p99"]
+    # the floor is what it says: the first pose held, scored against the recorded robot
+    rec = InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]).resample(40.0)
+    ranges = np.asarray(data["options"]["joint_ranges_rad"])
+    R = rec[0].streams["robot"].astype(float)
+    assert data["methods"]["hold_first"]["recorded"]["per_trial"][0]["nrmsd"] == pytest.approx(
+        nrmsd(np.repeat(R[:1], len(R), 0), R, ranges), abs=1e-4)
+    assert data["reference"]["recorded"]["nrmsd_mean"] < 0.01
+    assert (tmp_path / "cl" / "closed_loop.png").stat().st_size > 1000
+    assert all(json.loads((tmp_path / "cl" / "closed_loop.json").read_text())["videos"].values())
+    assert "told the gesture" in (tmp_path / "cl" / "table.md").read_text()
+
+
+def test_benchmark_refuses_training_trials(tmp_path):
+    from ibg.cli import main
+    from inference.run import train_run
+    from inference.variant import load_variant
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    path = save_hri(synth_human_robot(seed=0, scale=0.1), tmp_path / "train.npz")
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(f'base = "{root / "configs" / "smoke.toml"}"\n[train]\nsteps = 2\neval_every = 2\n'
+                   "[train.stage2]\nsteps = 2\neval_every = 2\n[train.stage4]\nsteps = 2\neval_every = 2\n")
+    train_run(load_variant(cfg), tmp_path / "run", hhi="synthetic", hri=str(path), progress=False)
+    assert main(["closed-loop", str(tmp_path / "run"), "--hri", str(path), "--out", str(tmp_path / "o"),
+                 "--no-fit", "--quiet"]) == 2
