@@ -15,6 +15,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``
+* ``[loop]``: ``execution``, ``ensemble_m`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -97,6 +98,16 @@ class TrainSpec:
 
 
 @dataclass(frozen=True)
+class LoopSpec:
+    """How the run acts in the closed loop (``ibg closed-loop``, ``ibg interact``, ``make demo``)."""
+
+    #: "receding": command the first frame of each newly predicted window; "ensemble": average every
+    #: window still covering the next frame, weights exp(-ensemble_m * age) (temporal ensembling)
+    execution: str = choice("receding", "ensemble", default="receding")
+    ensemble_m: float = bounded(0.1, lo=0.0)
+
+
+@dataclass(frozen=True)
 class Variant:
     name: str = "paper"
     seed: int = 0
@@ -106,6 +117,7 @@ class Variant:
     data: DataSpec = field(default_factory=DataSpec)
     model: ModelSpec = field(default_factory=ModelSpec)
     train: TrainSpec = field(default_factory=TrainSpec)
+    loop: LoopSpec = field(default_factory=LoopSpec)
     stages: Mapping[int, TrainSpec] = field(default_factory=dict)
 
     def stage_train(self, stage: int) -> TrainSpec:
@@ -124,7 +136,7 @@ class Variant:
         return d
 
 
-_SECTIONS = {"data": DataSpec, "model": ModelSpec, "train": TrainSpec}
+_SECTIONS = {"data": DataSpec, "model": ModelSpec, "train": TrainSpec, "loop": LoopSpec}
 
 
 def _check_value(cls, f: dataclasses.Field, value: Any, where: str):
@@ -161,7 +173,7 @@ def _build(cls, table: Mapping[str, Any], where: str, skip: tuple[str, ...] = ()
     known = {f.name: f for f in fields(cls)}
     for key in table:
         if key not in known and key not in skip:
-            allowed = ", ".join(k for k in known if k not in ("data", "model", "train", "stages"))
+            allowed = ", ".join(k for k in known if k not in ("data", "model", "train", "loop", "stages"))
             raise VariantError(f"unknown field '{where}{key}'; allowed fields: {allowed}")
     kwargs = {}
     for key, value in table.items():
@@ -180,6 +192,7 @@ def variant_from_dict(raw: Mapping[str, Any]) -> Variant:
     sections = {
         "data": DataSpec(**_build(DataSpec, raw.get("data", {}), "data.")),
         "model": ModelSpec(**_build(ModelSpec, raw.get("model", {}), "model.")),
+        "loop": LoopSpec(**_build(LoopSpec, raw.get("loop", {}), "loop.")),
     }
     train = TrainSpec(**_build(TrainSpec, train_raw, "train."))
     stages = {}

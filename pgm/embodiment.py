@@ -150,13 +150,14 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
         ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, ``target (B, T, w, R)`` the recorded
         windows (absolute, normalised) and ``target_mask (B, T, w)``; ``decoder`` the frozen
-        stage-3 embedding.
+        stage-3 embedding. Its plates are ``rollouts`` and ``steps`` (so that the
+        ``both`` objective can run it beside the teacher-forced program).
         """
         pyro.module(self.name, self)
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
-        with pyro.plate("trials", size or B, subsample=torch.arange(B), dim=-2):
-            with pyro.plate("time", T, dim=-1):
+        with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
+            with pyro.plate("steps", T, dim=-1):
                 eps = None
                 if latent == "sample":
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
@@ -172,6 +173,6 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
             return
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
-        with pyro.plate("trials", size or B, subsample=torch.arange(B), dim=-2):
-            with pyro.plate("time", T, dim=-1):
+        with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
+            with pyro.plate("steps", T, dim=-1):
                 pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))

@@ -17,7 +17,8 @@ seeing only the person (through the tracker's stream) and the simulator's joints
 Per trial (:func:`episode_metrics`): NRMSD of the executed against the recorded joints
 over the whole trial (RMSD / joint range, mean over joints), and after DTW alignment
 within one second (a correct answer a little late is not scored as wrong); position
-clamps and every other safety intervention; for the shake and fist bumps, contact (the
+clamps and every other safety intervention (and how often the policy itself asked for a
+pose beyond the limits, which it clips as any agent keeps to its action space); for the shake and fist bumps, contact (the
 tool point within 0.10 m of the person's wrist) and its time error against the recorded
 robot's own contact, replayed in the same scene -- counted over the trials where that
 replay makes contact itself; the jerk of the executed motion relative to the recorded
@@ -60,6 +61,7 @@ class Episode:
     latency_ms: np.ndarray           # (T-1,) select_action time per step
     imputed: dict = field(default_factory=dict)
     snapshots: list = field(default_factory=list)
+    beyond_limits: int = 0           # steps whose command the policy clipped to the position limits
 
 
 def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int = 0, snapshot_every: int = 0,
@@ -88,7 +90,7 @@ def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int
     guard = getattr(policy, "guard", None)
     return Episode(policy.name, start, str(env.rec.trial), env.rec.action, np.asarray(executed),
                    np.asarray(commands), np.asarray(sent), np.asarray(dist), counts, np.asarray(lat) * 1e3,
-                   guard.report() if guard is not None else {}, snaps)
+                   guard.report() if guard is not None else {}, snaps, int(getattr(policy, "beyond_limits", 0)))
 
 
 class ReplayPolicy:
@@ -139,7 +141,8 @@ def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_
            "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": nrmsd_dtw(ex, rec, ranges, int(rate_hz)),
            "position_clamps": ep.safety.get("position", 0), "safety_interventions": int(sum(ep.safety.values())),
            "safety": ep.safety, "jerk_ratio": mean_jerk(ex) / max(mean_jerk(rec), 1e-12),
-           "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0)}
+           "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0),
+           "commands_beyond_limits": ep.beyond_limits}
     contact = first_contact_s(ep.tool_wrist_m, rate_hz)
     out["contact_time_s"] = contact
     ref = None if replay is None else first_contact_s(replay.tool_wrist_m, rate_hz)
@@ -168,7 +171,8 @@ def aggregate(rows: list[dict]) -> dict:
                 "contact_time_error_median_s": float(np.median(errs)) if errs else None,
                 "jerk_ratio": float(np.mean([r["jerk_ratio"] for r in rs])),
                 "closest_approach_mean_m": float(np.mean([r["closest_approach_m"] for r in rs])),
-                "imputed_human_frames": int(sum(r["imputed_human_frames"] for r in rs))}
+                "imputed_human_frames": int(sum(r["imputed_human_frames"] for r in rs)),
+                "commands_beyond_limits": int(sum(r["commands_beyond_limits"] for r in rs))}
     out = agg(rows)
     out["per_gesture"] = {a: agg([r for r in rows if r["action"] == a]) for a in dict.fromkeys(r["action"] for r in rows)}
     out["per_trial"] = rows

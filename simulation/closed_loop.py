@@ -48,7 +48,7 @@ def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
     return out
 
 
-def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str, ensemble_m: float,
+def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | None, ensemble_m: float | None,
                    samples: int, sample_index: int, methods=METHODS) -> dict:
     """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
     out = {}
@@ -57,8 +57,9 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str, e
         if role in runs and role in methods:
             r = runs[role]
             out[role] = MethodPolicy(r.predictor(backend="numpy"), representation=r.online_representation(),
-                                     rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m, samples=samples,
-                                     sample_index=sample_index, window=r.variant.window)
+                                     rate_hz=rate_hz, execution=execution or r.variant.loop.execution,
+                                     ensemble_m=r.variant.loop.ensemble_m if ensemble_m is None else ensemble_m,
+                                     samples=samples, sample_index=sample_index, window=r.variant.window)
     baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
     for name, make in baselines.items():
@@ -68,11 +69,15 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str, e
     return out
 
 
-def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None = None, execution: str = "receding",
-                ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0, videos: bool = True,
+def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None = None, execution: str | None = None,
+                ensemble_m: float | None = None, samples: int = 0, sample_index: int = 0, videos: bool = True,
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
                 progress: bool = True, sensor=None) -> dict:
-    """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content."""
+    """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
+
+    ``execution``/``ensemble_m`` (``None``: each run's ``[loop]`` declaration) apply to the
+    trained runs; baselines command the first frame of their newest prediction.
+    """
     t_start = time.perf_counter()
     say = print if progress else (lambda *a, **k: None)
     out = Path(out)
@@ -132,13 +137,15 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
         lat = np.concatenate([episodes[("hme", s, k)].latency_ms for s in starts for k in picks])
         result["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                                 "max": float(lat.max()), "steps": int(len(lat)), "samples": int(samples),
-                                "execution": execution, "note": "the paper's method's select_action per step "
+                                "execution": policies["hme"].execution, "note": "the paper's method's select_action per step "
                                 "(screen, representation, filtering update, prediction, ensembling), one thread"}
     result["test_trials"] = {"source": hri, "trials": [str(tests[k].trial) for k in picks],
                              "actions": [tests[k].action for k in picks], "count": len(picks)}
     result["runs"] = {role: str(r.path) for role, r in by_role.items()}
     result["runs_fitted_here"] = fitted
-    result["options"] = {"starts": list(starts), "execution": execution, "ensemble_m": ensemble_m,
+    result["options"] = {"starts": list(starts),
+                         "execution": {n: p.execution for n, p in policies.items()},
+                         "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),
                          "contact_m": 0.10, "dtw_window_s": 1.0}
@@ -214,10 +221,11 @@ def table(result: dict) -> str:
              "after alignment within 1 s. Contact: tool within 0.10 m of the wrist, over the shake and fist-bump "
              "trials where the replayed recorded robot makes contact. *Told the gesture*: only the gesture_mean floor.",
              "", "| method | told the gesture | start | NRMSD | NRMSD (DTW) | position clamps | interventions | "
-             "contact | contact time error (median, s) | jerk ratio |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "commands beyond limits (clipped by the policy) | contact | contact time error (median, s) | jerk ratio |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = result["reference"]["recorded"]
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
-                 f"{ref['position_clamps']} | {ref['safety_interventions']} | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
+                 f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
     for name, by_start in result["methods"].items():
         for s in starts:
             a = by_start.get(s)
@@ -225,7 +233,8 @@ def table(result: dict) -> str:
                 continue
             told = "yes" if result["told_gesture"].get(name) else "no"
             lines.append(f"| {LABELS.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
-                         f"{a['position_clamps']} | {a['safety_interventions']} | {_f(a['contact_rate'], 2)} | "
+                         f"{a['position_clamps']} | {a['safety_interventions']} | {a['commands_beyond_limits']} | "
+                         f"{_f(a['contact_rate'], 2)} | "
                          f"{_f(a['contact_time_error_median_s'], 2)} | {_f(a['jerk_ratio'], 2)} |")
     if "latency_ms" in result:
         lat = result["latency_ms"]

@@ -17,6 +17,11 @@
      weighted ``exp(-m * age)`` (``age`` in steps; ``m = ensemble_m``), which smooths the
      switch from one window to the next.
 
+Like an agent of any RL framework, the policy keeps its actions inside the action space:
+a command beyond the robot's declared position limits is clipped to them before it is sent
+(and counted, ``beyond_limits``: how often the method itself asked for too much). The
+safety filter behind it stays the guarantee.
+
 With ``samples = S`` a model commands posterior-predictive path ``sample_index`` of ``S``
 (one coherent behaviour: its latent draws are kept for the whole episode) instead of the
 mean. Only methods that are told the gesture (the ``gesture_mean`` floor) receive it.
@@ -43,7 +48,7 @@ class MethodPolicy:
 
     def __init__(self, method, *, representation=None, guard: HumanGuard | None = None, rate_hz: float = 40.0,
                  execution: str = "receding", ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0,
-                 window: int | None = None):
+                 window: int | None = None, limits=None):
         if execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
         if samples < 0 or (samples and not 0 <= sample_index < samples):
@@ -57,6 +62,11 @@ class MethodPolicy:
         self.samples, self.k = samples, sample_index
         self.window = window or getattr(method, "window", 10)
         self._fast = hasattr(method, "next_window")
+        if limits is None:
+            from robot.safety import SafetyLimits
+
+            limits = SafetyLimits.default()
+        self.lower, self.upper = np.asarray(limits.lower, float), np.asarray(limits.upper, float)
 
     def reset(self, *, action: str | None = None, seed: int = 0) -> None:
         """A new episode; ``action`` reaches only a method told the gesture."""
@@ -66,6 +76,7 @@ class MethodPolicy:
             self.rep.reset()
         self._windows: list[tuple[int, np.ndarray]] = []     # (step predicted, (w, 7) window)
         self.t = 0
+        self.beyond_limits = 0
 
     def _window(self, horizon: int) -> np.ndarray:
         if self._fast:
@@ -76,6 +87,12 @@ class MethodPolicy:
 
     def select_action(self, obs: dict) -> np.ndarray:
         """The command for the next frame (rad) from the tracker's frame and the joint readings."""
+        cmd = self._command(obs)
+        out = np.clip(cmd, self.lower, self.upper)
+        self.beyond_limits += int(np.any(out != cmd))
+        return out
+
+    def _command(self, obs: dict) -> np.ndarray:
         frame = self.guard(obs["human"])
         if frame is not None and self.rep is not None:
             frame = self.rep(frame)

@@ -27,14 +27,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from evaluation.evaluate import evaluate
-    from evaluation.ppc import run_ppc
+    from evaluation.ppc import ppc_of
     from evaluation.protocol import ProtocolSpec
     from inference.run import train_run
     from inference.variant import VariantError, load_variant
     from recordings import load, save_hhi, save_hri
     from recordings.synthetic import synth_human_human, synth_human_robot
+    from simulation.closed_loop import closed_loop
 
-    from .interact import cmd_interact
+    from .interact import _threads
 
     t0 = time.perf_counter()
     out = Path(args.out)
@@ -68,30 +69,32 @@ def cmd_demo(args: argparse.Namespace) -> int:
     step("training (4 stages)", t)
     t = time.perf_counter()
     spec = ProtocolSpec(samples=args.samples)
-    res = evaluate([run], str(paths["hri_test"]), out / "report", hhi=str(paths["hhi_test"]), spec=spec)
-    step("evaluation", t)
+    ev = evaluate([run], str(paths["hri_test"]), out / "report", hhi=str(paths["hhi_test"]), spec=spec)
+    step("open-loop evaluation", t)
     t = time.perf_counter()
-    fitted = [out / "report" / "fitted" / r for r in ("raw_hr", "raw_r")]
-    cal = run_ppc([run, *fitted], str(paths["hri_test"]), out / "ppc", spec=spec, progress=False)
+    cal = ppc_of(ev, out / "ppc")
     step("posterior predictive checks", t)
     t = time.perf_counter()
-    shake = next(i for i, r in enumerate(load(paths["hri_test"])) if r.action == "hand_shake")
-    ns = argparse.Namespace(run=str(run), human=str(paths["hri_test"]), trial=str(shake), out=str(out / "interact"),
-                            samples=0, sample=0, render=args.render, camera="side", fps=20.0, threads=1,
-                            format=None, allow_pickle=False, max_gap=10)
-    cmd_interact(ns)
-    step("closed-loop interaction", t)
+    _threads(1)
+    tests = list(load(paths["hri_test"]))
+    one_each = ",".join(str(next(i for i, r in enumerate(tests) if r.action == a))
+                        for a in dict.fromkeys(r.action for r in tests))
+    fitted = [out / "report" / "fitted" / r for r in ("raw_hr", "raw_r")]
+    cl = closed_loop([run, *[f for f in fitted if f.exists()]], str(paths["hri_test"]), out / "closed_loop",
+                     trials=one_each, videos=args.render == "mp4")
+    step("closed loop (every method, both starts, one trial per gesture)", t)
     print()
     print((out / "report" / "table.md").read_text())
     print("calibration (coverage of the central 50 % / 90 % intervals):")
     for k, e in cal["methods"].items():
-        print(f"  {k:<9} {e['coverage_50']:.2f} / {e['coverage_90']:.2f}")
-    inter = json.loads((out / "interact" / "interact.json").read_text())
-    print(f"closed loop: {inter['steps']} steps, model latency p50 {inter['latency_ms']['p50']:.3f} ms, "
-          f"p99 {inter['latency_ms']['p99']:.3f} ms; closest approach {inter['min_tool_wrist_distance_m']:.3f} m; "
-          f"{inter['safety_interventions']} safety interventions")
-    print(f"\nreport:  {out / 'report'} (metrics.json, table.md, {len(res.get('figures', []))} figures)")
-    print(f"ppc:     {out / 'ppc'} (calibration.json, NetCDF, figures)")
-    print(f"video:   {inter['video']}")
-    print(f"total:   {time.perf_counter() - t0:.0f} s")
+        print(f"  {k:<9} {e['coverage_50']:.2f} / {e['coverage_90']:.2f}  (a calibrated model, {e['samples']} samples: "
+              f"{e['expected_if_calibrated_50']:.2f} / {e['expected_if_calibrated_90']:.2f})")
+    print()
+    print((out / "closed_loop" / "table.md").read_text())
+    print(f"report:      {out / 'report'} (metrics.json, table.md, {len(ev.metrics.get('figures', []))} figures)")
+    print(f"ppc:         {out / 'ppc'} (calibration.json, NetCDF, figures)")
+    print(f"closed loop: {out / 'closed_loop'} (closed_loop.json, table.md, closed_loop.png)")
+    for g, path in (cl.get("videos") or {}).items():
+        print(f"video:       {path}")
+    print(f"total:       {time.perf_counter() - t0:.0f} s")
     return 0

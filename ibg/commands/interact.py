@@ -13,10 +13,11 @@ from .play import pick_trial
 
 
 def _loop_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--execution", choices=("receding", "ensemble"), default="receding",
-                   help="command the first frame of each new window (receding, default) or average the windows "
-                        "that cover the next frame (ensemble)")
-    p.add_argument("--ensemble-m", type=float, default=0.1, help="ensemble weights exp(-m * age) (default 0.1)")
+    p.add_argument("--execution", choices=("receding", "ensemble"), default=None,
+                   help="command the first frame of each new window (receding) or average the windows that cover "
+                        "the next frame (ensemble); default: the run's [loop] execution")
+    p.add_argument("--ensemble-m", type=float, default=None,
+                   help="ensemble weights exp(-m * age) (default: the run's [loop] ensemble_m)")
     p.add_argument("--samples", type=int, default=0,
                    help="posterior-predictive paths per step (default 0: command the mean)")
     p.add_argument("--sample", type=int, default=0, help="which path to command (default 0)")
@@ -103,7 +104,9 @@ def cmd_interact(args: argparse.Namespace) -> int:
     rec = human_trial(args.human, args.trial, run.variant, args)
     stream = SensorFaults.all_of_them(rec.n_frames).apply(rec.streams["human"]) if args.faults else None
     res = interact(run, rec, start=args.start, samples=args.samples, sample_index=args.sample,
-                   execution=args.execution, ensemble_m=args.ensemble_m, sensor_stream=stream, out_dir=args.out,
+                   execution=args.execution or run.variant.loop.execution,
+                   ensemble_m=run.variant.loop.ensemble_m if args.ensemble_m is None else args.ensemble_m,
+                   sensor_stream=stream, out_dir=args.out,
                    render=args.render, camera=args.camera, fps=args.fps,
                    meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
                          "faults": bool(args.faults)})

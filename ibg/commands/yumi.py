@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    from robot.validation import check_kinematics
+    from recordings.kinematics_check import check_kinematics
 
     res = check_kinematics(args.path)
     if args.json:

@@ -22,24 +22,39 @@ def smoke(**train):
     return v
 
 
+SNAPSHOTS: dict = {}
+
+
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     v = smoke(steps=60, eval_every=20)
-    snapshots = {}
     import inference.staged as staged
     original = staged.fit_stage
 
-    def spy(stage, module, *a, **k):  # record the frozen modules' parameters before each stage
-        snapshots[stage] = {n: p.detach().clone() for n, p in module.named_parameters()}
+    def spy(stage, module, *a, **k):  # snapshot every earlier (frozen) stage before this one trains
+        models = spy.models
+        SNAPSHOTS[stage] = {s: {n: p.detach().clone() for n, p in models.module(s).named_parameters()}
+                            for s in range(1, stage)}
         return original(stage, module, *a, **k)
 
-    staged.fit_stage = spy
+    original_build = staged.build_models
+
+    def build(*a, **k):
+        spy.models = original_build(*a, **k)
+        return spy.models
+
+    staged.fit_stage, staged.build_models = spy, build
     try:
         results = train_run(v, out, progress=False)
     finally:
-        staged.fit_stage = original
+        staged.fit_stage, staged.build_models = original, original_build
     return out, results
+
+
+@pytest.fixture(scope="module")
+def snapshots(run_dir):
+    return {k: v for k, v in SNAPSHOTS.items() if v}
 
 
 def _losses(run, stage):
@@ -67,18 +82,22 @@ def test_run_directory_contents(run_dir):
         assert payload["channels"]["robot"][0] == "yumi_r_joint_1"
 
 
-def test_frozen_stages_are_bit_identical(run_dir):
+def test_frozen_stages_are_bit_identical(run_dir, snapshots):
+    """Each earlier stage, snapshotted in memory before a later stage trained, is unchanged after it."""
     run, _ = run_dir
     from inference.staged import load_models
     _, models, _ = load_models(run)
-    # stage 1's parameters after stages 2-4 ran equal its checkpoint; and stage 2 never trained stage 1
-    for stage in (1, 2, 3):
-        saved = load_stage(run, stage)["state_dict"]
-        for name, value in models.module(stage).state_dict().items():
-            assert torch.equal(value, saved[name])
-    emb1 = load_stage(run, 1)["state_dict"]
-    dyn_prior = load_stage(run, 2)["state_dict"]
-    assert set(emb1) != set(dyn_prior)
+    assert set(snapshots) == {2, 3, 4}
+    for later, before in snapshots.items():
+        for stage, params in before.items():
+            after = dict(models.module(stage).named_parameters())
+            for name, value in params.items():
+                assert torch.equal(value, after[name]), (later, stage, name)
+    # and the snapshot is of trained parameters, not of a fresh initialisation
+    from inference.staged import build_models
+    fresh = build_models(load_variant(CONFIGS / "smoke.toml"), 9, 7)
+    assert not torch.equal(dict(fresh.human.named_parameters())["decoder.0.weight"],
+                           snapshots[2][1]["decoder.0.weight"])
 
 
 def test_resume_equals_uninterrupted(tmp_path, run_dir):

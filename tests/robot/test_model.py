@@ -8,7 +8,7 @@ import pytest
 
 from robot import IKError, MODEL_PATH, RIGHT_ARM_JOINTS, Yumi, facts
 from robot.model import BASE_BODY, TOOL_SITE
-from robot.validation import check_kinematics
+from recordings.kinematics_check import check_kinematics
 
 
 @pytest.fixture(scope="module")

@@ -125,19 +125,26 @@ def test_ensemble_execution_by_hand():
     pol = MethodPolicy(_Const(), execution="ensemble", ensemble_m=0.5, window=3)
     pol.reset(action="hand_wave")
     obs = {"human": np.zeros(9), "robot": np.zeros(7)}
-    a1 = pol.select_action(obs)[0]
+    a1 = pol._command(obs)[0]
     assert a1 == 100.0
-    a2 = pol.select_action(obs)[0]
+    a2 = pol._command(obs)[0]
     w = np.exp(-0.5 * np.arange(2))          # newest (age 0) predicts 200, the window of step 1 predicts 101
     assert a2 == pytest.approx((w[0] * 200 + w[1] * 101) / w.sum())
-    pol.select_action(obs)
-    a4 = pol.select_action(obs)[0]           # windows of steps 2..4 cover step 4; step 1's has run out
+    pol._command(obs)
+    a4 = pol._command(obs)[0]                # windows of steps 2..4 cover step 4; step 1's has run out
     w = np.exp(-0.5 * np.arange(3))
     assert a4 == pytest.approx((w[0] * 400 + w[1] * 301 + w[2] * 202) / w.sum())
     rec = MethodPolicy(_Const(), execution="receding")
     rec.reset()
-    assert rec.select_action(obs)[0] == 100.0 and rec.select_action(obs)[0] == 200.0
+    assert rec._command(obs)[0] == 100.0 and rec._command(obs)[0] == 200.0
     assert pol.method.action is None          # not told the gesture
+    # commands beyond the position limits are clipped to them by the policy, and counted
+    lim = SafetyLimits.default()
+    clip = MethodPolicy(_Const(), execution="receding")
+    clip.reset()
+    for _ in range(3):
+        np.testing.assert_array_equal(clip.select_action(obs), lim.upper)
+    assert clip.beyond_limits == 3
     with pytest.raises(ValueError, match="execution"):
         MethodPolicy(_Const(), execution="chunked")
     with pytest.raises(ValueError, match="samples"):

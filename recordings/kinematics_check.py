@@ -1,4 +1,7 @@
-"""Validate the model against reality: forward kinematics of recorded joints vs the tool point.
+"""Validate the robot model against the raw logs: forward kinematics of recorded joints vs the tool point.
+
+(Here, in the data layer, because it reads recordings; :mod:`robot` imports nothing of
+:mod:`recordings`, so the two packages have no import cycle.)
 
 :func:`check_kinematics` reads every row of every ``r2/*.csv`` of a raw YuMi folder (or
 one CSV), computes the flange point of the recorded right-arm joints (``R-JOINT-P1..7``,
@@ -11,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from recordings.errors import DataError
-from recordings.importers.yumi_raw import POSITION_COLUMNS, TOOL_COLUMNS, read_yumi_csv
+from robot.kinematics import Yumi
 
-from .kinematics import Yumi
+from .errors import DataError
+from .importers.yumi_raw import POSITION_COLUMNS, TOOL_COLUMNS, read_yumi_csv
 
 
 def _csvs(path: Path) -> list[Path]:
