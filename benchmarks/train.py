@@ -1,10 +1,12 @@
-"""Wall time and peak memory of each training stage on the real data.
+"""Wall time, steps per second and peak memory of each training stage on the real data.
 
 Stages 1-2 on NuiSI (``../shared/data/nuisi/hhi.npz``), stages 3-4 on the YuMi training
-trials (``../shared/data/buetepage_hri/train.npz``), with ``configs/paper.toml``.
-Target for the whole four-stage fit on a 2-core machine: under 10 minutes.
+trials (``../shared/data/buetepage_hri/train.npz``), with ``configs/paper.toml`` (or
+``--config``). ``--compare FILE`` fits a second variant on the same data in the same run
+(e.g. the previous code path: whole trials instead of chunks) and prints the ratios,
+since these machines are noisy. Peak memory is the process's maximum resident set size.
 
-    python benchmarks/train.py [--config configs/paper.toml] [--out DIR]
+    python benchmarks/train.py [--config configs/paper.toml] [--compare OTHER.toml] [--stages 1,2,3,4]
 """
 from __future__ import annotations
 
@@ -24,44 +26,60 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def fit(config: str, hhi: str, hri: str, stages: list[int], label: str) -> dict:
+    from inference import checkpoint as ckpt
+    from inference.data import load_source, prepare
+    from inference.run import resolve_sources, write_run_data
+    from inference.staged import train_stages
+    from inference.variant import dump_variant, load_variant
+
+    v = resolve_sources(load_variant(config), hhi, hri)
+    out = Path(tempfile.mkdtemp(prefix=f"ibg-bench-{label}-"))
+    ckpt.write_config(out, dump_variant(v))
+    t0 = time.perf_counter()
+    hri_ds = load_source(v.data.hri, "hri", seed=v.seed)
+    data = prepare(v, load_source(v.data.hhi, "hhi", seed=v.seed), hri_ds)
+    write_run_data(out, v, data, hri_ds)
+    rows = {"data": {"seconds": round(time.perf_counter() - t0, 2)}}
+    print(f"[{label}] data preparation: {rows['data']['seconds']:.1f} s", flush=True)
+    for stage in (1, 2, 3, 4):
+        if stage not in stages and stage > max(stages):
+            break
+        t = time.perf_counter()
+        res = train_stages(v, data, out, stages=[stage], progress=False)[stage]
+        dt = time.perf_counter() - t
+        rows[stage] = {"seconds": round(dt, 2), "steps": res.steps, "steps_per_s": round(res.steps / dt, 2),
+                       "best_val": res.best_val, "peak_rss_mb": round(peak_rss_mb(), 1)}
+        print(f"[{label}] stage {stage}: {dt:6.1f} s, {res.steps} steps ({res.steps / dt:.2f}/s), "
+              f"best val {res.best_val:.4g}, peak RSS {peak_rss_mb():.0f} MB", flush=True)
+    rows["total_s"] = round(sum(r["seconds"] for r in rows.values() if isinstance(r, dict)), 1)
+    rows["run"] = str(out)
+    print(f"[{label}] total {rows['total_s']} s -> {out}")
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "paper.toml"))
+    ap.add_argument("--compare", default=None, help="a second variant file, fitted in the same run")
     ap.add_argument("--hhi", default=str(DATA / "nuisi" / "hhi.npz"))
     ap.add_argument("--hri", default=str(DATA / "buetepage_hri" / "train.npz"))
-    ap.add_argument("--out", default=None)
+    ap.add_argument("--stages", default="1,2,3,4")
     args = ap.parse_args()
     for p in (args.hhi, args.hri):
         if not Path(p).exists():
             print(f"skipped: real data not found at {p}", file=sys.stderr)
             return 0
-    from inference.data import load_source, prepare
-    from inference.run import resolve_sources
-    from inference.staged import train_stages
-    from inference import checkpoint as ckpt
-    from inference.variant import dump_variant, load_variant
-
-    v = resolve_sources(load_variant(args.config), args.hhi, args.hri)
-    out = Path(args.out or tempfile.mkdtemp(prefix="ibg-bench-"))
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt.write_config(out, dump_variant(v))
-    t0 = time.perf_counter()
-    data = prepare(v, load_source(v.data.hhi, "hhi", seed=v.seed), load_source(v.data.hri, "hri", seed=v.seed))
-    t_data = time.perf_counter() - t0
-    rows = [{"stage": "data", "seconds": round(t_data, 2), "peak_rss_mb": round(peak_rss_mb(), 1)}]
-    print(f"data preparation: {t_data:.1f} s, peak RSS {peak_rss_mb():.0f} MB", flush=True)
-    total = t_data
-    for stage in (1, 2, 3, 4):
-        t = time.perf_counter()
-        res = train_stages(v, data, out, stages=[stage], progress=False)[stage]
-        dt = time.perf_counter() - t
-        total += dt
-        rows.append({"stage": stage, "seconds": round(dt, 2), "steps": res.steps, "best_val": res.best_val,
-                     "peak_rss_mb": round(peak_rss_mb(), 1)})
-        print(f"stage {stage}: {dt:6.1f} s, {res.steps} steps, best val {res.best_val}, "
-              f"peak RSS {peak_rss_mb():.0f} MB", flush=True)
-    print(f"total: {total:.1f} s ({total / 60:.1f} min; target < 10 min) -> {out}")
-    print(json.dumps({"total_s": round(total, 1), "stages": rows}))
+    stages = [int(s) for s in args.stages.split(",")]
+    res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
+    if args.compare:
+        res["compare"] = fit(args.compare, args.hhi, args.hri, stages, "compare")
+        print("ratios compare / config (time; > 1: the config is faster):")
+        for k in ["data"] + [s for s in (1, 2, 3, 4) if s in res["config"]]:
+            a, b = res["config"][k]["seconds"], res["compare"][k]["seconds"]
+            print(f"  {k}: {b / max(a, 1e-9):.2f}x  ({b:.1f} s vs {a:.1f} s)")
+        print(f"  total: {res['compare']['total_s'] / max(res['config']['total_s'], 1e-9):.2f}x")
+    print(json.dumps(res, default=str))
     return 0
 
 

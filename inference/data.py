@@ -144,3 +144,32 @@ def sequence_tensors(ds: InteractionDataset, stream: str, norm: Normaliser, norm
     and ``mask (B, T)`` (complete windows)."""
     xn, wn, w = _windows(ds, stream, norm, norm_stream, window, origin)
     return _t(xn.astype(np.float32)), _t(wn.astype(np.float32)), _t(w.step_mask)
+
+
+def chunk_sequences(batch: dict, chunk: int, burn_in: int) -> dict:
+    """Cut a batch of padded sequences ``(B, T, ...)`` (with ``mask (B, T)``) into chunks.
+
+    Chunk ``k`` of a trial covers frames ``k * chunk - burn_in .. (k + 1) * chunk - 1``; its
+    first ``burn_in`` frames (none for the first chunk) only warm the recurrent state up:
+    their mask is False. Chunks without a scored frame are dropped. Every tensor of the
+    batch is cut the same way: ``(n_chunks, burn_in + chunk, ...)``.
+    """
+    mask = batch["mask"]
+    B, T = mask.shape
+    L = burn_in + chunk
+    pieces: dict = {k: [] for k in batch}
+    for b in range(B):
+        for start in range(0, T, chunk):
+            lo = max(0, start - burn_in)
+            scored = torch.zeros(T, dtype=torch.bool)
+            scored[start:start + chunk] = True
+            m = mask[b] & scored
+            if not m.any():
+                continue
+            for k, v in batch.items():
+                x = (m if k == "mask" else v[b])[lo:start + chunk]
+                pad = L - x.shape[0]
+                if pad:
+                    x = torch.cat([x, x.new_zeros((pad,) + x.shape[1:])], 0)
+                pieces[k].append(x)
+    return {k: torch.stack(v) for k, v in pieces.items()}

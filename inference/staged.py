@@ -20,7 +20,7 @@ from pgm.dynamics import select
 from recordings import Normaliser
 
 from . import checkpoint as ckpt
-from .data import Prepared, sequence_tensors, target_windows, window_tensor
+from .data import Prepared, chunk_sequences, sequence_tensors, target_windows, window_tensor
 from .svi import FitResult, fit_stage
 from .variant import Variant, dump_variant
 
@@ -100,7 +100,10 @@ def _subsample(B: int, batch_size: int) -> torch.Tensor | None:
 
 
 def _sequence_problem(module, model, guide, train: dict, val: dict | None, units: tuple[int, int],
-                      batch_size: int, inputs: Callable) -> StageProblem:
+                      batch_size: int, inputs: Callable, spec=None) -> StageProblem:
+    """Minibatches of trials (or of chunks, with ``spec.chunk_frames``); validation on whole trials."""
+    if spec is not None and spec.chunk_frames:
+        train = chunk_sequences(train, spec.chunk_frames, spec.burn_in)
     B = train["mask"].shape[0]
     return StageProblem(model, guide, lambda step: inputs(train, _subsample(B, batch_size)),
                         (lambda: inputs(val, None)) if val is not None else None, units[0], max(units[1], 1))
@@ -140,11 +143,11 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
             return out, int(out["mask"].sum())
         (tr, nt), (va, nv) = batch(data.human_train), batch(data.human_val)
         dyn = models.dynamics
-        return _sequence_problem(dyn, dyn.model, dyn.guide, tr, va, (nt, nv), spec.batch_size, dyn.svi_inputs)
-    return _stage4_problem(v, data, models, spec.batch_size)
+        return _sequence_problem(dyn, dyn.model, dyn.guide, tr, va, (nt, nv), spec.batch_size, dyn.svi_inputs, spec)
+    return _stage4_problem(v, data, models, spec)
 
 
-def _stage4_problem(v: Variant, data: Prepared, models: Models, batch_size: int) -> StageProblem:
+def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StageProblem:
     w, origin, m = v.window, v.model.window_origin, v.model
     emb = models.embodiment
     relative = origin == "previous_frame"
@@ -162,8 +165,9 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, batch_size: int)
 
     (tr, nt), (va, nv) = batch(data.hri_train), batch(data.hri_val)
     fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent)
+    batch_size = spec.batch_size
     if m.stage4_objective == "teacher_forced":
-        return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs)
+        return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs, spec)
 
     def inputs(b, idx):
         if m.stage4_objective == "free_running":

@@ -14,7 +14,8 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
-  ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``
+  ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
+  ``chunk_frames``, ``burn_in``
 * ``[loop]``: ``execution``, ``ensemble_m`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
@@ -95,6 +96,12 @@ class TrainSpec:
     kl_anneal_steps: int = bounded(0, lo=0)  #: linear warm-up of the KL weight (stages 1 and 3)
     clip_norm: float = bounded(10.0, lo=0.0, lo_open=True)
     max_loss: float = bounded(1e8, lo=0.0, lo_open=True)  #: a loss above this counts as exploding
+    #: stages 2 and 4 (teacher forced): cut the trials into chunks of this many frames, each
+    #: preceded by ``burn_in`` frames that warm the recurrent state up but are not scored
+    #: (truncated back-propagation: more sequences in parallel, shorter sequential paths);
+    #: 0 keeps whole trials. ``batch_size`` then counts chunks.
+    chunk_frames: int = bounded(0, lo=0)
+    burn_in: int = bounded(40, lo=0)
 
 
 @dataclass(frozen=True)

@@ -19,10 +19,11 @@ Two objectives (``stage4_objective``), as two Pyro programs:
   KL(p(z^r_t | h^r_t) || q(z^r_t | x^r_{t:t+w})) with ``q`` the frozen stage-3 encoder
   (direction declared as in stage 2) -- :meth:`EmbodimentMapping.model` / ``guide``.
 * ``free_running``: the robot chain generates its own past, as it must in closed loop.
-  From ``h^r_0`` the chain draws ``z^r_t`` (its mean, or ``loc + scale * eps_t`` with the
-  standard-normal ``eps_t`` the program's latent site, whose guide is its prior), decodes
-  the window, feeds the window's first frame back as ``x^r_t`` and goes on; every decoded
-  window is scored against the recorded window under the decoder's likelihood --
+  The chain consumes the recorded start pose, then draws ``z^r_t`` (its mean, or
+  ``loc + scale * eps_t`` with the standard-normal ``eps_t`` the program's latent site,
+  whose guide is its prior), decodes the window of the next frames, feeds the window's
+  first frame back as the next robot frame and goes on; every decoded window is scored
+  against the recorded window under the decoder's likelihood --
   :meth:`EmbodimentMapping.free_running_model` / ``free_running_guide``. ``both`` adds the
   two objectives.
 """
@@ -125,23 +126,25 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
     # ------------------------------------------------------------ free running
     def free_run(self, xr0: torch.Tensor, u: torch.Tensor, decoder, *, relative: bool,
-                 eps: torch.Tensor | None = None, start=None) -> torch.Tensor:
-        """The robot chain on its own: ``xr0 (B, R)`` the first recorded frame, ``u (B, T, U)``.
+                 eps: torch.Tensor | None = None) -> torch.Tensor:
+        """The robot chain on its own, exactly as in the closed loop.
 
-        At ``t = 0`` the window is decoded from ``h^r_0`` (relative windows are measured from
-        ``xr0``); every later step consumes the previous window's first frame. Returns the
-        decoded windows ``(B, T, w, R)``; ``eps (B, T, Z)`` draws ``z^r_t = loc + scale * eps_t``
-        (``None``: the means).
+        ``xr0 (B, R)`` the first recorded frame (the start pose), ``u (B, T, U)``. The state
+        consumes the start pose (with ``u_0``); then at every step ``t`` it decodes the window
+        of frames ``t+1 .. t+w`` and consumes that window's first frame (with ``u_{t+1}``) as
+        frame ``t+1``. Returns the windows ``(B, T - 1, w, R)`` (``[:, t]`` predicts frames
+        ``t+1 ..``); ``eps (B, T - 1, Z)`` draws ``z^r_t = loc + scale * eps_t`` (``None``: the means).
         """
         B, T = u.shape[:2]
-        state = self.initial_state(B, like=xr0) if start is None else start
+        state = self.step(self.initial_state(B, like=xr0), xr0, u[:, 0])
         last = xr0
         wins = []
-        for t in range(T):
+        for t in range(T - 1):
             win = self.next_window(state, decoder, last, eps=None if eps is None else eps[:, t], relative=relative)
             wins.append(win)
             last = win[:, 0]
-            state = self.step(state, last, u[:, t])
+            if t + 1 < T - 1:
+                state = self.step(state, last, u[:, t + 1])
         return torch.stack(wins, 1)
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
@@ -149,7 +152,9 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         """The robot chain's generative program, scored against the recorded windows.
 
         ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, ``target (B, T, w, R)`` the recorded
-        windows (absolute, normalised) and ``target_mask (B, T, w)``; ``decoder`` the frozen
+        windows (absolute, normalised; ``[:, t]`` holds frames ``t .. t+w-1``) and
+        ``target_mask (B, T, w)``; the window decoded after frame ``t`` is scored against
+        ``target[:, t + 1]`` (:meth:`free_run`); ``decoder`` the frozen
         stage-3 embedding. Its plates are ``rollouts`` and ``steps`` (so that the
         ``both`` objective can run it beside the teacher-forced program).
         """
@@ -157,14 +162,14 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
         with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
-            with pyro.plate("steps", T, dim=-1):
+            with pyro.plate("steps", T - 1, dim=-1):
                 eps = None
                 if latent == "sample":
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
                 wins = self.free_run(sub["xr"][:, 0], sub["u"], decoder, relative=relative, eps=eps)
-                fm = sub["target_mask"]
+                fm = sub["target_mask"][:, 1:]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
-                pyro.sample("x_r", obs, obs=sub["target"])
+                pyro.sample("x_r", obs, obs=sub["target"][:, 1:])
 
     def free_running_guide(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
                            idx: torch.Tensor | None = None, size: int | None = None) -> None:
@@ -174,5 +179,5 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
         with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
-            with pyro.plate("steps", T, dim=-1):
+            with pyro.plate("steps", T - 1, dim=-1):
                 pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))

@@ -8,10 +8,11 @@
     reference: the variant the paired tests compare (the paper's method when present)
     paired_tests: [{reference, other, protocol, pairs, mean_difference, p_value, beats_beyond_noise}]
 
-The paired test: per (seed, test trial), the reference's NRMSD against the other's
-(another variant of the same seed, or a baseline of the same task), one-sided Wilcoxon
-signed-rank (scipy) that the reference's error is lower; "beats beyond seed noise" at
-p < 0.05. With one seed the pairs are the test trials alone.
+The paired test (:func:`evaluation.stats.paired_over_trials`): per test trial, the
+reference's NRMSD against the other's (another variant, or a baseline of the same task),
+each averaged over the seeds first -- the seeds re-run the same trials, so the pairs are
+the trials, not seeds x trials -- then a one-sided Wilcoxon signed-rank test that the
+reference's error is lower; "beats beyond noise" at p < 0.05.
 """
 from __future__ import annotations
 
@@ -19,9 +20,10 @@ import json
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 from recordings.atomic import atomic_path, write_text
+
+from ..stats import paired_over_trials
 
 BASELINES = ("gaussian", "promp", "hold", "const_vel")
 METRICS = ("nrmsd_mean", "paper_blocks_nrmsd_mean", "coverage_50", "coverage_90")
@@ -36,7 +38,9 @@ def _ms(values) -> dict:
 
 
 def _paired(ref: list[dict], ref_name: str, other: list[dict], other_name: str, key: str) -> dict | None:
-    a, b = [], []
+    """The reference against another method over the test trials (seeds averaged within a trial)."""
+    a: dict = {}
+    b: dict = {}
     other_by_seed = {t["seed"]: t for t in other}
     for t in ref:
         o = other_by_seed.get(t["seed"])
@@ -45,16 +49,9 @@ def _paired(ref: list[dict], ref_name: str, other: list[dict], other_name: str, 
         ra, rb = t["methods"][ref_name][key], o["methods"][other_name][key]
         for trial in ra:
             if trial in rb:
-                a.append(ra[trial])
-                b.append(rb[trial])
-    if len(a) < 2:
-        return None
-    diff = np.array(a) - np.array(b)
-    if np.allclose(diff, 0):
-        p = 1.0
-    else:
-        p = float(stats.wilcoxon(a, b, alternative="less").pvalue)
-    return {"pairs": len(a), "mean_difference": float(diff.mean()), "p_value": p, "beats_beyond_noise": p < 0.05}
+                a.setdefault(trial, []).append(ra[trial])
+                b.setdefault(trial, []).append(rb[trial])
+    return paired_over_trials(a, b)
 
 
 def aggregate(spec, tasks: list[dict]) -> dict:
@@ -100,8 +97,9 @@ def table(result: dict) -> str:
     for name, e in result["baselines"].items():
         lines.append(f"| {name} (baseline) | " + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
     if result["paired_tests"]:
-        lines += ["", f"Paired tests (one-sided Wilcoxon over seeds x test trials): does **{result['reference']}** "
-                      "have the lower NRMSD?", "", "| other | protocol | pairs | mean difference | p | beats beyond noise |",
+        lines += ["", f"Paired tests (one-sided Wilcoxon over the test trials, seeds averaged within each trial): "
+                      f"does **{result['reference']}** have the lower NRMSD?", "",
+                  "| other | protocol | trials | mean difference | p | beats beyond noise |",
                   "|---|---|---|---|---|---|"]
         for t in result["paired_tests"]:
             lines.append(f"| {t['other']} | {t['protocol']} | {t['pairs']} | {t['mean_difference']:+.4f} | "

@@ -67,6 +67,21 @@ def test_paired_test_detects_a_consistent_win():
     ref = [{"seed": s, "methods": {"a": {"k": {f"t{i}": 0.05 + 0.001 * i for i in range(8)}}}} for s in range(3)]
     other = [{"seed": s, "methods": {"b": {"k": {f"t{i}": 0.08 + 0.001 * i for i in range(8)}}}} for s in range(3)]
     t = _paired(ref, "a", other, "b", "k")
-    assert t["pairs"] == 24 and t["beats_beyond_noise"] and t["mean_difference"] < 0
+    assert t["pairs"] == 8 and t["seeds"] == [3] and t["beats_beyond_noise"] and t["mean_difference"] < 0
     t = _paired(other, "b", ref, "a", "k")
     assert not t["beats_beyond_noise"]
+
+
+def test_seeds_on_the_same_trials_are_not_independent_samples():
+    """A win on 2 of 3 trials, repeated by 3 seeds, is not a result: the pairs are the trials."""
+    from evaluation.stats import paired_over_trials
+
+    ref = {"t0": [0.01] * 3, "t1": [0.01] * 3, "t2": [0.09] * 3}
+    other = {"t0": [0.05] * 3, "t1": [0.05] * 3, "t2": [0.06] * 3}
+    t = paired_over_trials(ref, other)
+    assert t["pairs"] == 3 and not t["beats_beyond_noise"]
+    # counted as 9 independent (seed, trial) pairs, the same data would have looked significant
+    from scipy import stats
+    a = [v for k in ref for v in ref[k]]
+    b = [v for k in other for v in other[k]]
+    assert stats.wilcoxon(a, b, alternative="less").pvalue < 0.05

@@ -104,8 +104,18 @@ def test_free_running_program(latent, relative):
     g = poutine.trace(m.free_running_guide).get_trace(b, **kw)
     tr = poutine.trace(poutine.replay(m.free_running_model, trace=g)).get_trace(b, **kw)
     assert tr.nodes["x_r"]["is_observed"] and tr.nodes["x_r"]["fn"].event_shape == (4, 7)
-    assert tr.nodes["x_r"]["fn"].batch_shape == (B, T)
+    assert tr.nodes["x_r"]["fn"].batch_shape == (B, T - 1)
     assert ("eps_r" in tr.nodes) == (latent == "sample") and ("eps_r" in g.nodes) == (latent == "sample")
+    # the windows are the closed loop's: the state consumed the start pose, then its own first frames
+    if latent == "mean":
+        wins = m.free_run(xr[:, 0], b["u"], emb, relative=relative)
+        state = m.step(m.initial_state(B), xr[:, 0], b["u"][:, 0])
+        last = xr[:, 0]
+        for t in range(3):
+            w = m.next_window(state, emb, last, relative=relative)
+            assert torch.allclose(w, wins[:, t], atol=1e-6)
+            last = w[:, 0]
+            state = m.step(state, last, b["u"][:, t + 1])
     # the recorded robot past is never read after the first frame: changing it changes nothing
     b2 = dict(b, xr=torch.cat([xr[:, :1], torch.randn(B, T - 1, 7)], 1))
     tr2 = poutine.trace(poutine.replay(m.free_running_model, trace=g)).get_trace(b2, **kw)

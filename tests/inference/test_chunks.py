@@ -1,0 +1,31 @@
+"""Truncated back-propagation: trials cut into chunks with an unscored burn-in."""
+import torch
+
+from inference.data import chunk_sequences
+from pgm import TaskDynamics
+
+
+def test_chunks_score_every_frame_once_and_burn_in_is_masked():
+    B, T = 3, 23
+    mask = torch.ones(B, T, dtype=torch.bool)
+    mask[1, 15:] = False
+    x = torch.arange(B * T, dtype=torch.float32).reshape(B, T, 1).expand(B, T, 2).contiguous()
+    c = chunk_sequences({"x1": x, "mask": mask}, chunk=5, burn_in=3)
+    assert c["x1"].shape[1:] == (8, 2) and c["mask"].shape[1] == 8
+    scored = c["x1"][..., 0][c["mask"]]
+    assert sorted(scored.tolist()) == sorted(x[..., 0][mask].tolist())     # every frame once
+    # a chunk after the first starts with 3 burn-in frames: the frames just before it, unscored
+    second = c["x1"][1, :, 0]
+    assert second[:3].tolist() == [2.0, 3.0, 4.0] and not c["mask"][1, :3].any() and c["mask"][1, 3:].all()
+
+
+def test_burn_in_makes_a_chunk_see_what_the_whole_trial_sees():
+    """With enough burn-in, the chunk's p(d_t | h_t) on scored frames is the whole trial's."""
+    torch.manual_seed(0)
+    m = TaskDynamics(channels=4, z_dim=2, d_dim=2, rnn_hidden=8, hidden=8)
+    x = torch.randn(1, 200, 4) * 0.3
+    full, _ = m.dynamics(x)
+    c = chunk_sequences({"x1": x, "mask": torch.ones(1, 200, dtype=torch.bool)}, chunk=50, burn_in=60)
+    loc, _ = m.dynamics(c["x1"])
+    got = loc[c["mask"]]
+    assert torch.allclose(got, full[0], atol=1e-3)
