@@ -1,85 +1,75 @@
-"""Latency of the online (40 Hz) model step: filtering update + next-window prediction.
+"""Latency of the closed loop's model step: screen, representation, filtering update, prediction.
 
-Single-threaded (``torch.set_num_threads(1)`` and BLAS limited to one thread), after a warm-up, over a recorded or
-synthetic trial; prints p50 / p99 / max in ms for 1, 10 and 100 posterior-predictive
-samples (and the mean), for the lean numpy predictor the closed loop uses and, for
-comparison, for the torch generator it was built from.
+Times :meth:`simulation.policies.MethodPolicy.select_action` of a trained run per 40 Hz
+step on one thread (BLAS too), after a warm-up, over a recorded or synthetic human: the
+predictive mean and 1, 10, 100 posterior-predictive paths, each executed ``receding`` and
+``ensemble``; and, for comparison, the same chain on torch modules instead of their numpy
+mirrors. Bars (issue 13): mean <= 0.2 ms p99, 100 samples <= 0.5 ms p99.
 
-    python benchmarks/online.py RUN [--steps 2000]
+    python benchmarks/online.py RUN [--steps 2000] [--human PATH]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
-import torch
 
 
-def _time(fn, n: int, warmup: int = 50) -> np.ndarray:
-    for _ in range(warmup):
-        fn()
-    out = np.empty(n)
-    for i in range(n):
-        t = time.perf_counter()
-        fn()
-        out[i] = time.perf_counter() - t
+def time_policy(policy, H, R, steps: int, warmup: int = 50) -> np.ndarray:
+    policy.reset()
+    T = len(H)
+    for t in range(warmup):
+        policy.select_action({"human": H[t % T], "robot": R[t % T]})
+    policy.reset()
+    out = np.empty(steps)
+    for t in range(steps):
+        obs = {"human": H[t % T], "robot": R[t % T]}
+        t0 = time.perf_counter()
+        policy.select_action(obs)
+        out[t] = time.perf_counter() - t0
+        if (t + 1) % T == 0:
+            policy.reset()
     return out * 1e3
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run")
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--human", default="synthetic")
     args = ap.parse_args()
-    torch.set_num_threads(1)
+    import torch
     from threadpoolctl import threadpool_limits
 
-    threadpool_limits(1)      # numpy's BLAS on one thread too
-    from evaluation.generation import Generator
-    from evaluation.online import LeanPredictor
-    from inference.data import prepare_humans
-    from inference.staged import load_models
+    torch.set_num_threads(1)
+    threadpool_limits(1)
+    from inference.trained import load_run
+    from recordings import load
     from recordings.synthetic import synth_human_robot
+    from simulation.policies import MethodPolicy
 
-    v, m, n = load_models(args.run)
-    rec = prepare_humans(synth_human_robot(seed=99, scale=0.1), v)[0]
+    run = load_run(args.run)
+    rec = (synth_human_robot(seed=3, scale=0.1) if args.human == "synthetic" else load(args.human))[0]
     H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
-    T = len(R)
-    print(f"run {args.run}: window {v.window}, z {v.model.z_dim}, d {v.model.d_dim}, hidden {v.model.hidden}, "
-          f"rnn {v.model.rnn_hidden} ({v.model.cell}); one thread; {args.steps} steps after warm-up")
-    lp = LeanPredictor(m, v, n)
-    g = Generator(m, v, n)
-    for S in (0, 1, 10, 100):
-        k = [0]
-
-        def lean_step():
-            t = k[0] % T
-            if t == 0:
-                lp.reset()
-            lp.update(H[t], R[t])
-            lp.predict(S)
-            k[0] += 1
-
-        lat = _time(lean_step, args.steps)
-        label = "mean" if S == 0 else f"{S} sample{'s' if S > 1 else ''}"
-        print(f"lean predictor, {label:>11}: p50 {np.percentile(lat, 50):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms, "
-              f"max {lat.max():.3f} ms")
-    xh, xr = g.normalise(H, R)
-    state = [g.initial_state(1)]
-    k = [0]
-
-    def torch_step():
-        t = k[0] % T
-        with torch.no_grad():
-            state[0] = g.consume(state[0], xh[None, t], xr[None, t])
-            g.decode_next(state[0])
-        k[0] += 1
-
-    lat = _time(torch_step, args.steps)
-    print(f"torch generator (eager), mean: p50 {np.percentile(lat, 50):.3f} ms, p99 {np.percentile(lat, 99):.3f} ms, "
-          f"max {lat.max():.3f} ms")
+    rows = {}
+    for backend in ("numpy", "torch"):
+        for execution in ("receding", "ensemble"):
+            for S in (0, 1, 10, 100):
+                if backend == "torch" and S not in (0, 100):
+                    continue
+                pol = MethodPolicy(run.predictor(backend=backend), representation=run.online_representation(),
+                                   execution=execution, samples=S, window=run.variant.window)
+                ms = time_policy(pol, H, R, args.steps)
+                key = f"{backend} {execution} {'mean' if S == 0 else f'{S} samples'}"
+                rows[key] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+                             "max": float(ms.max())}
+                print(f"{key:<32} p50 {rows[key]['p50']:.3f} ms  p99 {rows[key]['p99']:.3f} ms  "
+                      f"max {rows[key]['max']:.3f} ms", flush=True)
+    print(json.dumps(rows))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -111,8 +111,7 @@ def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, rate_hz
     import matplotlib
 
     matplotlib.use("Agg")
-    import arviz as az
-    import matplotlib.pyplot as plt
+    from .report import save_png
 
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration(collected)
@@ -124,41 +123,49 @@ def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, rate_hz
         files[name] = f"ppc_{name}.nc"
     result = {"methods": cal, "netcdf": files, "horizon": horizon,
               "note": "coverage of the central 50 % / 90 % predictive intervals over all test anchors, steps "
-                      "and joints; a calibrated model covers 0.5 / 0.9"}
+                      "and joints; a calibrated model covers 0.5 / 0.9, or expected_if_calibrated_* with "
+                      "its finite number of samples"}
     if figures and cal:
-        t = np.arange(1, horizon + 1) / rate_hz
-        fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-        for name, e in cal.items():
-            for ax, k in zip(axes, (50, 90)):
-                ax.plot(t, e[f"per_step_{k}"], label=name)
-        for ax, k in zip(axes, (50, 90)):
-            ax.axhline(k / 100, color="k", ls="--", lw=0.8)
-            ax.set(xlabel="horizon (s)", ylabel="empirical coverage", title=f"central {k} % interval", ylim=(0, 1))
-        axes[0].legend(fontsize=7)
-        _save(fig, out / "coverage_per_step.png")
-        fig, axes = plt.subplots(1, len(cal), figsize=(3.2 * len(cal), 3), squeeze=False)
-        for ax, (name, c) in zip(axes[0], ((n, collected[n]) for n in cal)):
-            pit = pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
-            az.plot_ecdf(pit, eval_points=np.linspace(0, 1, 101), cdf=lambda x: np.clip(x, 0, 1), difference=True,
-                         confidence_bands=True, rvs=lambda n, random_state=None: np.random.default_rng(0).uniform(size=n),
-                         ax=ax)
-            ax.set_title(f"{name}: PIT ECDF - uniform", fontsize=8)
-        _save(fig, out / "pit_ecdf.png")
-        _overlay(out / "overlay_hdi.png", collected, trials, cal, horizon, rate_hz)
-        result["figures"] = ["coverage_per_step.png", "pit_ecdf.png", "overlay_hdi.png"]
+        result["figures"] = [save_png(figure_coverage(cal, horizon, rate_hz), out / "coverage_per_step.png"),
+                             save_png(figure_pit(collected, cal), out / "pit_ecdf.png"),
+                             save_png(figure_overlay(collected, trials, cal, horizon, rate_hz), out / "overlay_hdi.png")]
     write_text(out / "calibration.json", json.dumps(result, indent=1))
     return result
 
 
-def _save(fig, path: Path):
+def figure_coverage(cal: dict, horizon: int, rate_hz: float):
+    """Coverage of the central 50 % and 90 % intervals per horizon step, every method, nominal lines."""
     import matplotlib.pyplot as plt
 
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
-    plt.close(fig)
+    t = np.arange(1, horizon + 1) / rate_hz
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for name, e in cal.items():
+        for ax, k in zip(axes, (50, 90)):
+            ax.plot(t, e[f"per_step_{k}"], label=name)
+    for ax, k in zip(axes, (50, 90)):
+        ax.axhline(k / 100, color="k", ls="--", lw=0.8)
+        ax.set(xlabel="horizon (s)", ylabel="empirical coverage", title=f"central {k} % interval", ylim=(0, 1))
+    axes[0].legend(fontsize=7)
+    return fig
 
 
-def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int, rate_hz: float):
+def figure_pit(collected: dict, cal: dict):
+    """PIT ECDF minus the uniform, with ArviZ's simultaneous band, one panel per method."""
+    import arviz as az
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(cal), figsize=(3.2 * len(cal), 3), squeeze=False)
+    for ax, name in zip(axes[0], cal):
+        c = collected[name]
+        pit = pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
+        az.plot_ecdf(pit, eval_points=np.linspace(0, 1, 101), cdf=lambda x: np.clip(x, 0, 1), difference=True,
+                     confidence_bands=True, rvs=lambda n, random_state=None: np.random.default_rng(0).uniform(size=n),
+                     ax=ax)
+        ax.set_title(f"{name}: PIT ECDF - uniform", fontsize=8)
+    return fig
+
+
+def figure_overlay(collected: dict, trials: list, cal: dict, horizon: int, rate_hz: float):
     """Sampled vs observed trajectories with 90 % HDI bands, one trial, three anchors, per joint."""
     import arviz as az
     import matplotlib.pyplot as plt
@@ -185,7 +192,7 @@ def _overlay(path: Path, collected: dict, trials: list, cal: dict, horizon: int,
     axes[0].set_title(f"{name}: 90 % HDI of the posterior predictive at three anchors, trial {trial} ({rec.action})",
                       fontsize=8)
     axes[-1].set_xlabel("time (s)")
-    _save(fig, path)
+    return fig
 
 
 def ppc_of(ev, out) -> dict:

@@ -29,11 +29,12 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
-def hold_out(hri: str | Path, folder: str | Path, *, test_fraction: float, seed: int):
+def hold_out(hri: str | Path, folder: str | Path, *, test_fraction: float, seed: int,
+             names: tuple[str, str] = ("hri_train.npz", "hri_test.npz")):
     """Split ``hri``'s trials (each gesture's ``test_fraction``, seeded) and write
-    ``folder/hri_train.npz`` and ``folder/hri_test.npz``; returns both paths and the split."""
+    ``folder/hri_train.npz`` and ``folder/hri_test.npz`` (or ``names``); returns both paths and the split."""
     sp = load(hri).split(test=test_fraction, val=0.0, seed=seed)
-    train_path, test_path = Path(folder) / "hri_train.npz", Path(folder) / "hri_test.npz"
+    train_path, test_path = Path(folder) / names[0], Path(folder) / names[1]
     save_hri(sp.train, train_path)
     save_hri(sp.test, test_path)
     return train_path, test_path, sp

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable
 
+import numpy as np
 import torch
 
 from pgm import EmbodimentMapping, MotionEmbedding, TaskDynamics
@@ -165,11 +166,18 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
 
     (tr, nt), (va, nv) = batch(data.hri_train), batch(data.hri_val)
     fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent)
+    if m.stage4_objective != "teacher_forced" and m.rollout_home_fraction > 0:
+        tr, va, nv = _home_starts(tr, va, nv, data, m.rollout_home_fraction)
     batch_size = spec.batch_size
     if m.stage4_objective == "teacher_forced":
         return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs, spec)
 
     def inputs(b, idx):
+        if "_home" in b:     # draw this step's start poses: home for a random share of the rollouts
+            b = dict(b)
+            home, frac = b.pop("_home"), b.pop("_home_fraction")
+            at_home = torch.rand(b["xr"].shape[0]) < frac
+            b["xr0"] = torch.where(at_home[:, None], home.expand_as(b["xr"][:, 0]), b["xr"][:, 0])
         if m.stage4_objective == "free_running":
             return (b,), {"idx": idx, "size": b["mask"].shape[0]}
         _, kw = emb.svi_inputs(b, idx)
@@ -190,6 +198,22 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
             emb.guide(select(b, idx), pass_=pass_, size=size)
             emb.free_running_guide(b, idx=idx, size=size, **fr)
     return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs)
+
+
+def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: float):
+    """Free-running rollouts from the home pose: a random ``fraction`` of the training rollouts
+    per step (``xr0`` drawn in :func:`_subsample`'s caller), every validation trial from both
+    starts (deterministic)."""
+    from .run import home_pose
+
+    home = torch.as_tensor(data.robot_norm.transform("robot", np.asarray(home_pose(list(data.hri_train)), np.float32)))
+    tr = dict(tr, _home=home, _home_fraction=torch.tensor(fraction))
+    if va is not None:
+        both = {k: torch.cat([v, v]) for k, v in va.items()}
+        B = va["xr"].shape[0]
+        both["xr0"] = torch.cat([va["xr"][:, 0], home.expand(B, -1)])
+        va, nv = both, 2 * nv
+    return tr, va, nv
 
 
 @torch.no_grad()

@@ -11,7 +11,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``arm_scale_frames``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_stride``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
@@ -80,6 +80,10 @@ class ModelSpec:
     stage4_objective: str = choice(*STAGE4_OBJECTIVES, default="teacher_forced")
     #: free-running rollouts draw z^r: its "mean", or "sample" (loc + scale * eps, eps a latent site)
     rollout_latent: str = choice(*ROLLOUT_LATENTS, default="mean")
+    #: free running: the share of training rollouts started from the home pose (the training
+    #: shakes' and fist bumps' mean first pose) instead of the trial's recorded first pose, so
+    #: that the gesture is read from the person and not from where the arm starts
+    rollout_home_fraction: float = bounded(0.0, lo=0.0, hi=1.0)
     #: frames of each decoded window fed back in rollouts (evaluation); 0: the whole window
     rollout_stride: int = bounded(0, lo=0)
 

@@ -151,7 +151,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                            idx: torch.Tensor | None = None, size: int | None = None) -> None:
         """The robot chain's generative program, scored against the recorded windows.
 
-        ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, ``target (B, T, w, R)`` the recorded
+        ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, optionally ``xr0 (B, R)`` the start pose
+        of each rollout (default the recorded first frame), ``target (B, T, w, R)`` the recorded
         windows (absolute, normalised; ``[:, t]`` holds frames ``t .. t+w-1``) and
         ``target_mask (B, T, w)``; the window decoded after frame ``t`` is scored against
         ``target[:, t + 1]`` (:meth:`free_run`); ``decoder`` the frozen
@@ -166,7 +167,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                 eps = None
                 if latent == "sample":
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
-                wins = self.free_run(sub["xr"][:, 0], sub["u"], decoder, relative=relative, eps=eps)
+                xr0 = sub["xr0"] if "xr0" in sub else sub["xr"][:, 0]
+                wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps)
                 fm = sub["target_mask"][:, 1:]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
                 pyro.sample("x_r", obs, obs=sub["target"][:, 1:])

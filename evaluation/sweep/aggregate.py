@@ -26,6 +26,7 @@ from recordings.atomic import atomic_path, write_text
 from ..stats import paired_over_trials
 
 BASELINES = ("gaussian", "promp", "hold", "const_vel")
+CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean")
 METRICS = ("nrmsd_mean", "paper_blocks_nrmsd_mean", "coverage_50", "coverage_90")
 
 
@@ -81,8 +82,50 @@ def aggregate(spec, tasks: list[dict]) -> dict:
                 t = _paired(r_tasks, r_role, r_tasks, b, key)
                 if t:
                     tests.append({"reference": ref, "other": b, "protocol": protocol, **t})
-    return {"sweep": spec.name, "file": str(spec.path), "seeds": list(spec.seeds), "variants": variants,
-            "baselines": baselines, "reference": ref, "paired_tests": tests}
+    out = {"sweep": spec.name, "file": str(spec.path), "seeds": list(spec.seeds), "variants": variants,
+           "baselines": baselines, "reference": ref, "paired_tests": tests}
+    if any(t.get("closed_loop") for t in tasks):
+        out["closed_loop"] = aggregate_closed_loop(by_variant, ref)
+    return out
+
+
+def _cl(tasks: list[dict], policy: str | None, start: str, key: str = "nrmsd_per_trial") -> dict:
+    """``{trial: [value per seed]}`` of one closed-loop policy over the tasks."""
+    per: dict = {}
+    for t in tasks:
+        cl = t.get("closed_loop") or {}
+        name = policy or cl.get("_policy")
+        e = (cl.get(name) or {}).get(start)
+        if e:
+            for trial, v in e[key].items():
+                per.setdefault(trial, []).append(v)
+    return per
+
+
+def aggregate_closed_loop(by_variant: dict, ref: str | None) -> dict:
+    """Closed-loop NRMSD (mean, sd over seeds) per variant and baseline and start, and the
+    paired tests of the reference against every other (over trials, seeds averaged)."""
+    starts = ("recorded", "home")
+    rows: dict = {}
+    for name, ts in by_variant.items():
+        rows[name] = {s: _ms([((t.get("closed_loop") or {}).get(t["closed_loop"]["_policy"]) or {}).get(s, {})
+                              .get("nrmsd_mean") for t in ts if t.get("closed_loop")]) for s in starts}
+    base_tasks = by_variant.get(ref, [])
+    for b in CLOSED_LOOP_BASELINES:
+        if any(b in (t.get("closed_loop") or {}) for t in base_tasks):
+            rows[b] = {s: _ms([t["closed_loop"][b][s]["nrmsd_mean"] for t in base_tasks
+                               if b in (t.get("closed_loop") or {})]) for s in starts}
+    tests = []
+    if ref is not None:
+        for s in starts:
+            a = _cl(base_tasks, None, s)
+            others = [(n, _cl(ts, None, s)) for n, ts in by_variant.items() if n != ref]
+            others += [(b, _cl(base_tasks, b, s)) for b in CLOSED_LOOP_BASELINES]
+            for name, b in others:
+                t = paired_over_trials(a, b)
+                if t:
+                    tests.append({"reference": ref, "other": name, "start": s, **t})
+    return {"nrmsd_mean": rows, "paired_tests": tests}
 
 
 def _fmt(e: dict) -> str:
@@ -104,6 +147,19 @@ def table(result: dict) -> str:
         for t in result["paired_tests"]:
             lines.append(f"| {t['other']} | {t['protocol']} | {t['pairs']} | {t['mean_difference']:+.4f} | "
                          f"{t['p_value']:.3g} | {'yes' if t['beats_beyond_noise'] else 'no'} |")
+    cl = result.get("closed_loop")
+    if cl:
+        lines += ["", "## Closed loop (NRMSD executed vs recorded, mean ± sd over seeds)", "",
+                  "| method | from the recorded start | from home |", "|---|---|---|"]
+        for name, e in cl["nrmsd_mean"].items():
+            lines.append(f"| {name} | {_fmt(e['recorded'])} | {_fmt(e['home'])} |")
+        if cl["paired_tests"]:
+            lines += ["", f"Paired tests, closed loop (one-sided Wilcoxon over the test trials, seeds averaged): "
+                          f"does **{result['reference']}** have the lower NRMSD?", "",
+                      "| other | start | trials | mean difference | p | beats beyond noise |", "|---|---|---|---|---|---|"]
+            for t in cl["paired_tests"]:
+                lines.append(f"| {t['other']} | {t['start']} | {t['pairs']} | {t['mean_difference']:+.4f} | "
+                             f"{t['p_value']:.3g} | {'yes' if t['beats_beyond_noise'] else 'no'} |")
     if result.get("failed"):
         lines += ["", "Failed tasks:"] + [f"- {f['variant']} seed {f['seed']}: {f['error']}" for f in result["failed"]]
     return "\n".join(lines) + "\n"

@@ -62,10 +62,40 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
                          "coverage_50": e.get("coverage_50"), "coverage_90": e.get("coverage_90"),
                          "nrmsd_per_trial": e["nrmsd_per_trial"],
                          "paper_blocks_nrmsd_per_trial": e["paper_blocks"]["nrmsd_per_trial"]}
+    if evaluation.get("closed_loop"):
+        summary_cl = closed_loop_summary(d, data["hri_test"], role, evaluation.get("closed_loop_trials"), seed)
+    else:
+        summary_cl = None
     summary = {"status": "done", "variant": v.name, "seed": seed, "role": role, "methods": methods,
+               "closed_loop": summary_cl,
                "seconds": round(time.perf_counter() - t0, 1), "pid": os.getpid()}
     write_text(d / "task.json", json.dumps(summary, indent=1))
     return summary
+
+
+#: the closed-loop baselines run in the tasks of the paper's method (they do not depend on the variant)
+CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean")
+
+
+def closed_loop_summary(d: Path, hri_test: str, role: str, trials, seed: int) -> dict:
+    """The closed-loop benchmark of one task's run: ``{policy: {start: {nrmsd_mean, ...,
+    nrmsd_per_trial}}}`` (the run plays ``hme`` unless it is a Raw HR / Raw R variant)."""
+    from simulation.closed_loop import closed_loop
+
+    policy = role if role in ("raw_hr", "raw_r") else "hme"
+    methods = (policy,) + (CLOSED_LOOP_BASELINES if role == "hme" else ())
+    res = closed_loop([d / "run"], hri_test, d / "closed_loop", methods=methods, videos=False, figures=False,
+                      fit_missing=False, progress=False, seed=seed, trials=trials)
+    out = {}
+    for name, by_start in res["methods"].items():
+        out[name] = {}
+        for start, a in by_start.items():
+            out[name][start] = {k: a[k] for k in ("nrmsd_mean", "nrmsd_dtw_mean", "position_clamps",
+                                                  "safety_interventions", "contact_rate", "jerk_ratio")}
+            out[name][start]["nrmsd_per_trial"] = {r["trial"]: r["nrmsd"] for r in a["per_trial"]}
+    out["_policy"] = policy
+    out["_latency_ms_p99"] = res.get("latency_ms", {}).get("p99")
+    return out
 
 
 def prepare_data(spec: SweepSpec, out: Path) -> dict:
@@ -83,6 +113,15 @@ def prepare_data(spec: SweepSpec, out: Path) -> dict:
             hold_out(data["hri"], out / "data", test_fraction=float(data.get("test_fraction", 0.25)),
                      seed=int(data.get("split_seed", 0)))
         data["hri_train"], data["hri_test"] = str(train_p), str(test_p)
+        if data.get("select_on") == "validation":
+            # model selection: split the training part again; the test split above is never read
+            dev = int(data.get("dev_seed", 100))
+            tr_p, va_p = out / "data" / f"select{dev}_train.npz", out / "data" / f"select{dev}_validation.npz"
+            if not (tr_p.exists() and va_p.exists()):
+                hold_out(train_p, out / "data", test_fraction=float(data.get("dev_fraction", 0.34)), seed=dev,
+                         names=(tr_p.name, va_p.name))
+            data["hri_train"], data["hri_test"] = str(tr_p), str(va_p)
+            data["test_split_not_used"] = str(test_p)
     return data
 
 

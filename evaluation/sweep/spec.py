@@ -15,9 +15,14 @@
     hhi_test = "synthetic"       # optional
     test_fraction = 0.25         # with hri_test = "holdout"
     split_seed = 0
+    select_on = "validation"     # model selection: train on the rest of the training part, evaluate on a
+    dev_fraction = 0.34          # validation split of it (dev_fraction of each gesture, seed dev_seed);
+    dev_seed = 100               # the held-out test split is then never read
     [evaluation]
     every = 10
     samples = 30
+    closed_loop = true           # also the closed-loop benchmark (simulation.closed_loop), both starts;
+                                 # the paper's-method tasks also run its baselines and floors
     [resources]
     cpus = 1                     # per task
     gpus = 0
@@ -35,8 +40,9 @@ from pathlib import Path
 
 from inference.variant import Variant, VariantError, load_raw, variant_from_dict
 
-DATA_KEYS = {"hhi", "hri", "hri_test", "hhi_test", "test_fraction", "split_seed"}
-EVAL_KEYS = {"every", "samples", "horizon"}
+DATA_KEYS = {"hhi", "hri", "hri_test", "hhi_test", "test_fraction", "split_seed", "select_on", "dev_fraction",
+             "dev_seed"}
+EVAL_KEYS = {"every", "samples", "horizon", "closed_loop", "closed_loop_trials"}
 RES_KEYS = {"cpus", "gpus"}
 TOP_KEYS = {"name", "seeds", "variants", "grid", "data", "evaluation", "resources"}
 

@@ -8,7 +8,8 @@ from pathlib import Path
 
 def _spec_options(p: argparse.ArgumentParser, samples: int) -> None:
     p.add_argument("--every", type=int, default=10, help="anchor spacing in frames (default 10)")
-    p.add_argument("--horizon", type=int, default=40, help="frames predicted per anchor (default 40 = 1 s)")
+    p.add_argument("--horizon", type=int, default=None,
+                   help="frames predicted per anchor (default: the run's variant horizon, 40 = 1 s in paper.toml)")
     p.add_argument("--samples", type=int, default=samples,
                    help=f"posterior-predictive samples per anchor for coverage (default {samples}; 0: none)")
     p.add_argument("--quiet", action="store_true", help="no progress output")
@@ -43,18 +44,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(func=cmd_reproduce)
 
 
-def _spec(args):
+def _spec(args, horizon: int | None = None):
     from evaluation.protocol import ProtocolSpec
 
     if args.samples < 0:
         raise SystemExit("--samples must be >= 0")
-    return ProtocolSpec(every=args.every, horizon=args.horizon, samples=args.samples)
+    return ProtocolSpec(every=args.every, horizon=args.horizon or horizon or 40, samples=args.samples)
+
+
+def _run_horizon(run) -> int:
+    """The variant's ``horizon`` of a run directory (what its predictions are evaluated over)."""
+    from inference.checkpoint import read_config
+
+    return read_config(run).horizon
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from evaluation.evaluate import evaluate
 
-    res = evaluate(args.runs, args.hri, args.out, hhi=args.hhi, spec=_spec(args), fit_missing=not args.no_fit,
+    res = evaluate(args.runs, args.hri, args.out, hhi=args.hhi, spec=_spec(args, _run_horizon(args.runs[0])),
+                   fit_missing=not args.no_fit,
                    progress=not args.quiet).metrics
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'metrics.json'} and {len(res.get('figures', []))} figures ({res['seconds']} s)")
@@ -66,8 +75,12 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from inference.svi import TrainingDiverged
 
     try:
+        from evaluation.reproduce import CONFIGS
+        from inference.variant import load_variant
+
+        horizon = load_variant(args.config or CONFIGS / "paper.toml").horizon
         res = reproduce(args.out, hri=args.hri, hhi=args.hhi, config=args.config, test_fraction=args.test_fraction,
-                        seed=args.seed, spec=_spec(args), progress=not args.quiet)
+                        seed=args.seed, spec=_spec(args, horizon), progress=not args.quiet)
     except TrainingDiverged as exc:
         print(f"ibg reproduce: error: {exc}", file=sys.stderr)
         return 3

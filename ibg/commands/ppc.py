@@ -25,7 +25,10 @@ def cmd_ppc(args: argparse.Namespace) -> int:
     from evaluation.ppc import run_ppc
     from evaluation.protocol import ProtocolSpec
 
-    res = run_ppc(args.runs, args.hri, args.out, spec=ProtocolSpec(samples=args.samples, every=args.every),
+    from .evaluate import _run_horizon
+
+    spec = ProtocolSpec(samples=args.samples, every=args.every, horizon=_run_horizon(args.runs[0]))
+    res = run_ppc(args.runs, args.hri, args.out, spec=spec,
                   fit_missing=not args.no_fit, progress=not args.quiet)
     print(json.dumps({k: {"coverage_50": round(e["coverage_50"], 3), "coverage_90": round(e["coverage_90"], 3)}
                       for k, e in res["methods"].items()}, indent=1))

@@ -32,6 +32,12 @@ def test_sweep_runs_and_restarts(ray_local, tmp_path):
         assert e["nrmsd_mean"]["mean"] > 0 and e["nrmsd_mean"]["n"] == 1
     assert set(data["baselines"]) == {"gaussian", "promp", "hold", "const_vel"}
     assert data["reference"] == "smoke" and data["paired_tests"]
+    cl = data["closed_loop"]
+    assert set(cl["nrmsd_mean"]) == {"smoke", "smoke[jsd_weight=0.0]", "promp", "gaussian", "hold_first",
+                                     "gesture_mean"}
+    assert cl["nrmsd_mean"]["smoke"]["home"]["mean"] > 0
+    assert {t["other"] for t in cl["paired_tests"]} >= {"smoke[jsd_weight=0.0]", "hold_first"}
+    assert "Closed loop" in (tmp_path / "table.md").read_text()
     assert (tmp_path / "sweep.png").stat().st_size > 1000 and (tmp_path / "table.md").exists()
     mtime = (tmp_path / "runs" / "smoke" / "seed0" / "task.json").stat().st_mtime
     again = run_sweep(spec, tmp_path, progress=False)            # nothing left to do, nothing lost

@@ -148,3 +148,23 @@ def test_cli_train_and_errors(tmp_path, capsys):
     assert "field 'model.cell'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--config", str(cfg), "--out", str(tmp_path / "c"), "--stages", "5"])
+
+
+@pytest.mark.parametrize("objective,home", [("free_running", 0.0), ("both", 0.5)])
+def test_stage4_objectives_train(tmp_path, run_dir, objective, home):
+    """Stage 4 on its own rollouts (free running), alone or beside the paper's KL, from recorded
+    and home starts: the loss falls, and stages 1-3 are the run's, untouched."""
+    import dataclasses
+    import shutil
+
+    from inference.run import derive_stage4_variant
+
+    run, _ = run_dir
+    out = derive_stage4_variant(run, "dynamics", tmp_path / objective, progress=False,
+                                changes={"stage4_objective": objective, "rollout_home_fraction": home,
+                                         "window_origin": "previous_frame"})
+    losses = _losses(out, 4)
+    assert len(losses) == 60 and sum(losses[-5:]) < sum(losses[:5])
+    for stage in (1, 2, 3):
+        a, b = load_stage(run, stage)["state_dict"], load_stage(out, stage)["state_dict"]
+        assert all(torch.equal(a[k], b[k]) for k in a)
