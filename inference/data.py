@@ -71,6 +71,12 @@ class Prepared:
     hri_val: InteractionDataset
     human_norm: Normaliser
     robot_norm: Normaliser
+    hri_augmented: InteractionDataset | None = None   #: training trials and their speed-augmented copies
+
+    @property
+    def hri_fit(self) -> InteractionDataset:
+        """What stages 3-4 are fitted on: the augmented training trials, else the training trials."""
+        return self.hri_augmented if self.hri_augmented is not None else self.hri_train
 
 
 def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset | None) -> Prepared:
@@ -92,7 +98,31 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
     share = {"partner": "human"} if "partner" in streams else None
     human_norm = h_train.fit_normaliser(list(streams), share=share)
     robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
-    return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm)
+    augmented = speed_augmented(hri_split.train, v) if v.data.speed_augment > 0 else None
+    return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented)
+
+
+def speeds(v: Variant) -> list[float]:
+    """The augmentation speeds: ``speed_copies`` factors evenly over ``1 +- speed_augment`` (1 excluded)."""
+    a, n = v.data.speed_augment, v.data.speed_copies
+    grid = np.linspace(1 - a, 1 + a, n + 1) if n > 1 else np.array([1 - a, 1 + a])
+    return [float(s) for s in grid if not np.isclose(s, 1.0)][:max(n, 1)]
+
+
+def speed_augmented(ds: InteractionDataset, v: Variant) -> InteractionDataset:
+    """The trials and their copies played at :func:`speeds` (a trial played at speed ``s``
+    is resampled to ``rate / s`` and read at ``rate``: ``s > 1`` is faster). The copies'
+    ids end in ``@speed``; they are training trials only (never validation)."""
+    import dataclasses
+
+    from recordings.resample import resample_recording
+
+    out = list(ds)
+    for s in speeds(v):
+        for r in ds:
+            fast = resample_recording(r, v.rate_hz / s)
+            out.append(dataclasses.replace(fast, rate_hz=r.rate_hz, trial=f"{r.trial}@{s:.3f}"))
+    return InteractionDataset(out, name=f"{ds.name} (speed-augmented)")
 
 
 def _t(x: np.ndarray) -> torch.Tensor:

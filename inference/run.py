@@ -135,14 +135,19 @@ def load_run_trials(run: Path, which: str = "both") -> InteractionDataset:
     return InteractionDataset(recs, name=f"{run} training trials")
 
 
-def stored_prepared(run: Path) -> Prepared:
+def stored_prepared(run: Path, v: Variant | None = None) -> Prepared:
     """The run's human-robot data and normalisations as :class:`Prepared` (no human-human
-    trials): what fitting stage 4 again needs, without the original files."""
+    trials): what fitting stage 4 again needs, without the original files (speed-augmented
+    as ``v``, default the run's variant, declares)."""
     payload = ckpt.load_stage(run, 3)
     norms = {k: Normaliser.from_state_dict(s) for k, s in payload["normalisers"].items()}
     empty = InteractionDataset([], name="(not stored)")
-    return Prepared(empty, empty, tuple(payload["human_streams"]), load_run_trials(run, "train"),
-                    load_run_trials(run, "val"), norms["human"], norms["robot"])
+    v = v or ckpt.read_config(run)
+    train = load_run_trials(run, "train")
+    from .data import speed_augmented
+    aug = speed_augmented(train, v) if v.data.speed_augment > 0 else None
+    return Prepared(empty, empty, tuple(payload["human_streams"]), train, load_run_trials(run, "val"),
+                    norms["human"], norms["robot"], aug)
 
 
 def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *, name: str | None = None,
@@ -166,5 +171,5 @@ def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *
         if (run / f).exists():
             shutil.copyfile(run / f, out / f)
     ckpt.write_config(out, dump_variant(v))
-    train_stages(v, stored_prepared(run), out, stages=[4], progress=progress)
+    train_stages(v, stored_prepared(run, v), out, stages=[4], progress=progress)
     return out

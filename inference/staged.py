@@ -120,7 +120,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
             tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w, origin)
             va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
         else:
-            tr = window_tensor(data.hri_train, ("robot",), data.robot_norm, w, origin)
+            tr = window_tensor(data.hri_fit, ("robot",), data.robot_norm, w, origin)
             va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w, origin)
         bs = min(spec.batch_size, len(tr))
 
@@ -164,7 +164,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
             out["target"], out["target_mask"] = target_windows(ds, "robot", data.robot_norm, w)
         return out, int(mask.sum())
 
-    (tr, nt), (va, nv) = batch(data.hri_train), batch(data.hri_val)
+    (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
     fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent)
     if m.stage4_objective != "teacher_forced" and m.rollout_home_fraction > 0:
         tr, va, nv = _home_starts(tr, va, nv, data, m.rollout_home_fraction)

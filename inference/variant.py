@@ -8,7 +8,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
 * top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
-  ``arm_scale_frames``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+  ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``rollout_stride``
@@ -55,6 +55,11 @@ class DataSpec:
     arm_scale_frames: int = bounded(20, lo=1)
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
     dynamics_data: str = choice("hhi", "hri", default="hhi")  #: what stages 1-2 are fitted on
+    #: training-time speed augmentation of the human-robot training trials (stages 3-4): copies
+    #: played ``speed_copies`` speeds evenly spread over 1 +- speed_augment (0: none); the
+    #: person and the robot are sped up together, as a faster or slower partner would be
+    speed_augment: float = bounded(0.0, lo=0.0, hi=0.5)
+    speed_copies: int = bounded(4, lo=1)
     synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
 
 

@@ -29,3 +29,27 @@ def test_burn_in_makes_a_chunk_see_what_the_whole_trial_sees():
     loc, _ = m.dynamics(c["x1"])
     got = loc[c["mask"]]
     assert torch.allclose(got, full[0], atol=1e-3)
+
+
+def test_speed_augmentation_plays_the_trials_faster_and_slower():
+    import dataclasses
+
+    import numpy as np
+
+    from inference.data import prepare, speeds
+    from inference.variant import Variant
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    v = Variant()
+    v = dataclasses.replace(v, data=dataclasses.replace(v.data, speed_augment=0.2, speed_copies=2))
+    assert speeds(v) == [0.8, 1.2]
+    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1))
+    train, aug = data.hri_train, data.hri_fit
+    assert len(aug) == 3 * len(train) and all("@" not in str(r.trial) for r in train)
+    fast = next(r for r in aug if str(r.trial).endswith("@1.200"))
+    orig = next(r for r in train if str(r.trial) == str(fast.trial).split("@")[0])
+    assert abs(fast.n_frames - orig.n_frames / 1.2) <= 1 and fast.rate_hz == orig.rate_hz
+    # the same motion, sooner: frame k of the fast copy is frame 1.2 k of the original
+    k = 50
+    assert np.abs(fast.streams["robot"][k] - orig.streams["robot"][int(round(1.2 * k))]).max() < 0.05
+    assert data.hri_val is not None and all("@" not in str(r.trial) for r in data.hri_val)
