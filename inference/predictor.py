@@ -13,6 +13,13 @@ loop (it observes the simulator's joints) and by :meth:`ibg.api.TrainedModel.pre
 * :meth:`advance` lets ``n`` frames pass unobserved: the state consumes the model's own
   mean predictions (the ``paper_blocks`` protocol between blocks).
 
+**Anchoring** (``anchor_frames = tau > 0``): the model's prediction of each observed robot
+frame is kept, and the innovation ``e = observed - predicted`` of the last frame is added
+to the predicted future with weight ``exp(-(k + 1) / tau)`` at step ``k`` (a decaying
+persistence of the last residual, as a forecaster corrects a level): absolute windows then
+continue from where the robot is instead of jumping to where the model expected it. It
+changes only the returned frames, never what the chain consumes.
+
 Posterior-predictive draws are ``paths`` by default: one standard-normal draw per
 sample and latent kind, kept from :meth:`reset` to the end of the trial, so sample ``k``
 is one coherent behaviour over the whole interaction; ``draws="sample"`` redraws every
@@ -43,11 +50,14 @@ class ChainPredictor:
     told_gesture = False
 
     def __init__(self, chain: Chain, human_norm, robot_norm, *, stride: int | None = None, obs_noise: bool = True,
-                 draws: str = "paths", seed: int = 0, name: str = "model"):
+                 draws: str = "paths", seed: int = 0, name: str = "model", anchor_frames: float = 0.0):
         self.chain, self.ops = chain, chain.ops
         self.hm, self.hs = (np.asarray(a, np.float64) for a in human_norm)
         self.rm, self.rs = (np.asarray(a, np.float64) for a in robot_norm)
         self.stride, self.obs_noise, self.draw_mode, self.seed = stride, obs_noise, draws, seed
+        if anchor_frames < 0:
+            raise ValueError(f"anchor_frames must be >= 0, got {anchor_frames}")
+        self.anchor = float(anchor_frames)
         self.name = name
         self._like = None
         if chain.ops.name == "torch":
@@ -89,9 +99,17 @@ class ChainPredictor:
         s = self.seed if seed is None else seed
         self._draws = Draws(self.ops, self.draw_mode, self._gen(s))
         self._noise_gen = self._gen(s + 7919)
+        self.residual = np.zeros(len(self.rm))      # rad: observed - predicted, last frame
+
+    def _decay(self, horizon: int) -> np.ndarray:
+        """``(horizon, 1)`` weights of the last residual over the predicted steps."""
+        return np.exp(-np.arange(1, horizon + 1) / self.anchor)[:, None] if self.anchor else np.zeros((horizon, 1))
 
     def observe(self, human, robot) -> bool:
         """Consume one frame; returns False when the human frame was missing (not consumed)."""
+        if self.anchor:
+            expected = self._denorm(self.chain.robot_window(self.state, Draws(self.ops, "mean"))[0, 0], self.rm, self.rs)
+            self.residual = np.asarray(robot, np.float64) - expected
         xr = self._norm(robot, self.rm, self.rs)
         ok = human is not None and bool(np.all(np.isfinite(human)))
         xh = self._norm(human, self.hm, self.hs) if ok else self.state.last_human
@@ -102,6 +120,16 @@ class ChainPredictor:
 
     def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
         """Consume ``(L, Dh)``, ``(L, Dr)`` frames (all present) in one call."""
+        if self.anchor and len(robot):   # the residual of the last frame, as observing frame by frame leaves it
+            tau, self.anchor = self.anchor, 0.0
+            try:
+                self.observe_many(human[:-1], robot[:-1])
+            finally:
+                self.anchor = tau
+            self.observe(human[-1], robot[-1])
+            return
+        if not len(robot):
+            return
         xh = self.ops.asarray((np.asarray(human, np.float64) - self.hm) / self.hs, like=self._like)[None]
         xr = self.ops.asarray((np.asarray(robot, np.float64) - self.rm) / self.rs, like=self._like)[None]
         self.state, _ = self.chain.observe(self.state, xh, xr)
@@ -112,6 +140,7 @@ class ChainPredictor:
         if n > 0:
             _, _, self.state = self.chain.rollout(self.state, n, stride=self.stride, human=False)
             self.frames += n
+            self.residual = self.residual * float(np.exp(-n / self.anchor)) if self.anchor else self.residual
 
     def predict(self, horizon: int, *, samples: int = 0, human: bool = True) -> dict:
         """The next ``horizon`` frames (recording units), from a copy of the state."""
@@ -121,14 +150,15 @@ class ChainPredictor:
             raise ValueError(f"samples must be >= 0, got {samples}")
         want_h = human and self.predicts_human
         ph, pr, _ = self.chain.rollout(self.state, horizon, stride=self.stride, human=want_h)
-        out = {"robot": self._denorm(pr[0], self.rm, self.rs)}
+        shift = self.residual * self._decay(horizon)
+        out = {"robot": self._denorm(pr[0], self.rm, self.rs) + shift}
         if want_h:
             out["human"] = self._denorm(ph[0], self.hm, self.hs)
         if samples:
             st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
             sh, sr, _ = self.chain.rollout(st, horizon, draws=self._draws, stride=self.stride, human=want_h,
                                            obs_noise=self.obs_noise, gen=self._noise_gen)
-            out["robot_samples"] = self._denorm(sr, self.rm, self.rs)
+            out["robot_samples"] = self._denorm(sr, self.rm, self.rs) + shift
             if want_h:
                 out["human_samples"] = self._denorm(sh, self.hm, self.hs)
         return out
@@ -136,8 +166,9 @@ class ChainPredictor:
     def next_window(self, *, samples: int = 0) -> np.ndarray:
         """The robot's next decoded window, rad: ``(w, Dr)`` (mean) or ``(S, w, Dr)`` (paths;
         no observation noise: these are commands). The fast path of the 40 Hz loop."""
+        shift = self.residual * self._decay(self.window) if self.anchor else 0.0
         if not samples:
             win = self.chain.robot_window(self.state, Draws(self.ops, "mean"))
-            return self._denorm(win[0], self.rm, self.rs)
+            return self._denorm(win[0], self.rm, self.rs) + shift
         st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
-        return self._denorm(self.chain.robot_window(st, self._draws), self.rm, self.rs)
+        return self._denorm(self.chain.robot_window(st, self._draws), self.rm, self.rs) + shift

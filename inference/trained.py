@@ -86,6 +86,7 @@ class TrainedRun:
         the rollout stride defaults to the variant's ``rollout_stride``."""
         hn, rn = self.norms["human"], self.norms["robot"]
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
+        kwargs.setdefault("anchor_frames", self.variant.model.anchor_frames)
         return ChainPredictor(self.chain(backend), (hn.mean["human"], hn.std["human"]),
                               (rn.mean["robot"], rn.std["robot"]), name=self.role, **kwargs)
 

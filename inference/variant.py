@@ -11,7 +11,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``rollout_stride``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
@@ -89,6 +89,9 @@ class ModelSpec:
     #: shakes' and fist bumps' mean first pose) instead of the trial's recorded first pose, so
     #: that the gesture is read from the person and not from where the arm starts
     rollout_home_fraction: float = bounded(0.0, lo=0.0, hi=1.0)
+    #: predictions continue from the last observed robot frame: its residual (observed - predicted)
+    #: is added to the future, decaying as exp(-(k+1) / anchor_frames) (0: off; inference.predictor)
+    anchor_frames: float = bounded(0.0, lo=0.0)
     #: frames of each decoded window fed back in rollouts (evaluation); 0: the whole window
     rollout_stride: int = bounded(0, lo=0)
 

@@ -100,3 +100,21 @@ def test_python_api_fit_load_predict(tmp_path, smoke_run):
         m.predict(H, R, anchor=0)
     with pytest.raises(ValueError, match="same frames"):
         m.predict(H[:10], R, anchor=5)
+
+
+def test_anchoring_continues_from_the_observed_frame(run, trial):
+    """With anchor_frames the first predicted frame moves toward the last observed one by the
+    decayed residual; observing frame by frame or all at once leaves the same residual."""
+    H, R = trial
+    plain, anchored = run.predictor(), run.predictor(anchor_frames=5.0)
+    for t in range(40):
+        plain.observe(H[t], R[t])
+        anchored.observe(H[t], R[t])
+    a, b = plain.predict(10)["robot"], anchored.predict(10)["robot"]
+    np.testing.assert_allclose(b - a, anchored.residual * np.exp(-np.arange(1, 11) / 5.0)[:, None], atol=1e-9)
+    assert np.abs(anchored.residual).max() > 0
+    bulk = run.predictor(anchor_frames=5.0)
+    bulk.observe_many(H[:40], R[:40])
+    np.testing.assert_allclose(bulk.residual, anchored.residual, atol=1e-6)
+    with pytest.raises(ValueError, match="anchor_frames"):
+        run.predictor(anchor_frames=-1.0)
