@@ -123,3 +123,23 @@ def test_floors_by_hand(demos):
     padded = np.stack([np.concatenate([x, np.repeat(x[-1:], T - len(x), 0)]) for x in shake])
     out = drive(gm, demos[0], 30, 5, action="hand_shake")["robot"]
     np.testing.assert_allclose(out, padded.mean(0)[30:35])
+
+
+def test_gaussian_sample_paths_belong_to_the_trial_not_to_an_array_id(demos):
+    """Sample paths are drawn at reset (seeded): the same trial and seed give the same paths,
+    another seed other paths, whatever arrays the frames arrive in (no id-keyed cache)."""
+    g = DTWGaussian().fit(demos)
+    rec = demos[0]
+    a = drive(g, rec, 50, samples=5)["robot_samples"]
+    g.reset(action="hand_shake", seed=0)
+    for t in range(50):
+        g.observe(rec.streams["human"][t].copy(), rec.streams["robot"][t].copy())
+    np.testing.assert_array_equal(g.predict(40, samples=5)["robot_samples"], a)
+    g.reset(action="hand_shake", seed=1)
+    for t in range(50):
+        g.observe(rec.streams["human"][t], rec.streams["robot"][t])
+    assert not np.allclose(g.predict(40, samples=5)["robot_samples"], a)
+    # within a trial the paths are whole trajectories: later predictions continue them
+    later = g.predict(40, samples=5)["robot_samples"]
+    g.observe(rec.streams["human"][50], rec.streams["robot"][50])
+    np.testing.assert_array_equal(g.predict(39, samples=5)["robot_samples"], later[:, 1:])

@@ -109,3 +109,26 @@ def test_cli_names_a_damaged_run(copy, capsys, tmp_path):
     assert main(["evaluate", str(copy), "--hri", "synthetic", "--out", str(tmp_path / "r"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "stage4.pt" in err and "Traceback" not in err
+
+
+def test_a_robot_with_other_joints_trains_and_predicts(tmp_path):
+    """Channel counts come from the data, not from constants: a 6-joint robot works end to end."""
+    import dataclasses
+
+    from ibg import fit, load
+    from recordings import InteractionDataset
+
+    recs = []
+    for r in synth_human_robot(seed=2, scale=0.1):
+        streams = dict(r.streams, robot=r.streams["robot"][:, :6])
+        channels = dict(r.channels, robot=r.channels["robot"][:6])
+        recs.append(dataclasses.replace(r, streams=streams, channels=channels))
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(f'base = "{ROOT / "configs" / "smoke.toml"}"\n[train]\nsteps = 3\neval_every = 3\n'
+                   "[train.stage2]\nsteps = 3\neval_every = 3\n[train.stage4]\nsteps = 3\neval_every = 3\n")
+    model = fit(cfg, hhi="synthetic", hri=InteractionDataset(recs, name="six joints"), out=tmp_path / "run",
+                progress=False)
+    assert read_manifest(tmp_path / "run")["channel_counts"] == {"human": 9, "robot": 6}
+    H, R = recs[0].streams["human"], recs[0].streams["robot"]
+    assert load(tmp_path / "run").predict(H, R, anchor=30, horizon=12).shape == (12, 6)
+    assert model.predict(H, R, anchor=30, horizon=12, samples=3).shape == (3, 12, 6)
