@@ -18,7 +18,7 @@ def report(tmp_path_factory):
     assert main(["train", "--config", str(ROOT / "configs" / "smoke.toml"), "--hhi", "synthetic", "--hri",
                  "synthetic", "--out", str(tmp / "run"), "--quiet"]) == 0
     assert main(["evaluate", str(tmp / "run"), "--hri", "synthetic", "--hhi", "synthetic", "--out",
-                 str(tmp / "report"), "--every", "20", "--samples", "8", "--quiet"]) == 0
+                 str(tmp / "report"), "--every", "40", "--samples", "8", "--quiet"]) == 0
     return tmp
 
 
@@ -62,7 +62,7 @@ def test_numbers_agree_with_an_independent_computation(report):
     m = json.loads((report / "report" / "metrics.json").read_text())
     run = load_run(report / "run")
     tests, _ = load_test_trials("synthetic", run.variant)
-    spec = ProtocolSpec(every=20)
+    spec = ProtocolSpec(every=40)
     err2, mask = [], []
     for rec in tests:
         R = rec.streams["robot"].astype(float)

@@ -91,3 +91,21 @@ def test_seeds_on_the_same_trials_are_not_independent_samples():
     a = [v for k in ref for v in ref[k]]
     b = [v for k in other for v in other[k]]
     assert stats.wilcoxon(a, b, alternative="less").pvalue < 0.05
+
+
+def test_selection_on_a_validation_split_never_reads_the_test_split(tmp_path):
+    """select_on = "validation": the tasks train on part of the training part and are scored on
+    the rest of it; the held-out test trials are in neither."""
+    from evaluation.sweep.runner import prepare_data
+    from recordings import load, save_hri
+    from recordings.synthetic import synth_human_robot
+
+    hri = save_hri(synth_human_robot(seed=0, scale=0.2), tmp_path / "hri.npz")
+    f = tmp_path / "s.toml"
+    f.write_text(f'seeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n[data]\nhri = "{hri}"\n'
+                 'hri_test = "holdout"\nselect_on = "validation"\ndev_fraction = 0.34\ndev_seed = 7\n')
+    data = prepare_data(load_sweep(f), tmp_path / "out")
+    digest = lambda p: {r.streams["robot"].tobytes() for r in load(p)}
+    test, train, val = digest(data["test_split_not_used"]), digest(data["hri_train"]), digest(data["hri_test"])
+    assert test and train and val and not (test & train) and not (test & val) and not (train & val)
+    assert len(test) + len(train) + len(val) == len(load(hri))
