@@ -100,7 +100,7 @@ def test_selection_on_a_validation_split_never_reads_the_test_split(tmp_path):
     from recordings import load, save_hri
     from recordings.synthetic import synth_human_robot
 
-    hri = save_hri(synth_human_robot(seed=0, scale=0.2), tmp_path / "hri.npz")
+    hri = save_hri(synth_human_robot(seed=0, scale=0.5), tmp_path / "hri.npz")
     f = tmp_path / "s.toml"
     f.write_text(f'seeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n[data]\nhri = "{hri}"\n'
                  'hri_test = "holdout"\nselect_on = "validation"\ndev_fraction = 0.34\ndev_seed = 7\n')
