@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> None:
     import ray
 
-    from evaluation.sweep import load_sweep, run_sweep
+    from sweep import load_sweep, run_sweep
 
     spec = load_sweep(ROOT / "configs" / "sweeps" / "smoke.toml")
     spec = dataclasses.replace(spec, seeds=(0, 1))

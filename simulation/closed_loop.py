@@ -72,7 +72,7 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
 def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None = None, execution: str | None = None,
                 ensemble_m: float | None = None, samples: int = 0, sample_index: int = 0, videos: bool = True,
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
-                progress: bool = True, sensor=None) -> dict:
+                progress: bool = True, sensor=None, video_fps: float = 20.0) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
     ``execution``/``ensemble_m`` (``None``: each run's ``[loop]`` declaration) apply to the
@@ -115,7 +115,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     shown = {}
     for k in picks:
         shown.setdefault(tests[k].action, k)
-    stride = frame_stride(main.rate_hz, 20.0)
+    stride = frame_stride(main.rate_hz, video_fps)
     episodes: dict = {}
     for name, pol in policies.items():
         result["told_gesture"][name] = bool(getattr(pol.method, "told_gesture", False))
@@ -150,7 +150,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),
                          "contact_m": 0.10, "dtw_window_s": 1.0}
     if videos and "hme" in policies:
-        result["videos"] = write_videos(env, episodes, shown, starts[0], out / "videos")
+        result["videos"] = write_videos(env, episodes, shown, starts[0], out / "videos", fps=video_fps)
     if figures:
         result["figures"] = [write_figure(out / "closed_loop.png", episodes, tests, shown, starts[0], main.rate_hz)]
     result["seconds"] = round(time.perf_counter() - t_start, 1)
@@ -159,7 +159,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     return result
 
 
-def write_videos(env: HumanRobotEnv, episodes: dict, shown: dict, start: str, folder: Path) -> dict:
+def write_videos(env: HumanRobotEnv, episodes: dict, shown: dict, start: str, folder: Path, fps: float = 20.0) -> dict:
     """One MP4 per gesture of the paper's method, replayed from recorded simulator states."""
     import mujoco
 
@@ -168,7 +168,7 @@ def write_videos(env: HumanRobotEnv, episodes: dict, shown: dict, start: str, fo
         ep = episodes.get(("hme", start, k))
         if ep is None or not ep.snapshots:
             continue
-        w = FrameWriter(env.scene, folder, fmt="mp4", camera="side", fps=20.0, name=action)
+        w = FrameWriter(env.scene, folder, fmt="mp4", camera="side", fps=fps, name=action)
         d = env.scene.data
         for qpos, mpos, mquat in ep.snapshots:
             d.qpos[:], d.mocap_pos[:], d.mocap_quat[:] = qpos, mpos, mquat

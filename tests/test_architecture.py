@@ -5,8 +5,8 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-#: upstream first: the robot's description, the data layer, models, inference, evaluation, simulation, the CLI
-ORDER = ("robot", "recordings", "pgm", "inference", "evaluation", "simulation", "ibg")
+#: upstream first: the robot description, the data layer, models, inference, evaluation, simulation, studies, the CLI
+ORDER = ("robot", "recordings", "pgm", "inference", "evaluation", "simulation", "sweep", "ibg")
 
 
 def _imports(path: Path) -> set[str]:

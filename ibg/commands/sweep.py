@@ -23,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from evaluation.sweep import load_sweep, run_sweep
+    from sweep import load_sweep, run_sweep
     from inference.variant import VariantError
 
     try:

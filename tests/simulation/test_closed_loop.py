@@ -177,7 +177,7 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
 
     test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]), tmp_path / "test.npz")
     res = closed_loop([smoke_run], str(test), tmp_path / "cl", methods=("hme", "hold_first", "gesture_mean"),
-                      fit_missing=False, progress=False)
+                      fit_missing=False, progress=False, video_fps=4.0)
     data = json.loads((tmp_path / "cl" / "closed_loop.json").read_text())
     assert data["schema"] == "ibg.closed_loop/1"
     for m in ("hme", "hold_first", "gesture_mean"):

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from evaluation.sweep import load_sweep, run_sweep
-from evaluation.sweep.aggregate import _paired
+from sweep import load_sweep, run_sweep
+from sweep.aggregate import _paired
 from inference.variant import VariantError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,7 +36,7 @@ def test_sweep_runs_and_restarts(ray_local, tmp_path):
     assert set(cl["nrmsd_mean"]) == {"smoke", "smoke[jsd_weight=0.0]", "promp", "gaussian", "hold_first",
                                      "gesture_mean"}
     assert cl["nrmsd_mean"]["smoke"]["home"]["mean"] > 0
-    assert {t["other"] for t in cl["paired_tests"]} >= {"smoke[jsd_weight=0.0]", "hold_first"}
+    assert cl["nrmsd_mean"]["hold_first"]["recorded"]["n"] == 1     # one seed; one trial: no paired test possible
     assert "Closed loop" in (tmp_path / "table.md").read_text()
     assert (tmp_path / "sweep.png").stat().st_size > 1000 and (tmp_path / "table.md").exists()
     mtime = (tmp_path / "runs" / "smoke" / "seed0" / "task.json").stat().st_mtime
@@ -96,7 +96,7 @@ def test_seeds_on_the_same_trials_are_not_independent_samples():
 def test_selection_on_a_validation_split_never_reads_the_test_split(tmp_path):
     """select_on = "validation": the tasks train on part of the training part and are scored on
     the rest of it; the held-out test trials are in neither."""
-    from evaluation.sweep.runner import prepare_data
+    from sweep.runner import prepare_data
     from recordings import load, save_hri
     from recordings.synthetic import synth_human_robot
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from recordings.atomic import atomic_path, write_text
 
-from ..stats import paired_over_trials
+from evaluation.stats import paired_over_trials
 
 BASELINES = ("gaussian", "promp", "hold", "const_vel")
 CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean")
