@@ -56,3 +56,20 @@ def show(*pngs, width: float = 10.0):
         ax.imshow(img)
         ax.axis("off")
         plt.show()
+
+
+def fit_or_reuse(config, out: Path, **kwargs):
+    """:func:`ibg.fit` with ``resume=True``; a folder that holds a run of another variant (an
+    older notebook run) is trained afresh instead of refused."""
+    import shutil
+
+    from inference.variant import VariantError
+
+    from . import fit
+
+    try:
+        return fit(config, out=out, resume=True, **kwargs)
+    except VariantError:
+        print(f"{out} holds a run of another variant: training it afresh")
+        shutil.rmtree(out)
+        return fit(config, out=out, **kwargs)
