@@ -8,7 +8,7 @@ from inference.variant import VariantError, dump_variant, load_variant, variant_
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize("name", ["paper", "raw_hr", "raw_r", "hri_only", "smoke"])
+@pytest.mark.parametrize("name", ["paper", "raw_hr", "raw_r", "hri_only", "smoke", "demo", "open_loop"])
 def test_shipped_configs_load(name):
     v = load_variant(CONFIGS / f"{name}.toml")
     assert v.name == name and v.rate_hz == 40.0 and v.horizon == 40
@@ -64,3 +64,22 @@ def test_file_errors(tmp_path):
     (tmp_path / "child.toml").write_text(f'base = "{CONFIGS / "paper.toml"}"\n[model]\nd_dim = 0\n')
     with pytest.raises(VariantError, match=r"child.toml: field 'model.d_dim': 0 must be >= 1"):
         load_variant(tmp_path / "child.toml")
+
+
+def test_every_shipped_sweep_file_loads():
+    from sweep import load_sweep
+
+    for f in sorted((CONFIGS / "sweeps").glob("*.toml")):
+        assert load_sweep(f).variants, f
+
+
+def test_new_fields_are_checked():
+    from inference.variant import VariantError, variant_from_dict
+
+    for raw, msg in (({"model": {"stage4_objective": "sometimes"}}, "model.stage4_objective"),
+                     ({"model": {"rollout_home_fraction": 1.5}}, "model.rollout_home_fraction"),
+                     ({"loop": {"execution": "chunked"}}, "loop.execution"),
+                     ({"train": {"chunk_frames": -1}}, "train.chunk_frames"),
+                     ({"data": {"speed_augment": 0.9}}, "data.speed_augment")):
+        with pytest.raises(VariantError, match=msg.replace(".", r"\.")):
+            variant_from_dict(raw)
