@@ -58,6 +58,7 @@ class ChainPredictor:
         if anchor_frames < 0:
             raise ValueError(f"anchor_frames must be >= 0, got {anchor_frames}")
         self.anchor = float(anchor_frames)
+        self._decays: dict = {}
         self.name = name
         self._like = None
         if chain.ops.name == "torch":
@@ -100,16 +101,31 @@ class ChainPredictor:
         self._draws = Draws(self.ops, self.draw_mode, self._gen(s))
         self._noise_gen = self._gen(s + 7919)
         self.residual = np.zeros(len(self.rm))      # rad: observed - predicted, last frame
+        self._cache = None
+
+    def _mean_window(self) -> np.ndarray:
+        """The mean window ``(w, Dr)`` rad decoded from the current state (cached per state:
+        the closed loop asks for it, then observing the next frame needs it again)."""
+        if self._cache is None or self._cache[0] is not self.state:
+            win = self.chain.robot_window(self.state, Draws(self.ops, "mean"))
+            self._cache = (self.state, self._denorm(win[0], self.rm, self.rs))
+        return self._cache[1]
+
+    def _expected_next(self) -> np.ndarray:
+        return self._mean_window()[0]
 
     def _decay(self, horizon: int) -> np.ndarray:
         """``(horizon, 1)`` weights of the last residual over the predicted steps."""
-        return np.exp(-np.arange(1, horizon + 1) / self.anchor)[:, None] if self.anchor else np.zeros((horizon, 1))
+        key = (horizon, self.anchor)
+        if key not in self._decays:
+            self._decays[key] = (np.exp(-np.arange(1, horizon + 1) / self.anchor)[:, None] if self.anchor
+                                 else np.zeros((horizon, 1)))
+        return self._decays[key]
 
     def observe(self, human, robot) -> bool:
         """Consume one frame; returns False when the human frame was missing (not consumed)."""
         if self.anchor:
-            expected = self._denorm(self.chain.robot_window(self.state, Draws(self.ops, "mean"))[0, 0], self.rm, self.rs)
-            self.residual = np.asarray(robot, np.float64) - expected
+            self.residual = np.asarray(robot, np.float64) - self._expected_next()
         xr = self._norm(robot, self.rm, self.rs)
         ok = human is not None and bool(np.all(np.isfinite(human)))
         xh = self._norm(human, self.hm, self.hs) if ok else self.state.last_human
@@ -168,7 +184,6 @@ class ChainPredictor:
         no observation noise: these are commands). The fast path of the 40 Hz loop."""
         shift = self.residual * self._decay(self.window) if self.anchor else 0.0
         if not samples:
-            win = self.chain.robot_window(self.state, Draws(self.ops, "mean"))
-            return self._denorm(win[0], self.rm, self.rs) + shift
+            return self._mean_window() + shift
         st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
         return self._denorm(self.chain.robot_window(st, self._draws), self.rm, self.rs) + shift
