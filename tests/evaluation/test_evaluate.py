@@ -90,3 +90,17 @@ def test_training_trials_are_refused_as_test_data(tmp_path, capsys):
     assert main(["evaluate", str(tmp_path / "run"), "--hri", str(path), "--out", str(tmp_path / "r"),
                  "--no-fit", "--quiet"]) == 2
     assert "also training trials" in capsys.readouterr().err
+
+
+def test_a_run_without_human_dynamics_evaluates_as_the_main_run(report):
+    """Raw R evaluated on its own (as a sweep over stage-4 inputs does): no human MSPE to
+    report, every robot number still there."""
+    from evaluation.evaluate import ProtocolSpec, evaluate
+
+    raw_r = report / "report" / "fitted" / "raw_r"
+    ev = evaluate([raw_r], "synthetic", report / "raw_r_eval", hhi="synthetic", spec=ProtocolSpec(every=80),
+                  fit_missing=False, figures=False, progress=False)
+    m = ev.metrics
+    assert m["hhi_vs_hri"]["hhi_dynamics"]["hri_test"] == {}
+    assert "mspe_per_step" not in m["methods"]["raw_r"]
+    assert m["methods"]["raw_r"]["nrmsd_mean"] > 0
