@@ -223,6 +223,14 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
         if cov:
             entry.update({k: v_["overall"] for k, v_ in cov.items()})
             entry["coverage"] = cov
+        sc = res["anchors"][m.name].scores()
+        if sc:
+            entry.update(sc)
+        if res["anchors"][m.name].calibrated:
+            entry["calibrated"] = True
+            raw_cov = res["anchors"][m.name].coverage(raw=True)
+            entry["raw"] = {**{k: v_["overall"] for k, v_ in raw_cov.items()}, "coverage": raw_cov,
+                            **res["anchors"][m.name].scores(raw=True)}
         result["methods"][m.name] = entry
     pair = ("human", "partner")
     hh = list(load_test_trials(hhi, v, kind="hhi")[0]) if hhi else None

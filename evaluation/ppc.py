@@ -83,24 +83,38 @@ def finite_sample_coverage(level: float, samples: int) -> float:
     return float(level * (samples - 1) / (samples + 1))
 
 
+def _calibration_entry(c, *, raw: bool = False) -> dict | None:
+    cov = c.coverage(raw=raw)
+    if cov is None:
+        return None
+    e = {}
+    for key, v in cov.items():
+        k = key.split("_")[1]
+        e[key] = v["overall"]
+        e[f"per_step_{k}"] = v["per_step"]
+        e[f"per_joint_{k}"] = v["per_joint"]
+    S = c.cat("robot_samples_raw" if raw else "robot_samples")
+    e["samples"] = int(S.shape[0])
+    e["predictions"] = int(S.shape[1])
+    for lv in (50, 90):
+        e[f"expected_if_calibrated_{lv}"] = finite_sample_coverage(lv / 100, int(S.shape[0]))
+    e.update(c.scores(raw=raw) or {})
+    return e
+
+
 def calibration(collected: dict) -> dict:
-    """``{method: {coverage_50, coverage_90, per_step_50, per_step_90, per_joint_50, per_joint_90}}``."""
+    """``{method: {coverage_50, coverage_90, per_step_50, per_step_90, per_joint_50,
+    per_joint_90, crps_mean, crps_per_step, crps_per_joint, energy_score_mean,
+    roughness_ratio, ...}}``; a method whose samples were post-hoc calibrated reports the
+    calibrated predictive and, under ``raw``, the model's own."""
     out = {}
     for name, c in collected.items():
-        cov = c.coverage()
-        if cov is None:
+        e = _calibration_entry(c)
+        if e is None:
             continue
-        e = {}
-        for key, v in cov.items():
-            k = key.split("_")[1]
-            e[key] = v["overall"]
-            e[f"per_step_{k}"] = v["per_step"]
-            e[f"per_joint_{k}"] = v["per_joint"]
-        S = c.cat("robot_samples")
-        e["samples"] = int(S.shape[0])
-        e["predictions"] = int(S.shape[1])
-        for lv in (50, 90):
-            e[f"expected_if_calibrated_{lv}"] = finite_sample_coverage(lv / 100, int(S.shape[0]))
+        if c.calibrated:
+            e["calibrated"] = True
+            e["raw"] = _calibration_entry(c, raw=True)
         out[name] = e
     return out
 

@@ -64,8 +64,8 @@ def predict_at_anchors(method, rec, anchors: list[int], horizon: int, *, samples
     """Drive ``method`` along the trial's true frames; at each anchor ``a`` (increasing) it
     has observed frames ``< a`` and predicts ``horizon`` frames.
 
-    Returns ``robot (A, H, Dr)``, optionally ``robot_samples (S, A, H, Dr)``, ``human (A, H, Dh)``
-    and ``human_samples``.
+    Returns ``robot (A, H, Dr)``, optionally ``robot_samples (S, A, H, Dr)`` (and
+    ``robot_samples_raw`` of a calibrated method), ``human (A, H, Dh)`` and ``human_samples``.
     """
     if list(anchors) != sorted(set(anchors)):
         raise ValueError(f"anchors must be increasing without repeats, got {list(anchors)}")
@@ -77,8 +77,8 @@ def predict_at_anchors(method, rec, anchors: list[int], horizon: int, *, samples
             method.observe(H[t], R[t])
             t += 1
         outs.append(method.predict(horizon, samples=samples if method.samples else 0))
-    res = {k: np.stack([o[k] for o in outs], 1 if k.endswith("_samples") else 0)
-           for k in ("robot", "robot_samples", "human", "human_samples") if outs and k in outs[0]}
+    res = {k: np.stack([o[k] for o in outs], 1 if "_samples" in k else 0)
+           for k in ("robot", "robot_samples", "robot_samples_raw", "human", "human_samples") if outs and k in outs[0]}
     return res
 
 
@@ -110,24 +110,40 @@ class Collected:
     human_true: list = field(default_factory=list)
     human_mask: list = field(default_factory=list)
     robot_samples: list = field(default_factory=list)  # (S, n, H, 7)
+    robot_samples_raw: list = field(default_factory=list)  # (S, n, H, 7) the model's own, where calibrated
     human_samples: list = field(default_factory=list)  # (S, n, H, 9)
     robot_true: list = field(default_factory=list)     # (n, H, 7)
     robot_pred: list = field(default_factory=list)
     index: list = field(default_factory=list)          # (trial, anchor) per prediction
 
-    def coverage(self, levels=(0.5, 0.9)) -> dict | None:
-        """``{"coverage_50": {overall, per_step, per_joint}, ...}`` of the robot samples (None without)."""
-        s = self.cat("robot_samples")
+    @property
+    def calibrated(self) -> bool:
+        """True where ``robot_samples`` are post-hoc calibrated (``robot_samples_raw`` the model's)."""
+        return bool(self.robot_samples_raw)
+
+    def coverage(self, levels=(0.5, 0.9), *, raw: bool = False) -> dict | None:
+        """``{"coverage_50": {overall, per_step, per_joint}, ...}`` of the robot samples (None
+        without; ``raw``: of the model's own samples before a calibration)."""
+        s = self.cat("robot_samples_raw" if raw else "robot_samples")
         if s is None:
             return None
         truth, mask = self.cat("robot_true"), self.cat("robot_mask")
         return {f"coverage_{int(lv * 100)}": M.central_interval_coverage(s, truth, lv, mask) for lv in levels}
 
+    def scores(self, *, raw: bool = False) -> dict | None:
+        """CRPS, energy score and roughness ratio of the robot samples (None without;
+        :func:`evaluation.scores.sample_scores`)."""
+        s = self.cat("robot_samples_raw" if raw else "robot_samples")
+        if s is None or s.shape[0] < 2:
+            return None
+        from .scores import sample_scores
+        return sample_scores(s, self.cat("robot_true"), self.cat("robot_mask"))
+
     def cat(self, name):
         parts = getattr(self, name)
         if not parts:
             return None
-        return np.concatenate(parts, axis=1 if name.endswith("_samples") else 0)
+        return np.concatenate(parts, axis=1 if "_samples" in name else 0)
 
     def add(self, trial: str, starts, out: dict, truth_r, mask, truth_h=None):
         self.robot_err2.append((out["robot"] - truth_r) ** 2 * mask[..., None])
@@ -137,6 +153,8 @@ class Collected:
         self.index += [(trial, int(s)) for s in starts]
         if "robot_samples" in out:
             self.robot_samples.append(out["robot_samples"])
+        if "robot_samples_raw" in out:
+            self.robot_samples_raw.append(out["robot_samples_raw"])
         if "human_samples" in out:
             self.human_samples.append(out["human_samples"])
         if "human" in out and truth_h is not None:

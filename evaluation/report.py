@@ -24,7 +24,8 @@ def write_table(result: dict) -> str:
              "(training trials), mean over the joints. *Told the gesture*: the method receives the test trial's "
              "gesture label; the others read it from the human.", "",
              "| method | told the gesture | NRMSD (anchors) | paper formula (anchors) | NRMSD (paper_blocks) "
-             "| coverage 50 / 90 % | paper's NRMSD |", "|---|---|---|---|---|---|---|"]
+             "| coverage 50 / 90 % | CRPS (rad) | energy score (rad) | roughness ratio | paper's NRMSD |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     rank = list(LABELS)
     order = sorted(result["methods"], key=lambda m: rank.index(m) if m in rank else len(rank))
     for m in order:
@@ -32,7 +33,8 @@ def write_table(result: dict) -> str:
         cov = "-" if "coverage_50" not in e else f"{e['coverage_50']:.2f} / {e['coverage_90']:.2f}"
         told = "yes" if e.get("told_gesture") else "no"
         lines.append(f"| {LABELS.get(m, m)} | {told} | {_f(e.get('nrmsd_mean'))} | {_f(e.get('nrmsd_paper_formula_mean'))} "
-                     f"| {_f(e.get('paper_blocks', {}).get('nrmsd_mean'))} | {cov} | {_f(paper.get(m), 2)} |")
+                     f"| {_f(e.get('paper_blocks', {}).get('nrmsd_mean'))} | {cov} | {_f(e.get('crps_mean'))} "
+                     f"| {_f(e.get('energy_score_mean'), 3)} | {_f(e.get('roughness_ratio'), 1)} | {_f(paper.get(m), 2)} |")
     best = min(result["methods"], key=lambda m: result["methods"][m]["nrmsd_mean"])
     best_b = min(result["methods"], key=lambda m: result["methods"][m].get("paper_blocks", {}).get("nrmsd_mean", 9))
     lines += ["", f"Best under `anchors`: **{LABELS.get(best, best)}**; under `paper_blocks`: "

@@ -22,8 +22,9 @@ from .commands import interact as interact_cmd
 from .commands import demo as demo_cmd
 from .commands import sweep as sweep_cmd
 from .commands import ppc as ppc_cmd
+from .commands import calibrate as calibrate_cmd
 
-COMMANDS = (demo_cmd, data_cmd, train_cmd, evaluate_cmd, ppc_cmd, interact_cmd, sweep_cmd, yumi_cmd, play_cmd)
+COMMANDS = (demo_cmd, data_cmd, train_cmd, evaluate_cmd, ppc_cmd, calibrate_cmd, interact_cmd, sweep_cmd, yumi_cmd, play_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -23,7 +23,8 @@ changes only the returned frames, never what the chain consumes.
 Posterior-predictive draws are ``paths`` by default: one standard-normal draw per
 sample and latent kind, kept from :meth:`reset` to the end of the trial, so sample ``k``
 is one coherent behaviour over the whole interaction; ``draws="sample"`` redraws every
-window. Shapes: ``predict`` returns ``robot (H, Dr)``, ``robot_samples (S, H, Dr)`` and,
+window. Shapes: ``predict`` returns ``robot (H, Dr)``, ``robot_samples (S, H, Dr)`` (and
+``robot_samples_raw`` where a post-hoc calibration is applied) and,
 for the paper's method, ``human (H, Dh)``, ``human_samples (S, H, Dh)``.
 """
 from __future__ import annotations
@@ -44,13 +45,16 @@ class ChainPredictor:
             predictive of one observation); ``False``: the predictive of the mean trajectory.
         draws: ``"paths"`` (default) or ``"sample"`` (see the module doc).
         seed: seeds the draws; :meth:`reset` restarts them.
+        calibration: a post-hoc :class:`~inference.calibration.SpreadCalibration` applied
+            to ``robot_samples`` (the model's own are then ``robot_samples_raw``).
     """
 
     samples = True
     told_gesture = False
 
     def __init__(self, chain: Chain, human_norm, robot_norm, *, stride: int | None = None, obs_noise: bool = True,
-                 draws: str = "paths", seed: int = 0, name: str = "model", anchor_frames: float = 0.0):
+                 draws: str = "paths", seed: int = 0, name: str = "model", anchor_frames: float = 0.0,
+                 calibration=None):
         self.chain, self.ops = chain, chain.ops
         self.hm, self.hs = (np.asarray(a, np.float64) for a in human_norm)
         self.rm, self.rs = (np.asarray(a, np.float64) for a in robot_norm)
@@ -59,7 +63,7 @@ class ChainPredictor:
             raise ValueError(f"anchor_frames must be >= 0, got {anchor_frames}")
         self.anchor = float(anchor_frames)
         self._decays: dict = {}
-        self.name = name
+        self.name, self.calibration = name, calibration
         self._like = None
         if chain.ops.name == "torch":
             import torch
@@ -175,6 +179,9 @@ class ChainPredictor:
             sh, sr, _ = self.chain.rollout(st, horizon, draws=self._draws, stride=self.stride, human=want_h,
                                            obs_noise=self.obs_noise, gen=self._noise_gen)
             out["robot_samples"] = self._denorm(sr, self.rm, self.rs) + shift
+            if self.calibration is not None:
+                out["robot_samples_raw"] = out["robot_samples"]
+                out["robot_samples"] = self.calibration.apply(out["robot_samples_raw"])
             if want_h:
                 out["human_samples"] = self._denorm(sh, self.hm, self.hs)
         return out

@@ -61,6 +61,14 @@ class TrainedRun:
     def rate_hz(self) -> float:
         return float(self.variant.rate_hz)
 
+    @property
+    def calibration(self):
+        """The run's post-hoc spread calibration (``RUN/calibration.json``, ``ibg calibrate``), or None."""
+        if not hasattr(self, "_calibration"):
+            from .calibration import load_calibration
+            self._calibration = load_calibration(self.path) if self.path is not None else None
+        return self._calibration
+
     def training_trials(self) -> InteractionDataset:
         """The HRI training and validation trials stored in the run (its representation)."""
         from .run import load_run_trials
@@ -83,10 +91,13 @@ class TrainedRun:
 
     def predictor(self, *, backend: str = "numpy", **kwargs) -> ChainPredictor:
         """An online predictor (:class:`~inference.predictor.ChainPredictor`) of this run;
-        the rollout stride defaults to the variant's ``rollout_stride``."""
+        the rollout stride, anchoring and predictive default to the variant's, and the
+        run's calibration (if any) is applied (``calibration=None``: the model's own)."""
         hn, rn = self.norms["human"], self.norms["robot"]
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
         kwargs.setdefault("anchor_frames", self.variant.model.anchor_frames)
+        kwargs.setdefault("obs_noise", self.variant.model.predictive == "observation")
+        kwargs.setdefault("calibration", self.calibration)
         return ChainPredictor(self.chain(backend), (hn.mean["human"], hn.std["human"]),
                               (rn.mean["robot"], rn.std["robot"]), name=self.role, **kwargs)
 

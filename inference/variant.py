@@ -94,6 +94,10 @@ class ModelSpec:
     anchor_frames: float = bounded(0.0, lo=0.0)
     #: frames of each decoded window fed back in rollouts (evaluation); 0: the whole window
     rollout_stride: int = bounded(0, lo=0)
+    #: what a posterior-predictive sample of the robot is: "observation" (the decoder's
+    #: observation noise drawn on every frame and joint: the predictive of one recording) or
+    #: "trajectory" (no observation noise: the spread comes from the sampled latent path)
+    predictive: str = choice("observation", "trajectory", default="observation")
 
 
 @dataclass(frozen=True)

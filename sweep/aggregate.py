@@ -3,7 +3,8 @@
 ``sweep.json``::
 
     variants.<name>: role, seeds, nrmsd_mean {mean, std}, paper_blocks_nrmsd_mean {mean, std},
-                     coverage_50 {mean, std}, coverage_90 {mean, std}
+                     coverage_50 {mean, std}, coverage_90 {mean, std}, crps_mean {mean, std},
+                     energy_score_mean {mean, std}, roughness_ratio {mean, std}
     baselines.<name>: the same over every task (they do not depend on the variant)
     reference: the variant the paired tests compare (the paper's method when present)
     paired_tests: [{reference, other, protocol, pairs, mean_difference, p_value, beats_beyond_noise}]
@@ -27,7 +28,8 @@ from evaluation.stats import paired_over_trials
 
 BASELINES = ("gaussian", "promp", "hold", "const_vel")
 CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean")
-METRICS = ("nrmsd_mean", "paper_blocks_nrmsd_mean", "coverage_50", "coverage_90")
+METRICS = ("nrmsd_mean", "paper_blocks_nrmsd_mean", "coverage_50", "coverage_90", "crps_mean",
+           "energy_score_mean", "roughness_ratio")
 
 
 def _ms(values) -> dict:
@@ -64,8 +66,8 @@ def aggregate(spec, tasks: list[dict]) -> dict:
     for name, ts in by_variant.items():
         role = ts[0]["role"]
         variants[name] = {"role": role, "seeds": sorted(t["seed"] for t in ts),
-                          **{m: _ms([t["methods"][role][m] for t in ts]) for m in METRICS}}
-    baselines = {b: {m: _ms([t["methods"][b][m] for t in tasks if b in t["methods"]]) for m in METRICS}
+                          **{m: _ms([t["methods"][role].get(m) for t in ts]) for m in METRICS}}
+    baselines = {b: {m: _ms([t["methods"][b].get(m) for t in tasks if b in t["methods"]]) for m in METRICS}
                  for b in BASELINES if any(b in t["methods"] for t in tasks)}
     ref = next((n for n, e in variants.items() if e["role"] == "hme"), next(iter(variants), None))
     tests = []
@@ -134,7 +136,8 @@ def _fmt(e: dict) -> str:
 
 def table(result: dict) -> str:
     lines = [f"# Sweep {result['sweep']} (seeds {result['seeds']})", "",
-             "| method | NRMSD anchors | NRMSD paper_blocks | coverage 50 % | coverage 90 % |", "|---|---|---|---|---|"]
+             "| method | NRMSD anchors | NRMSD paper_blocks | coverage 50 % | coverage 90 % | CRPS (rad) "
+             "| energy score (rad) | roughness ratio |", "|---|---|---|---|---|---|---|---|"]
     for name, e in result["variants"].items():
         lines.append(f"| {name} ({e['role']}) | " + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
     for name, e in result["baselines"].items():

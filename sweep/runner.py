@@ -60,6 +60,8 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
     for name, e in res["methods"].items():
         methods[name] = {"nrmsd_mean": e["nrmsd_mean"], "paper_blocks_nrmsd_mean": e["paper_blocks"]["nrmsd_mean"],
                          "coverage_50": e.get("coverage_50"), "coverage_90": e.get("coverage_90"),
+                         "crps_mean": e.get("crps_mean"), "energy_score_mean": e.get("energy_score_mean"),
+                         "roughness_ratio": e.get("roughness_ratio"),
                          "nrmsd_per_trial": e["nrmsd_per_trial"],
                          "paper_blocks_nrmsd_per_trial": e["paper_blocks"]["nrmsd_per_trial"]}
     if evaluation.get("closed_loop"):

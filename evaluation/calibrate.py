@@ -1,0 +1,70 @@
+"""``ibg calibrate RUN``: fit a run's post-hoc spread calibration on its validation trials.
+
+The run's own predictor (no calibration) predicts the robot at anchors of the validation
+trials stored in the run (``RUN/hri_val.npz``: training trials held out from every
+parameter update), with ``samples`` posterior-predictive draws per anchor; the
+per-step, per-joint spread scales are moment-matched to the errors of the ensemble mean
+(:func:`inference.calibration.fit_spread`) and written to ``RUN/calibration.json``.
+From then on :meth:`inference.trained.TrainedRun.predictor` applies it, so ``ibg
+evaluate``, ``ibg ppc`` and ``ibg interact`` report the calibrated predictive (and, in
+``metrics.json`` / ``calibration.json``, the model's own under ``raw``). The test
+trials are never read.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from inference.calibration import SpreadCalibration, fit_spread
+from inference.checkpoint import RunError
+from inference.trained import load_run
+
+from .protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
+
+
+def calibrate_run(run: str | Path, *, hri: str | None = None, samples: int = 50, every: int = 5, smooth: int = 5,
+                  seed: int = 0, progress: bool = True) -> SpreadCalibration:
+    """Fit and store ``RUN/calibration.json``; returns the calibration.
+
+    ``hri``: trials to calibrate on instead of the stored validation trials (a path or
+    ``"synthetic"``; refused where they are training trials of the run). Never the trials
+    the calibrated predictive is then judged on."""
+    if samples < 2:
+        raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
+    say = print if progress else (lambda *a, **k: None)
+    tr = load_run(run)
+    from inference.run import load_run_trials
+    if hri is not None:
+        from .evaluate import load_test_trials
+        val = list(load_test_trials(hri, tr.variant, run=tr, seed_offset=20011)[0])
+        where = f"the trials of {hri}"
+    else:
+        val = list(load_run_trials(tr.path, "val"))
+        where = "validation trials stored in the run (RUN/hri_val.npz)"
+    if not val:
+        raise RunError("the run holds no validation trials to calibrate on (data.val_fraction = 0, or too few "
+                       "trials per gesture); name held-out trials with --hri", source=str(Path(run) / "hri_val.npz"))
+    spec = ProtocolSpec(every=every, horizon=tr.variant.horizon, samples=samples, seed=seed)
+    pred = tr.predictor(calibration=None)
+    S, Y, Mk = [], [], []
+    for k, rec in enumerate(val):
+        R = rec.streams["robot"].astype(float)
+        anchors = anchors_for(len(R), int(rec.active.sum()), spec)
+        if not anchors:
+            continue
+        say(f"  validation trial {k + 1}/{len(val)}: {rec.trial} ({rec.action}), {len(anchors)} anchors")
+        out = predict_at_anchors(pred, rec, anchors, spec.horizon, samples=samples, seed=trial_seed(spec, rec))
+        truth, mask = truth_after(R, anchors, spec.horizon)
+        S.append(out["robot_samples"]), Y.append(truth), Mk.append(mask)
+    if not S:
+        raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon",
+                       source=hri or str(Path(run) / "hri_val.npz"))
+    cal = fit_spread(np.concatenate(S, 1), np.concatenate(Y), np.concatenate(Mk), smooth=smooth,
+                     info={"fitted_on": where,
+                           "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
+                           "predictive": tr.variant.model.predictive})
+    path = cal.save(tr.path)
+    say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "
+        f"(step 1 mean {cal.scale[0].mean():.2f}, step {len(cal.scale)} mean {cal.scale[-1].mean():.2f})")
+    return cal

@@ -1,0 +1,31 @@
+"""``ibg calibrate RUN``: a post-hoc spread calibration fitted on the run's validation trials."""
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("calibrate", help="fit a run's post-hoc predictive calibration on its validation trials",
+                       description="Posterior-predictive samples of the run at anchors of its stored validation "
+                                   "trials (RUN/hri_val.npz; never the test trials); one spread scale per horizon "
+                                   "step and joint, moment-matched to the ensemble mean's errors, written to "
+                                   "RUN/calibration.json. evaluate, ppc and interact then use the calibrated "
+                                   "predictive and report the model's own under 'raw'. Delete the file to undo.")
+    p.add_argument("run", metavar="RUN", help="a run directory of ibg train")
+    p.add_argument("--hri", metavar="VAL", default=None,
+                   help="calibrate on these human-robot trials instead of the run's stored validation trials "
+                        "(a path or synthetic; refused if they are training trials; never the test trials)")
+    p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
+    p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
+    p.add_argument("--smooth", type=int, default=5, help="moving average of the scales over steps (default 5)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_calibrate)
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from evaluation.calibrate import calibrate_run
+
+    calibrate_run(args.run, hri=args.hri, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
+                  progress=not args.quiet)
+    return 0

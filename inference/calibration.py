@@ -1,0 +1,132 @@
+"""Post-hoc calibration of a run's posterior-predictive spread, stated as such.
+
+A model's predictive samples ``x_1..x_S`` of one future (``(H, J)`` rad each) are
+recalibrated around their own mean ``m`` with one scale per horizon step and joint:
+
+    x_i'  =  m + s[k, j] (x_i - m)
+
+which keeps the mean (so NRMSD does not move), keeps a sample's shape over the horizon
+(a smooth sample stays smooth up to the slowly varying ``s``), and widens or narrows the
+spread where the model is over- or under-confident. ``s`` is fitted by moment matching on
+futures the fit never saw -- the run's *validation* trials (``RUN/hri_val.npz``, held out
+from every stage's parameter updates, used for early stopping only): for a calibrated
+ensemble of ``S`` draws the error of the ensemble mean has the variance of one draw times
+``1 + 1/S``, so
+
+    s[k, j]^2 = mean_n (y - m)^2 / ((1 + 1/S) mean_n v),   v the ensemble's variance (ddof 1)
+
+then smoothed over steps (a centred moving average of ``smooth`` steps) and clipped to
+``[0.05, 50]``. Steps beyond the fitted horizon reuse its last scale.
+
+Stored as ``RUN/calibration.json`` (schema ``ibg.calibration/1``); the run's predictor
+applies it to ``robot_samples`` and returns the model's own as ``robot_samples_raw``.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+SCHEMA = "ibg.calibration/1"
+FILE = "calibration.json"
+
+
+@dataclass
+class SpreadCalibration:
+    """Per-step, per-joint scales ``(H, J)`` of the samples' deviation from their mean."""
+
+    scale: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.scale = np.asarray(self.scale, float)
+        if self.scale.ndim != 2 or not np.all(np.isfinite(self.scale)) or np.any(self.scale <= 0):
+            raise ValueError(f"calibration scale must be a finite positive (H, J) array, got shape {self.scale.shape}")
+
+    def scales_for(self, horizon: int) -> np.ndarray:
+        """``(horizon, J)``: the fitted scales, the last one repeated beyond the fitted horizon."""
+        H = len(self.scale)
+        idx = np.minimum(np.arange(horizon), H - 1)
+        return self.scale[idx]
+
+    def apply(self, samples: np.ndarray) -> np.ndarray:
+        """``samples (S, ..., H, J)`` -> the same shape, recalibrated around the sample mean."""
+        samples = np.asarray(samples, float)
+        if samples.shape[0] < 2:
+            return samples
+        if samples.shape[-1] != self.scale.shape[1]:
+            raise ValueError(f"calibration is for {self.scale.shape[1]} joints, samples have {samples.shape[-1]}")
+        m = samples.mean(0, keepdims=True)
+        return m + self.scales_for(samples.shape[-2]) * (samples - m)
+
+    # -------------------------------------------------------------- files
+    def to_dict(self) -> dict:
+        return {"schema": SCHEMA, "method": "spread scale per step and joint (moment matching)",
+                "scale": self.scale.tolist(), **self.info}
+
+    @classmethod
+    def from_dict(cls, d: dict, *, source: str = "<dict>") -> "SpreadCalibration":
+        from .checkpoint import RunError
+        if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+            raise RunError(f"not a calibration file of schema {SCHEMA}", source=source, field="schema")
+        if "scale" not in d:
+            raise RunError("missing", source=source, field="scale")
+        info = {k: v for k, v in d.items() if k not in ("schema", "method", "scale")}
+        try:
+            return cls(np.asarray(d["scale"], float), info)
+        except (ValueError, TypeError) as e:
+            raise RunError(str(e), source=source, field="scale") from None
+
+    def save(self, run: str | Path) -> Path:
+        from recordings.atomic import write_text
+        path = Path(run) / FILE
+        write_text(path, json.dumps(self.to_dict(), indent=1))
+        return path
+
+
+def load_calibration(run: str | Path) -> SpreadCalibration | None:
+    """``RUN/calibration.json`` or None where the run holds none."""
+    path = Path(run) / FILE
+    if not path.exists():
+        return None
+    from .checkpoint import RunError
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
+    return SpreadCalibration.from_dict(d, source=str(path))
+
+
+def _smooth(x: np.ndarray, k: int) -> np.ndarray:
+    """Centred moving average over axis 0 (window ``k``, shrinking at the ends)."""
+    if k <= 1:
+        return x
+    out = np.empty_like(x)
+    h = k // 2
+    for i in range(len(x)):
+        out[i] = x[max(0, i - h):i + h + 1].mean(0)
+    return out
+
+
+def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
+               smooth: int = 5, info: dict | None = None) -> SpreadCalibration:
+    """Moment-matched scales from ``samples (S, N, H, J)`` and ``truth (N, H, J)`` (``mask (N, H)``)."""
+    samples, truth = np.asarray(samples, float), np.asarray(truth, float)
+    if samples.ndim != 4 or samples.shape[1:] != truth.shape:
+        raise ValueError(f"samples must be (S, N, H, J) and truth (N, H, J); got {samples.shape}, {truth.shape}")
+    S = samples.shape[0]
+    if S < 2:
+        raise ValueError(f"calibrating a spread needs at least 2 samples per future, got {S}")
+    mask = np.ones(truth.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    w = mask[..., None].astype(float)
+    if w.sum() == 0:
+        raise ValueError("no observed futures to calibrate on")
+    m = samples.mean(0)
+    err2 = ((truth - m) ** 2 * w).sum(0) / np.maximum(w.sum(0), 1)            # (H, J)
+    var = (samples.var(0, ddof=1) * w).sum(0) / np.maximum(w.sum(0), 1)
+    s2 = err2 / np.maximum((1 + 1 / S) * var, 1e-12)
+    scale = np.clip(np.sqrt(_smooth(s2, smooth)), 0.05, 50.0)
+    return SpreadCalibration(scale, {"samples": S, "futures": int(mask.any(1).sum()), "smooth_steps": smooth,
+                                     **(info or {})})

@@ -1,0 +1,50 @@
+"""``ibg calibrate``: fitted on the run's validation trials, applied by the run's predictor,
+reported beside the model's own predictive."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+
+from evaluation.ppc import calibration
+from evaluation.protocol import ProtocolSpec, run_protocols
+from ibg.cli import main
+from inference.run import load_run_trials
+from inference.trained import load_run
+
+
+def test_calibrate_writes_applies_and_reports_raw(tmp_path, smoke_run, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    assert load_run(run).calibration is None
+    # the smoke run is too small to hold validation trials: the error says what to do
+    assert not len(load_run_trials(run, "val"))
+    assert main(["calibrate", str(run), "--quiet"]) == 2
+    assert "--hri" in capsys.readouterr().err
+    # trials the run never saw, named explicitly (synthetic: another seed than training)
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "6", "--every", "20", "--quiet"]) == 0
+    stored = json.loads((run / "calibration.json").read_text())
+    assert stored["schema"] == "ibg.calibration/1" and stored["trials"] and len(stored["scale"]) == 40
+    tr = load_run(run)
+    assert tr.calibration is not None
+    p = tr.predictor()
+    rec = next(iter(load_run_trials(run, "train")))
+    p.reset(seed=3)
+    for t in range(15):
+        p.observe(rec.streams["human"][t], rec.streams["robot"][t])
+    out = p.predict(40, samples=5)
+    raw, cal = out["robot_samples_raw"], out["robot_samples"]
+    assert np.allclose(raw.mean(0), cal.mean(0))
+    expect = raw.mean(0) + tr.calibration.scale * (raw - raw.mean(0))
+    assert np.allclose(cal, expect)
+    res = run_protocols([p], [rec], ProtocolSpec(every=20, samples=5), protocols=("anchors",))
+    c = res["anchors"][p.name]
+    assert c.calibrated
+    e = calibration(res["anchors"])[p.name]
+    assert e["calibrated"] and set(e["raw"]) >= {"coverage_90", "crps_mean", "energy_score_mean", "roughness_ratio"}
+    own = tr.predictor(calibration=None)
+    own.reset(seed=3)
+    for t in range(15):
+        own.observe(rec.streams["human"][t], rec.streams["robot"][t])
+    assert np.allclose(own.predict(40, samples=5)["robot_samples"], raw)

@@ -1,0 +1,68 @@
+"""The post-hoc spread calibration: it repairs a known miscalibration, keeps the mean and the
+shape of a sample, and its file round-trips or fails with a clear error."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from evaluation import metrics as M
+from evaluation.ppc import finite_sample_coverage
+from inference.calibration import SpreadCalibration, fit_spread, load_calibration
+from inference.checkpoint import RunError
+
+
+def _world(rng, N, S, spread, H=8, J=3):
+    """Truth ~ N(mu, sigma_k^2) with a step-dependent sigma; samples with ``spread`` x sigma."""
+    sigma = np.linspace(0.1, 1.0, H)[:, None] * np.ones(J)
+    mu = rng.normal(size=(N, 1, J))
+    truth = mu + rng.normal(size=(N, H, J)) * sigma
+    samples = mu[None] + rng.normal(size=(S, N, H, J)) * sigma * spread
+    return samples, truth
+
+
+@pytest.mark.parametrize("spread", [0.4, 2.5])
+def test_fit_spread_repairs_an_over_or_under_confident_ensemble(spread):
+    rng = np.random.default_rng(0)
+    S = 40
+    samples, truth = _world(rng, 3000, S, spread)
+    cal = fit_spread(samples, truth, smooth=1)
+    # the ensemble mean's own noise (spread^2 / S) is part of the error the scale matches
+    expect_scale = np.sqrt((1 + spread ** 2 / S) / ((1 + 1 / S) * spread ** 2))
+    assert np.allclose(cal.scale, expect_scale, rtol=0.08)
+    test_s, test_y = _world(np.random.default_rng(1), 2000, S, spread)
+    raw = M.central_interval_coverage(test_s, test_y, 0.9)["overall"]
+    fixed = M.central_interval_coverage(cal.apply(test_s), test_y, 0.9)["overall"]
+    expect = finite_sample_coverage(0.9, S)
+    assert abs(raw - expect) > 0.1
+    assert abs(fixed - expect) < 0.02
+
+
+def test_apply_keeps_the_mean_and_a_smooth_sample_smooth():
+    t = np.linspace(0, 1, 40)
+    rng = np.random.default_rng(2)
+    samples = np.sin(3 * t)[None, None, :, None] + rng.normal(size=(10, 4, 1, 2)) * t[None, None, :, None]
+    cal = SpreadCalibration(np.full((40, 2), 3.0))
+    out = cal.apply(samples)
+    assert np.allclose(out.mean(0), samples.mean(0))
+    assert np.allclose(out - out.mean(0), 3.0 * (samples - samples.mean(0)))
+    d2 = lambda x: np.abs(np.diff(x, 2, axis=-2)).mean()
+    assert d2(out) < 1e-2
+    assert cal.scales_for(45).shape == (45, 2) and np.all(cal.scales_for(45)[40:] == 3.0)
+
+
+def test_the_file_round_trips_and_bad_files_are_named(tmp_path):
+    cal = SpreadCalibration(np.full((5, 7), 1.5), {"trials": ["a"]})
+    cal.save(tmp_path)
+    back = load_calibration(tmp_path)
+    assert np.array_equal(back.scale, cal.scale) and back.info["trials"] == ["a"]
+    assert load_calibration(tmp_path / "nowhere") is None
+    (tmp_path / "calibration.json").write_text("{not json")
+    with pytest.raises(RunError, match="calibration.json.*not valid JSON"):
+        load_calibration(tmp_path)
+    (tmp_path / "calibration.json").write_text(json.dumps({"schema": "ibg.calibration/1", "scale": [[1.0, -1.0]]}))
+    with pytest.raises(RunError, match="field 'scale'"):
+        load_calibration(tmp_path)
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        fit_spread(np.zeros((1, 2, 3, 1)), np.zeros((2, 3, 1)))
