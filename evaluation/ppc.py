@@ -142,6 +142,7 @@ def write_ppc(out: Path, collected: dict, trials: list, *, horizon: int, rate_hz
     if figures and cal:
         result["figures"] = [save_png(figure_coverage(cal, horizon, rate_hz), out / "coverage_per_step.png"),
                              save_png(figure_pit(collected, cal), out / "pit_ecdf.png"),
+                             save_png(figure_crps(cal, horizon, rate_hz), out / "crps_per_step.png"),
                              save_png(figure_overlay(collected, trials, cal, horizon, rate_hz), out / "overlay_hdi.png")]
     write_text(out / "calibration.json", json.dumps(result, indent=1))
     return result
@@ -153,13 +154,31 @@ def figure_coverage(cal: dict, horizon: int, rate_hz: float):
 
     t = np.arange(1, horizon + 1) / rate_hz
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for name, e in cal.items():
+    for c, (name, e) in enumerate(cal.items()):
         for ax, k in zip(axes, (50, 90)):
-            ax.plot(t, e[f"per_step_{k}"], label=name)
+            ax.plot(t, e[f"per_step_{k}"], color=f"C{c}", label=name)
+            if e.get("raw"):
+                ax.plot(t, e["raw"][f"per_step_{k}"], color=f"C{c}", ls="--", lw=0.8, label=f"{name} (raw)")
     for ax, k in zip(axes, (50, 90)):
         ax.axhline(k / 100, color="k", ls="--", lw=0.8)
         ax.set(xlabel="horizon (s)", ylabel="empirical coverage", title=f"central {k} % interval", ylim=(0, 1))
     axes[0].legend(fontsize=7)
+    return fig
+
+
+def figure_crps(cal: dict, horizon: int, rate_hz: float):
+    """CRPS (rad, mean over joints and anchors) per horizon step, every method; the model's
+    own predictive dashed where a post-hoc calibration is applied."""
+    import matplotlib.pyplot as plt
+
+    t = np.arange(1, horizon + 1) / rate_hz
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for k, (name, e) in enumerate(cal.items()):
+        ax.plot(t, e["crps_per_step"], color=f"C{k}", label=name)
+        if e.get("raw"):
+            ax.plot(t, e["raw"]["crps_per_step"], color=f"C{k}", ls="--", lw=0.8, label=f"{name} (raw)")
+    ax.set(xlabel="horizon (s)", ylabel="CRPS (rad)", title="CRPS per horizon step (lower is better)")
+    ax.legend(fontsize=7)
     return fig
 
 

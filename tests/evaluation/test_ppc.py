@@ -43,6 +43,8 @@ def test_arviz_data_dims_coords_and_calibration(collected, tmp_path):
     e = cal["methods"]["hme"]
     assert 0 <= e["coverage_50"] <= e["coverage_90"] <= 1 and len(e["per_step_90"]) == 40
     assert e["expected_if_calibrated_90"] == pytest.approx(0.9 * 5 / 7)
+    assert e["crps_mean"] > 0 and len(e["crps_per_step"]) == 40 and e["energy_score_mean"] > 0
+    assert e["roughness_ratio"] > 0 and "raw" not in e
     import arviz as az
 
     back = az.from_netcdf(tmp_path / "ppc_hme.nc")

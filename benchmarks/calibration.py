@@ -1,0 +1,98 @@
+"""Calibration study on validation trials only: predictive kind x post-hoc spread calibration.
+
+For a trained run, the two predictives (``observation``: the decoder's noise on every frame;
+``trajectory``: no observation noise, the spread from the sampled latent path) are drawn at
+anchors of the run's stored *validation* trials, which are cut in two halves stratified
+by gesture; the spread calibration (:func:`inference.calibration.fit_spread`) is fitted on
+one half and judged on the other, both ways (two-fold cross-fitting), so no number below
+is in-sample. Printed per predictive: coverage of the central 50 / 90 % intervals
+(overall, worst step), CRPS, energy score, roughness ratio, raw and calibrated. The test
+trials are never read: this is how ``model.predictive`` is chosen.
+
+    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 5] [--json OUT]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from evaluation import metrics as M
+from evaluation.ppc import finite_sample_coverage
+from evaluation.protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
+from evaluation.scores import sample_scores
+from inference.calibration import fit_spread
+from inference.run import load_run_trials
+from inference.trained import load_run
+
+
+def draw(pred, trials, spec):
+    out = []
+    for rec in trials:
+        R = rec.streams["robot"].astype(float)
+        anchors = anchors_for(len(R), int(rec.active.sum()), spec)
+        if not anchors:
+            continue
+        o = predict_at_anchors(pred, rec, anchors, spec.horizon, samples=spec.samples, seed=trial_seed(spec, rec))
+        y, m = truth_after(R, anchors, spec.horizon)
+        out.append((o["robot_samples"], y, m))
+    return out
+
+
+def summary(S, Y, Mk, samples):
+    cov = {lv: M.central_interval_coverage(S, Y, lv / 100, Mk) for lv in (50, 90)}
+    sc = sample_scores(S, Y, Mk)
+    return {"coverage_50": cov[50]["overall"], "coverage_90": cov[90]["overall"],
+            "per_step_50_range": [min(cov[50]["per_step"]), max(cov[50]["per_step"])],
+            "per_step_90_range": [min(cov[90]["per_step"]), max(cov[90]["per_step"])],
+            "expected_if_calibrated_90": finite_sample_coverage(0.9, samples),
+            "crps_mean": sc["crps_mean"], "energy_score_mean": sc["energy_score_mean"],
+            "roughness_ratio": sc["roughness_ratio"]}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run")
+    ap.add_argument("--samples", type=int, default=50)
+    ap.add_argument("--every", type=int, default=5)
+    ap.add_argument("--smooth", type=int, default=5, help="moving average of the scales over steps")
+    ap.add_argument("--json", default=None)
+    a = ap.parse_args(argv)
+    tr = load_run(a.run)
+    val = list(load_run_trials(tr.path, "val"))
+    if len(val) < 2:
+        raise SystemExit(f"{a.run}: the run holds {len(val)} validation trials; two folds need at least 2")
+    folds = [[], []]
+    for n, r in enumerate(sorted(val, key=lambda r: (r.action, str(r.trial)))):   # round robin within gestures
+        folds[n % 2].append(r)
+    spec = ProtocolSpec(every=a.every, horizon=tr.variant.horizon, samples=a.samples)
+    result = {"run": str(tr.path), "folds": [[str(r.trial) for r in f] for f in folds], "predictives": {}}
+    for kind in ("observation", "trajectory"):
+        pred = tr.predictor(calibration=None, obs_noise=kind == "observation")
+        parts = [draw(pred, f, spec) for f in folds]
+        cat = lambda ps, i, ax: np.concatenate([p[i] for p in ps], ax)
+        raw_S = np.concatenate([cat(p, 0, 1) for p in parts], 1)
+        Y = np.concatenate([cat(p, 1, 0) for p in parts])
+        Mk = np.concatenate([cat(p, 2, 0) for p in parts])
+        cal_S = []
+        for k in (0, 1):
+            cal = fit_spread(cat(parts[1 - k], 0, 1), cat(parts[1 - k], 1, 0), cat(parts[1 - k], 2, 0),
+                             smooth=a.smooth)
+            cal_S.append(cal.apply(cat(parts[k], 0, 1)))
+        e = {"raw": summary(raw_S, Y, Mk, a.samples), "calibrated": summary(np.concatenate(cal_S, 1), Y, Mk, a.samples)}
+        result["predictives"][kind] = e
+        for which in ("raw", "calibrated"):
+            s = e[which]
+            print(f"{kind:11s} {which:10s} cov50 {s['coverage_50']:.3f} (steps {s['per_step_50_range'][0]:.2f}-"
+                  f"{s['per_step_50_range'][1]:.2f})  cov90 {s['coverage_90']:.3f} (steps {s['per_step_90_range'][0]:.2f}-"
+                  f"{s['per_step_90_range'][1]:.2f}; finite-S reference {s['expected_if_calibrated_90']:.3f})  "
+                  f"CRPS {s['crps_mean']:.4f}  ES {s['energy_score_mean']:.3f}  roughness {s['roughness_ratio']:.1f}",
+                  flush=True)
+    if a.json:
+        from recordings.atomic import write_text
+        write_text(a.json, json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
