@@ -9,7 +9,7 @@ is in-sample. Printed per predictive: coverage of the central 50 / 90 % interval
 (overall, worst step), CRPS, energy score, roughness ratio, raw and calibrated. The test
 trials are never read: this is how ``model.predictive`` is chosen.
 
-    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 5] [--json OUT]
+    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 1] [--json OUT]
 """
 from __future__ import annotations
 
@@ -56,7 +56,7 @@ def main(argv=None):
     ap.add_argument("run")
     ap.add_argument("--samples", type=int, default=50)
     ap.add_argument("--every", type=int, default=5)
-    ap.add_argument("--smooth", type=int, default=5, help="moving average of the scales over steps")
+    ap.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     tr = load_run(a.run)

@@ -23,7 +23,7 @@ from inference.trained import load_run
 from .protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
 
 
-def calibrate_run(run: str | Path, *, hri: str | None = None, samples: int = 50, every: int = 5, smooth: int = 5,
+def calibrate_run(run: str | Path, *, hri: str | None = None, samples: int = 50, every: int = 5, smooth: int = 1,
                   seed: int = 0, progress: bool = True) -> SpreadCalibration:
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 

@@ -15,7 +15,8 @@ ensemble of ``S`` draws the error of the ensemble mean has the variance of one d
 
     s[k, j]^2 = mean_n (y - m)^2 / ((1 + 1/S) mean_n v),   v the ensemble's variance (ddof 1)
 
-then smoothed over steps (a centred moving average of ``smooth`` steps) and clipped to
+optionally smoothed over steps (a centred moving average of ``smooth`` steps; default 1, none:
+the cross-fitted study on validation trials found flatter per-step coverage without) and clipped to
 ``[0.05, 50]``. Steps beyond the fitted horizon reuse its last scale.
 
 Stored as ``RUN/calibration.json`` (schema ``ibg.calibration/1``); the run's predictor
@@ -111,7 +112,7 @@ def _smooth(x: np.ndarray, k: int) -> np.ndarray:
 
 
 def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
-               smooth: int = 5, info: dict | None = None) -> SpreadCalibration:
+               smooth: int = 1, info: dict | None = None) -> SpreadCalibration:
     """Moment-matched scales from ``samples (S, N, H, J)`` and ``truth (N, H, J)`` (``mask (N, H)``)."""
     samples, truth = np.asarray(samples, float), np.asarray(truth, float)
     if samples.ndim != 4 or samples.shape[1:] != truth.shape:

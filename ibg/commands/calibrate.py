@@ -17,7 +17,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(a path or synthetic; refused if they are training trials; never the test trials)")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
-    p.add_argument("--smooth", type=int, default=5, help="moving average of the scales over steps (default 5)")
+    p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_calibrate)
