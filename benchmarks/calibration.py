@@ -6,7 +6,8 @@ anchors of the run's stored *validation* trials, which are cut in two halves str
 by gesture; the spread calibration (:func:`inference.calibration.fit_spread`) is fitted on
 one half and judged on the other, both ways (two-fold cross-fitting), so no number below
 is in-sample. Printed per predictive: coverage of the central 50 / 90 % intervals
-(overall, worst step), CRPS, energy score, roughness ratio, raw and calibrated. The test
+(overall, range over steps), CRPS, energy score, roughness ratio, raw and with each
+calibration (``scale``, ``residual``). The test
 trials are never read: this is how ``model.predictive`` is chosen.
 
     python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 1] [--json OUT]
@@ -22,7 +23,7 @@ from evaluation import metrics as M
 from evaluation.ppc import finite_sample_coverage
 from evaluation.protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
 from evaluation.scores import sample_scores
-from inference.calibration import fit_spread
+from inference.calibration import fit_residual, fit_spread
 from inference.run import load_run_trials
 from inference.trained import load_run
 
@@ -75,14 +76,16 @@ def main(argv=None):
         raw_S = np.concatenate([cat(p, 0, 1) for p in parts], 1)
         Y = np.concatenate([cat(p, 1, 0) for p in parts])
         Mk = np.concatenate([cat(p, 2, 0) for p in parts])
-        cal_S = []
-        for k in (0, 1):
-            cal = fit_spread(cat(parts[1 - k], 0, 1), cat(parts[1 - k], 1, 0), cat(parts[1 - k], 2, 0),
-                             smooth=a.smooth)
-            cal_S.append(cal.apply(cat(parts[k], 0, 1)))
-        e = {"raw": summary(raw_S, Y, Mk, a.samples), "calibrated": summary(np.concatenate(cal_S, 1), Y, Mk, a.samples)}
+        e = {"raw": summary(raw_S, Y, Mk, a.samples)}
+        for method in ("scale", "residual"):
+            cal_S = []
+            for k in (0, 1):
+                fit = (cat(parts[1 - k], 0, 1), cat(parts[1 - k], 1, 0), cat(parts[1 - k], 2, 0))
+                cal = fit_spread(*fit, smooth=a.smooth) if method == "scale" else fit_residual(*fit)
+                cal_S.append(cal.apply(cat(parts[k], 0, 1), rng=np.random.default_rng(k)))
+            e[method] = summary(np.concatenate(cal_S, 1), Y, Mk, a.samples)
         result["predictives"][kind] = e
-        for which in ("raw", "calibrated"):
+        for which in ("raw", "scale", "residual"):
             s = e[which]
             print(f"{kind:11s} {which:10s} cov50 {s['coverage_50']:.3f} (steps {s['per_step_50_range'][0]:.2f}-"
                   f"{s['per_step_50_range'][1]:.2f})  cov90 {s['coverage_90']:.3f} (steps {s['per_step_90_range'][0]:.2f}-"

@@ -4,7 +4,9 @@ The run's own predictor (no calibration) predicts the robot at anchors of the va
 trials stored in the run (``RUN/hri_val.npz``: training trials held out from every
 parameter update), with ``samples`` posterior-predictive draws per anchor; the
 per-step, per-joint spread scales are moment-matched to the errors of the ensemble mean
-(:func:`inference.calibration.fit_spread`) and written to ``RUN/calibration.json``.
+(:func:`inference.calibration.fit_spread`; ``method="residual"``: a smooth Gaussian
+error model around the mean, :func:`inference.calibration.fit_residual`) and written to
+``RUN/calibration.json``.
 From then on :meth:`inference.trained.TrainedRun.predictor` applies it, so ``ibg
 evaluate``, ``ibg ppc`` and ``ibg interact`` report the calibrated predictive (and, in
 ``metrics.json`` / ``calibration.json``, the model's own under ``raw``). The test
@@ -16,15 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from inference.calibration import SpreadCalibration, fit_spread
+from inference.calibration import CALIBRATIONS, fit_residual, fit_spread
 from inference.checkpoint import RunError
 from inference.trained import load_run
 
 from .protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
 
 
-def calibrate_run(run: str | Path, *, hri: str | None = None, samples: int = 50, every: int = 5, smooth: int = 1,
-                  seed: int = 0, progress: bool = True) -> SpreadCalibration:
+def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "scale", samples: int = 50,
+                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -32,6 +34,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, samples: int = 50,
     the calibrated predictive is then judged on."""
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
+    if method not in CALIBRATIONS:
+        raise ValueError(f"method must be one of {sorted(CALIBRATIONS)}, got {method!r}")
     say = print if progress else (lambda *a, **k: None)
     tr = load_run(run)
     from inference.run import load_run_trials
@@ -60,11 +64,16 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, samples: int = 50,
     if not S:
         raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon",
                        source=hri or str(Path(run) / "hri_val.npz"))
-    cal = fit_spread(np.concatenate(S, 1), np.concatenate(Y), np.concatenate(Mk), smooth=smooth,
-                     info={"fitted_on": where,
-                           "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
-                           "predictive": tr.variant.model.predictive})
+    info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
+            "predictive": tr.variant.model.predictive}
+    args = (np.concatenate(S, 1), np.concatenate(Y), np.concatenate(Mk))
+    cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info)
     path = cal.save(tr.path)
-    say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "
-        f"(step 1 mean {cal.scale[0].mean():.2f}, step {len(cal.scale)} mean {cal.scale[-1].mean():.2f})")
+    if method == "scale":
+        say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "
+            f"(step 1 mean {cal.scale[0].mean():.2f}, step {len(cal.scale)} mean {cal.scale[-1].mean():.2f})")
+    else:
+        sd = np.sqrt(np.einsum("jhk,jhk->jh", cal.chol, cal.chol))
+        say(f"wrote {path}: residual error model, std step 1 {sd[:, 0].mean():.3f} rad, "
+            f"step {sd.shape[1]} {sd[:, -1].mean():.3f} rad (mean over joints)")
     return cal

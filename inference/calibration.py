@@ -19,6 +19,10 @@ optionally smoothed over steps (a centred moving average of ``smooth`` steps; de
 the cross-fitted study on validation trials found flatter per-step coverage without) and clipped to
 ``[0.05, 50]``. Steps beyond the fitted horizon reuse its last scale.
 
+A second kind, ``method = "residual"`` (:class:`ResidualCalibration`), replaces the
+spread altogether by a Gaussian error model around the samples' mean, correlated over the
+horizon, fitted on the same validation futures: smooth samples by construction.
+
 Stored as ``RUN/calibration.json`` (schema ``ibg.calibration/1``); the run's predictor
 applies it to ``robot_samples`` and returns the model's own as ``robot_samples_raw``.
 """
@@ -52,7 +56,9 @@ class SpreadCalibration:
         idx = np.minimum(np.arange(horizon), H - 1)
         return self.scale[idx]
 
-    def apply(self, samples: np.ndarray) -> np.ndarray:
+    method = "scale"
+
+    def apply(self, samples: np.ndarray, rng=None) -> np.ndarray:
         """``samples (S, ..., H, J)`` -> the same shape, recalibrated around the sample mean."""
         samples = np.asarray(samples, float)
         if samples.shape[0] < 2:
@@ -64,21 +70,13 @@ class SpreadCalibration:
 
     # -------------------------------------------------------------- files
     def to_dict(self) -> dict:
-        return {"schema": SCHEMA, "method": "spread scale per step and joint (moment matching)",
+        return {"schema": SCHEMA, "method": self.method,
+                "description": "spread scale per step and joint around the samples' mean (moment matching)",
                 "scale": self.scale.tolist(), **self.info}
 
     @classmethod
     def from_dict(cls, d: dict, *, source: str = "<dict>") -> "SpreadCalibration":
-        from .checkpoint import RunError
-        if not isinstance(d, dict) or d.get("schema") != SCHEMA:
-            raise RunError(f"not a calibration file of schema {SCHEMA}", source=source, field="schema")
-        if "scale" not in d:
-            raise RunError("missing", source=source, field="scale")
-        info = {k: v for k, v in d.items() if k not in ("schema", "method", "scale")}
-        try:
-            return cls(np.asarray(d["scale"], float), info)
-        except (ValueError, TypeError) as e:
-            raise RunError(str(e), source=source, field="scale") from None
+        return _from_dict(cls, "scale", d, source)
 
     def save(self, run: str | Path) -> Path:
         from recordings.atomic import write_text
@@ -87,7 +85,84 @@ class SpreadCalibration:
         return path
 
 
-def load_calibration(run: str | Path) -> SpreadCalibration | None:
+@dataclass
+class ResidualCalibration:
+    """An empirical, smooth error model around the model's predictive mean.
+
+    ``chol (J, H, H)``: per joint, the lower Cholesky factor of the second-moment matrix
+    over the horizon steps of the ensemble mean's error on validation futures. Applied,
+    the S samples of one future are replaced by ``m + L_j eps`` (``m`` their mean,
+    ``eps ~ N(0, I)`` per sample and joint): Gaussian marginals with the validation
+    errors' variance at every step, and their correlation over the horizon, so a sample
+    is as smooth as the errors are. The model then contributes its mean, not its spread:
+    a post-hoc predictive, stated as such (``method = "residual"``)."""
+
+    chol: np.ndarray
+    info: dict = field(default_factory=dict)
+    method = "residual"
+
+    def __post_init__(self):
+        self.chol = np.asarray(self.chol, float)
+        c = self.chol
+        if c.ndim != 3 or c.shape[1] != c.shape[2] or not np.all(np.isfinite(c)):
+            raise ValueError(f"calibration chol must be a finite (J, H, H) array, got shape {c.shape}")
+
+    def apply(self, samples: np.ndarray, rng=None) -> np.ndarray:
+        samples = np.asarray(samples, float)
+        if samples.shape[0] < 2:
+            return samples
+        J, Hf, _ = self.chol.shape
+        H = samples.shape[-2]
+        if samples.shape[-1] != J:
+            raise ValueError(f"calibration is for {J} joints, samples have {samples.shape[-1]}")
+        if H > Hf:
+            raise ValueError(f"calibration was fitted for a {Hf}-step horizon, asked for {H}")
+        rng = rng if rng is not None else np.random.default_rng(0)
+        m = samples.mean(0)
+        eps = rng.standard_normal(samples.shape)
+        L = self.chol[:, :H, :H]                       # a leading block of a Cholesky factor is the block's
+        return m[None] + np.einsum("jhk,...kj->...hj", L, eps)
+
+    def to_dict(self) -> dict:
+        return {"schema": SCHEMA, "method": self.method,
+                "description": "Gaussian error model around the samples' mean, per joint, correlated over the "
+                               "horizon (second moments of the validation errors)",
+                "chol": self.chol.tolist(), **self.info}
+
+    @classmethod
+    def from_dict(cls, d: dict, *, source: str = "<dict>") -> "ResidualCalibration":
+        return _from_dict(cls, "chol", d, source)
+
+    save = SpreadCalibration.save
+
+
+CALIBRATIONS = {"scale": SpreadCalibration, "residual": ResidualCalibration}
+
+
+def _from_dict(cls, key: str, d: dict, source: str):
+    from .checkpoint import RunError
+    if not isinstance(d, dict) or d.get("schema") != SCHEMA:
+        raise RunError(f"not a calibration file of schema {SCHEMA}", source=source, field="schema")
+    if key not in d:
+        raise RunError("missing", source=source, field=key)
+    info = {k: v for k, v in d.items() if k not in ("schema", "method", "description", key)}
+    try:
+        return cls(np.asarray(d[key], float), info)
+    except (ValueError, TypeError) as e:
+        raise RunError(str(e), source=source, field=key) from None
+
+
+def calibration_from_dict(d: dict, *, source: str = "<dict>"):
+    """A calibration of the kind its ``method`` field names."""
+    from .checkpoint import RunError
+    method = d.get("method", "scale") if isinstance(d, dict) else None
+    if method not in CALIBRATIONS:
+        raise RunError(f"unknown calibration method {method!r}; known: {sorted(CALIBRATIONS)}", source=source,
+                       field="method")
+    return CALIBRATIONS[method].from_dict(d, source=source)
+
+
+def load_calibration(run: str | Path):
     """``RUN/calibration.json`` or None where the run holds none."""
     path = Path(run) / FILE
     if not path.exists():
@@ -97,7 +172,7 @@ def load_calibration(run: str | Path) -> SpreadCalibration | None:
         d = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
-    return SpreadCalibration.from_dict(d, source=str(path))
+    return calibration_from_dict(d, source=str(path))
 
 
 def _smooth(x: np.ndarray, k: int) -> np.ndarray:
@@ -131,3 +206,22 @@ def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None =
     scale = np.clip(np.sqrt(_smooth(s2, smooth)), 0.05, 50.0)
     return SpreadCalibration(scale, {"samples": S, "futures": int(mask.any(1).sum()), "smooth_steps": smooth,
                                      **(info or {})})
+
+
+def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
+                 info: dict | None = None) -> ResidualCalibration:
+    """The error model of :class:`ResidualCalibration` from ``samples (S, N, H, J)`` and
+    ``truth (N, H, J)``; only futures observed over the whole horizon are used."""
+    samples, truth = np.asarray(samples, float), np.asarray(truth, float)
+    if samples.ndim != 4 or samples.shape[1:] != truth.shape:
+        raise ValueError(f"samples must be (S, N, H, J) and truth (N, H, J); got {samples.shape}, {truth.shape}")
+    mask = np.ones(truth.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    full = mask.all(1)
+    N, H, J = truth.shape
+    if full.sum() < 2:
+        raise ValueError("the residual calibration needs at least 2 futures observed over the whole horizon")
+    r = truth[full] - samples[:, full].mean(0)                                 # (n, H, J)
+    second = np.einsum("nhj,nkj->jhk", r, r) / len(r)                         # (J, H, H)
+    jitter = 1e-9 * np.trace(second, axis1=1, axis2=2)[:, None, None] / H + 1e-12
+    chol = np.linalg.cholesky(second + jitter * np.eye(H))
+    return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **(info or {})})

@@ -104,6 +104,7 @@ class ChainPredictor:
         s = self.seed if seed is None else seed
         self._draws = Draws(self.ops, self.draw_mode, self._gen(s))
         self._noise_gen = self._gen(s + 7919)
+        self._cal_rng = np.random.default_rng(s + 104729)     # a calibration that draws its own noise
         self.residual = np.zeros(len(self.rm))      # rad: observed - predicted, last frame
         self._cache = None
 
@@ -181,7 +182,7 @@ class ChainPredictor:
             out["robot_samples"] = self._denorm(sr, self.rm, self.rs) + shift
             if self.calibration is not None:
                 out["robot_samples_raw"] = out["robot_samples"]
-                out["robot_samples"] = self.calibration.apply(out["robot_samples_raw"])
+                out["robot_samples"] = self.calibration.apply(out["robot_samples_raw"], rng=self._cal_rng)
             if want_h:
                 out["human_samples"] = self._denorm(sh, self.hm, self.hs)
         return out

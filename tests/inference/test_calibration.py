@@ -66,3 +66,38 @@ def test_the_file_round_trips_and_bad_files_are_named(tmp_path):
         load_calibration(tmp_path)
     with pytest.raises(ValueError, match="at least 2 samples"):
         fit_spread(np.zeros((1, 2, 3, 1)), np.zeros((2, 3, 1)))
+
+
+def test_the_residual_error_model_is_calibrated_and_smooth():
+    """Errors that are smooth over the horizon (a random slope): the fitted error model's
+    samples cover at the nominal rate at every step and are as smooth as the errors."""
+    from inference.calibration import ResidualCalibration, calibration_from_dict, fit_residual
+
+    rng = np.random.default_rng(3)
+    H, J, S = 20, 2, 40
+
+    def world(n):
+        t = np.arange(1, H + 1)[None, :, None] / H
+        mu = rng.normal(size=(n, 1, J))
+        truth = mu + rng.normal(size=(n, 1, J)) * t            # smooth errors around mu
+        samples = mu[None] + 1e-4 * rng.normal(size=(S, n, H, J))   # the model: right mean, ~no spread
+        return samples, truth
+
+    cal = fit_residual(*world(3000))
+    s, y = world(2000)
+    out = cal.apply(s, rng=np.random.default_rng(4))
+    cov = M.central_interval_coverage(out, y, 0.9)
+    assert abs(cov["overall"] - finite_sample_coverage(0.9, S)) < 0.02
+    assert min(cov["per_step"]) > 0.82
+    d2 = np.abs(np.diff(out - s.mean(0), 2, axis=-2)).mean()
+    assert d2 < 1e-3                                             # the errors are linear in t: no curvature
+    back = calibration_from_dict(json.loads(json.dumps(cal.to_dict())))
+    assert isinstance(back, ResidualCalibration) and np.allclose(back.chol, cal.chol)
+    with pytest.raises(ValueError, match="20-step horizon"):
+        cal.apply(np.zeros((2, 1, 25, J)))
+
+
+def test_an_unknown_calibration_method_is_named(tmp_path):
+    (tmp_path / "calibration.json").write_text(json.dumps({"schema": "ibg.calibration/1", "method": "magic"}))
+    with pytest.raises(RunError, match="unknown calibration method 'magic'"):
+        load_calibration(tmp_path)
