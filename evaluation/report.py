@@ -32,7 +32,8 @@ def write_table(result: dict) -> str:
         e = result["methods"][m]
         cov = "-" if "coverage_50" not in e else f"{e['coverage_50']:.2f} / {e['coverage_90']:.2f}"
         told = "yes" if e.get("told_gesture") else "no"
-        lines.append(f"| {LABELS.get(m, m)} | {told} | {_f(e.get('nrmsd_mean'))} | {_f(e.get('nrmsd_paper_formula_mean'))} "
+        label = LABELS.get(m, m) + (" (post-hoc calibrated spread)" if e.get("calibrated") else "")
+        lines.append(f"| {label} | {told} | {_f(e.get('nrmsd_mean'))} | {_f(e.get('nrmsd_paper_formula_mean'))} "
                      f"| {_f(e.get('paper_blocks', {}).get('nrmsd_mean'))} | {cov} | {_f(e.get('crps_mean'))} "
                      f"| {_f(e.get('energy_score_mean'), 3)} | {_f(e.get('roughness_ratio'), 1)} | {_f(paper.get(m), 2)} |")
     best = min(result["methods"], key=lambda m: result["methods"][m]["nrmsd_mean"])
