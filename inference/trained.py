@@ -97,7 +97,8 @@ class TrainedRun:
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
         kwargs.setdefault("anchor_frames", self.variant.model.anchor_frames)
         kwargs.setdefault("obs_noise", self.variant.model.predictive == "observation")
-        kwargs.setdefault("calibration", self.calibration)
+        if "calibration" not in kwargs:          # not read at all when the caller names one (or None)
+            kwargs["calibration"] = self.calibration
         return ChainPredictor(self.chain(backend), (hn.mean["human"], hn.std["human"]),
                               (rn.mean["robot"], rn.std["robot"]), name=self.role, **kwargs)
 

@@ -6,6 +6,7 @@ import json
 import shutil
 
 import numpy as np
+import pytest
 
 from evaluation.ppc import calibration
 from evaluation.protocol import ProtocolSpec, run_protocols
@@ -48,3 +49,15 @@ def test_calibrate_writes_applies_and_reports_raw(tmp_path, smoke_run, capsys):
     for t in range(15):
         own.observe(rec.streams["human"][t], rec.streams["robot"][t])
     assert np.allclose(own.predict(40, samples=5)["robot_samples"], raw)
+
+
+def test_a_broken_calibration_file_is_named_and_can_be_refitted(tmp_path, smoke_run, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    (run / "calibration.json").write_text('{"schema": "ibg.calibration/1", "method": "old"}')
+    from inference.checkpoint import RunError
+    with pytest.raises(RunError, match=r"calibration\.json.*'method'"):
+        load_run(run).predictor()
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40",
+                 "--method", "residual", "--quiet"]) == 0
+    assert load_run(run).calibration.method == "residual"
