@@ -181,7 +181,8 @@ def chunk_sequences(batch: dict, chunk: int, burn_in: int) -> dict:
 
     Chunk ``k`` of a trial covers frames ``k * chunk - burn_in .. (k + 1) * chunk - 1``; its
     first ``burn_in`` frames (none for the first chunk) only warm the recurrent state up:
-    their mask is False. Chunks without a scored frame are dropped. Every tensor of the
+    their mask is False. Chunks without a scored frame are dropped; the last chunk of a
+    trial is padded with its last frame (mask False), so scales stay valid distributions. Every tensor of the
     batch is cut the same way: ``(n_chunks, burn_in + chunk, ...)``.
     """
     mask = batch["mask"]
@@ -199,7 +200,8 @@ def chunk_sequences(batch: dict, chunk: int, burn_in: int) -> dict:
             for k, v in batch.items():
                 x = (m if k == "mask" else v[b])[lo:start + chunk]
                 pad = L - x.shape[0]
-                if pad:
-                    x = torch.cat([x, x.new_zeros((pad,) + x.shape[1:])], 0)
+                if pad:    # the mask pads False; data repeat their last frame (scales stay valid)
+                    fill = x.new_zeros((pad,) + x.shape[1:]) if k == "mask" else x[-1:].expand((pad,) + x.shape[1:])
+                    x = torch.cat([x, fill], 0)
                 pieces[k].append(x)
     return {k: torch.stack(v) for k, v in pieces.items()}

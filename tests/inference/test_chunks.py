@@ -53,3 +53,19 @@ def test_speed_augmentation_plays_the_trials_faster_and_slower():
     k = 50
     assert np.abs(fast.streams["robot"][k] - orig.streams["robot"][int(round(1.2 * k))]).max() < 0.05
     assert data.hri_val is not None and all("@" not in str(r.trial) for r in data.hri_val)
+
+
+def test_chunk_padding_repeats_the_last_frame_so_scales_stay_positive():
+    import torch
+
+    from inference.data import chunk_sequences
+
+    T = 25
+    batch = {"x": torch.arange(T, dtype=torch.float32).reshape(1, T, 1), "scale": torch.ones(1, T, 2),
+             "mask": torch.ones(1, T, dtype=torch.bool)}
+    out = chunk_sequences(batch, 10, 4)
+    assert out["x"].shape == (3, 14, 1)
+    assert bool((out["scale"] > 0).all())
+    last = out["x"][-1, :, 0]
+    assert last[:9].tolist() == list(range(16, 25)) and bool((last[9:] == 24).all())
+    assert int(out["mask"][-1].sum()) == 5
