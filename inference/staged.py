@@ -110,6 +110,41 @@ def _sequence_problem(module, model, guide, train: dict, val: dict | None, units
                         (lambda: inputs(val, None)) if val is not None else None, units[0], max(units[1], 1))
 
 
+def _cat_windows(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    if not len(b):
+        return a
+    return b if not len(a) else torch.cat([a, b], 0)
+
+
+def _pad_time(x: torch.Tensor, T: int) -> torch.Tensor:
+    """``(B, t, ...)`` -> ``(B, T, ...)``, padded with each row's last frame (masked anyway)."""
+    if x.shape[1] == T:
+        return x
+    return torch.cat([x, x[:, -1:].expand((x.shape[0], T - x.shape[1]) + x.shape[2:])], 1)
+
+
+def mixed_sources(pairs: dict | None, singles: dict | None, weight: float) -> dict | None:
+    """One stage-2 batch of human-human pairs (``x1, x2, q1_*, q2_*, mask``) and single
+    humans (``x1, q1_*, mask``): the singles get their own sequence as ``x2`` (never scored:
+    ``pair`` is False), every trial a ``weight`` (1 for the pairs, ``weight`` for the singles)."""
+    if singles is None:
+        return pairs
+    singles = dict(singles)
+    singles["x2"], singles["q2_loc"], singles["q2_scale"] = singles["x1"], singles["q1_loc"], singles["q1_scale"]
+    parts = [p for p in (pairs, singles) if p is not None]
+    T = max(p["mask"].shape[1] for p in parts)
+    out = {}
+    for k in parts[0]:
+        if k == "mask":
+            out[k] = torch.cat([torch.cat([p[k], p[k].new_zeros(p[k].shape[0], T - p[k].shape[1])], 1) for p in parts])
+        else:
+            out[k] = torch.cat([_pad_time(p[k], T) for p in parts])
+    nb = [p["mask"].shape[0] for p in parts]
+    out["pair"] = torch.cat([torch.full((n,), p is pairs, dtype=torch.bool) for n, p in zip(nb, parts)])
+    out["weight"] = torch.cat([torch.full((n,), 1.0 if p is pairs else float(weight)) for n, p in zip(nb, parts)])
+    return out
+
+
 def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> StageProblem:
     """Model, guide and per-step arguments of one stage on the prepared data."""
     spec = v.stage_train(stage)
@@ -119,6 +154,9 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
         if stage == 1:
             tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w, origin)
             va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
+            if data.dynamics_hri_train is not None:          # dynamics_data = "both": the HRI humans too
+                tr = _cat_windows(tr, window_tensor(data.dynamics_hri_train, ("human",), data.human_norm, w, origin))
+                va = _cat_windows(va, window_tensor(data.dynamics_hri_val, ("human",), data.human_norm, w, origin))
         else:
             tr = window_tensor(data.hri_fit, ("robot",), data.robot_norm, w, origin)
             va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w, origin)
@@ -132,17 +170,22 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
         return StageProblem(emb.model, emb.guide, lambda step: ((tr,), {"batch_size": bs, "kl_weight": kl_weight(step)}),
                             val, len(tr), max(len(va), 1))
     if stage == 2:
-        def batch(ds):
+        def batch(ds, streams=data.human_streams):
             if len(ds) == 0:
                 return None, 1
             out = {}
-            for s, stream in enumerate(data.human_streams, start=1):
+            for s, stream in enumerate(streams, start=1):
                 x, win, mask = sequence_tensors(ds, stream, data.human_norm, "human", w, origin)
                 out[f"x{s}"] = x
                 out[f"q{s}_loc"], out[f"q{s}_scale"] = encode_sequence_windows(models.human, win)
                 out["mask"] = mask
             return out, int(out["mask"].sum())
         (tr, nt), (va, nv) = batch(data.human_train), batch(data.human_val)
+        if data.dynamics_hri_train is not None:              # dynamics_data = "both"
+            weight = v.data.hri_dynamics_weight
+            (tr2, nt2), (va2, nv2) = batch(data.dynamics_hri_train, ("human",)), batch(data.dynamics_hri_val, ("human",))
+            tr, nt = mixed_sources(tr, tr2, weight), nt + nt2
+            va, nv = mixed_sources(va, va2, weight), nv + (nv2 if va2 is not None else 0)
         dyn = models.dynamics
         return _sequence_problem(dyn, dyn.model, dyn.guide, tr, va, (nt, nv), spec.batch_size, dyn.svi_inputs, spec)
     return _stage4_problem(v, data, models, spec)

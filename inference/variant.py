@@ -54,7 +54,12 @@ class DataSpec:
     #: frames over which the (causal) arm scale is estimated, then fixed (20 = 0.5 s at 40 Hz)
     arm_scale_frames: int = bounded(20, lo=1)
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
-    dynamics_data: str = choice("hhi", "hri", default="hhi")  #: what stages 1-2 are fitted on
+    #: what stages 1-2 are fitted on: "hhi" (the human-human pairs, the paper), "hri" (the
+    #: human-robot trials' humans alone), or "both" (the pairs plus the HRI humans as
+    #: single-person sequences: no JSD term and no partner KL for them)
+    dynamics_data: str = choice("hhi", "hri", "both", default="hhi")
+    #: "both": the weight of the HRI humans' terms in stages 1-2 relative to the pairs' (1: equal per frame)
+    hri_dynamics_weight: float = bounded(1.0, lo=0.0)
     #: training-time speed augmentation of the human-robot training trials (stages 3-4): copies
     #: played ``speed_copies`` speeds evenly spread over 1 +- speed_augment (0: none); the
     #: person and the robot are sped up together, as a faster or slower partner would be

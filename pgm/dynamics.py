@@ -17,7 +17,10 @@ KL direction is declared: ``"pq"`` (the paper's KL(p || q), added as the factor
 ``kl_s`` in closed form) or ``"qp"`` (the ELBO's KL(q || p): ``z^s_t`` becomes a sample
 site with guide ``q``). The JSD has no closed form; it is estimated by Monte Carlo with
 reparameterised samples and enters as the factor ``jsd``. Data with one human only
-(the human side of human-robot trials, ``hri_only``) has no JSD term. Time is vectorised
+(the human side of human-robot trials, ``hri_only``) has no JSD term; a batch mixing
+pairs and single humans (``dynamics_data = "both"``) masks the JSD and the second KL of
+the singles (``pair``) and weights each trial's terms (``weight``, the declared
+``hri_dynamics_weight`` for the singles). Time is vectorised
 (``pyro.plate("time")``): given the observed frames, the ``d_t`` are conditionally
 independent, because ``h_t`` depends on observations only.
 
@@ -122,6 +125,17 @@ class TaskDynamics(DynamicsSteps, nn.Module):
         sub = select(batch, idx)
         return (sub,), {"pass_": self.recurrent_pass(sub), "size": batch["mask"].shape[0]}
 
+    @staticmethod
+    def _masks(batch: dict):
+        """``{s: mask (b, T)}`` of each human's scored frames and the per-trial weight
+        ``(b, 1)`` (or 1.0). A batch mixing sources (``dynamics_data = "both"``) carries
+        ``pair (b,)`` -- False for a single human, whose copy in ``x2`` is never scored --
+        and ``weight (b,)``."""
+        m = batch["mask"]
+        masks = {1: m, 2: m & batch["pair"][:, None] if "pair" in batch else m}
+        wt = batch["weight"][:, None] if "weight" in batch else 1.0
+        return masks, wt
+
     def _plate(self, batch, size):
         b = batch["mask"].shape[0]
         return pyro.plate("trials", size or b, subsample=torch.arange(b), dim=-2)
@@ -133,23 +147,25 @@ class TaskDynamics(DynamicsSteps, nn.Module):
         B, T = check_sequence_batch(batch, tuple(f"x{s}" for s in humans) + tuple(f"q{s}_loc" for s in humans))
         pass_ = pass_ if pass_ is not None else self.recurrent_pass(batch)
         with self._plate(batch, size):
-            m = batch["mask"]
+            masks, wt = self._masks(batch)
             with pyro.plate("time", T, dim=-1):
                 p_d = []
                 for s in humans:
+                    m = masks[s]
                     pd = dist.Normal(*pass_[s]).to_event(1)
                     p_d.append(pd)
                     d = pyro.sample(f"d_{s}", pd.mask(m))
                     z_loc, z_scale = self.z_given_d(d)
                     if self.kl_direction == "qp":
-                        pyro.sample(f"z_{s}", dist.Normal(z_loc, z_scale).to_event(1).mask(m))
+                        with pyro.poutine.scale(scale=wt):
+                            pyro.sample(f"z_{s}", dist.Normal(z_loc, z_scale).to_event(1).mask(m))
                     else:
                         q = dist.Normal(batch[f"q{s}_loc"], batch[f"q{s}_scale"]).to_event(1)
                         kl = torch.distributions.kl_divergence(dist.Normal(z_loc, z_scale).to_event(1), q)
-                        pyro.factor(f"kl_{s}", -kl * m)
+                        pyro.factor(f"kl_{s}", -kl * m * wt)
                 if len(p_d) == 2:
                     jsd = jsd_mc(p_d[0], p_d[1], self.jsd_samples)  # (b, T)
-                    pyro.factor("jsd", -self.jsd_weight * jsd * m)
+                    pyro.factor("jsd", -self.jsd_weight * jsd * masks[2] * wt)
 
     def guide(self, batch: dict, *, pass_: dict | None = None, size: int | None = None) -> None:
         pyro.module(self.name, self)
@@ -157,10 +173,11 @@ class TaskDynamics(DynamicsSteps, nn.Module):
         B, T = check_sequence_batch(batch, tuple(f"x{s}" for s in humans))
         pass_ = pass_ if pass_ is not None else self.recurrent_pass(batch)
         with self._plate(batch, size):
-            m = batch["mask"]
+            masks, wt = self._masks(batch)
             with pyro.plate("time", T, dim=-1):
                 for s in humans:
-                    pyro.sample(f"d_{s}", dist.Normal(*pass_[s]).to_event(1).mask(m))
+                    pyro.sample(f"d_{s}", dist.Normal(*pass_[s]).to_event(1).mask(masks[s]))
                     if self.kl_direction == "qp":
                         q = dist.Normal(batch[f"q{s}_loc"], batch[f"q{s}_scale"]).to_event(1)
-                        pyro.sample(f"z_{s}", q.mask(m))
+                        with pyro.poutine.scale(scale=wt):
+                            pyro.sample(f"z_{s}", q.mask(masks[s]))

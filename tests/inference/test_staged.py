@@ -168,3 +168,31 @@ def test_stage4_objectives_train(tmp_path, run_dir, objective, home):
     for stage in (1, 2, 3):
         a, b = load_stage(run, stage)["state_dict"], load_stage(out, stage)["state_dict"]
         assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_dynamics_fitted_on_both_sources(tmp_path):
+    """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; the run trains,
+    loads and predicts the human."""
+    import dataclasses
+
+    import numpy as np
+
+    from inference.data import load_source, prepare
+    from inference.run import train_run
+    from inference.trained import load_run
+    from inference.variant import load_variant
+
+    from pathlib import Path
+
+    v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
+    v = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="both", hri_dynamics_weight=0.5))
+    data = prepare(v, load_source("synthetic", "hhi", seed=0, scale=0.1), load_source("synthetic", "hri", seed=0, scale=0.1))
+    assert data.dynamics_hri_train is not None and len(data.dynamics_hri_train) == len(data.hri_train)
+    train_run(v, tmp_path / "run", hhi="synthetic", hri="synthetic", progress=False)
+    run = load_run(tmp_path / "run")
+    assert run.variant.data.dynamics_data == "both" and run.role == "hme"
+    p = run.predictor()
+    rec = next(iter(run.training_trials()))
+    p.observe_many(rec.streams["human"][:20], rec.streams["robot"][:20])
+    out = p.predict(10)
+    assert out["human"].shape == (10, 9) and np.all(np.isfinite(out["robot"]))

@@ -147,3 +147,29 @@ def test_bad_options():
         TaskDynamics(channels=9, z_dim=Z, d_dim=D_, kl_direction="both")
     with pytest.raises(ValueError, match="likelihood"):
         MotionEmbedding(window=4, channels=9, z_dim=Z, likelihood="poisson")
+
+
+def test_mixed_sources_score_no_jsd_or_partner_kl_for_single_humans_and_weight_them():
+    """dynamics_data = "both": pairs and single humans in one batch; a single human's copy in
+    x2 is never scored, and its own terms carry the declared weight."""
+    from inference.staged import mixed_sources
+
+    pyro.clear_param_store()
+    m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8)
+    pairs, singles = _seq_batch(), _seq_batch(two=False)
+    batch = mixed_sources(pairs, singles, 0.25)
+    nb_p, nb_s = pairs["mask"].shape[0], singles["mask"].shape[0]
+    assert batch["pair"].tolist() == [True] * nb_p + [False] * nb_s
+    assert torch.equal(batch["x2"][nb_p:], batch["x1"][nb_p:])
+    pyro.set_rng_seed(0)
+    tr = poutine.trace(m.model).get_trace(batch)
+    tr.compute_log_prob()
+    jsd, kl1, kl2 = (tr.nodes[k]["log_prob"] for k in ("jsd", "kl_1", "kl_2"))
+    assert bool((jsd[nb_p:] == 0).all()) and bool((kl2[nb_p:] == 0).all())
+    assert bool((kl1[nb_p:] != 0).any()) and bool((jsd[:nb_p] != 0).any())
+    # the same batch unweighted, the same draws: the singles' KL is 4x the weighted one, the pairs' equal
+    pyro.set_rng_seed(0)
+    unw = poutine.trace(m.model).get_trace(mixed_sources(pairs, singles, 1.0))
+    unw.compute_log_prob()
+    assert torch.allclose(kl1[nb_p:], 0.25 * unw.nodes["kl_1"]["log_prob"][nb_p:], atol=1e-5)
+    assert torch.allclose(kl1[:nb_p], unw.nodes["kl_1"]["log_prob"][:nb_p], atol=1e-5)
