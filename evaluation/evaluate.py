@@ -234,17 +234,21 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
         result["methods"][m.name] = entry
     pair = ("human", "partner")
     hh = list(load_test_trials(hhi, v, kind="hhi")[0]) if hhi else None
-    comparison = {"hhi_dynamics": {"hri_test": human_mspe(main, tests, spec)}}
+    # the run under study is reported under the key of its own dynamics' source
+    keys = {"hri_only": "hri_dynamics", "hhi_hri": "both_dynamics"}
+    main_key = keys.get(main.role, "hhi_dynamics")
+    comparison = {"hhi_dynamics": None, "hri_dynamics": None}
+    comparison[main_key] = {"hri_test": human_mspe(main, tests, spec)}
     if hh:
-        comparison["hhi_dynamics"]["hhi_test"] = human_mspe(main, hh, spec, pair)
-        result["methods"][main.role]["mspe_hhi_per_step"] = comparison["hhi_dynamics"]["hhi_test"].get("mspe_per_step")
-    if "hri_only" in by_role:
-        other = by_role["hri_only"]
-        comparison["hri_dynamics"] = {"hri_test": human_mspe(other, tests, spec)}
-        if hh:
-            comparison["hri_dynamics"]["hhi_test"] = human_mspe(other, hh, spec, pair)
-    else:
-        comparison["hri_dynamics"] = None
+        comparison[main_key]["hhi_test"] = human_mspe(main, hh, spec, pair)
+        result["methods"][main.role]["mspe_hhi_per_step"] = comparison[main_key]["hhi_test"].get("mspe_per_step")
+    for role, key in keys.items():           # configs/hri_only.toml, configs/hhi_hri_dynamics.toml runs given
+        if role in by_role and role != main.role:
+            other = by_role[role]
+            comparison[key] = {"hri_test": human_mspe(other, tests, spec)}
+            if hh:
+                comparison[key]["hhi_test"] = human_mspe(other, hh, spec, pair)
+    if comparison["hri_dynamics"] is None:
         comparison["note"] = "pass a run of configs/hri_only.toml to compare with dynamics fitted on HRI humans"
     result["hhi_vs_hri"] = comparison
     ent = entrainment(main, tests)

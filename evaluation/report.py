@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 LABELS = {"hme": "Human Motion Embedding (paper's method)", "raw_hr": "Raw Data HR", "raw_r": "Raw Data R",
-          "hri_only": "HRI-only dynamics", "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP",
+          "hri_only": "HRI-only dynamics", "hhi_hri": "HHI + HRI dynamics", "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP",
           "hold": "hold last pose (floor)", "const_vel": "constant velocity (floor)",
           "hold_first": "hold the first pose (floor)", "gesture_mean": "per-gesture mean trajectory (floor)"}
 
@@ -41,11 +41,15 @@ def write_table(result: dict) -> str:
     lines += ["", f"Best under `anchors`: **{LABELS.get(best, best)}**; under `paper_blocks`: "
                   f"**{LABELS.get(best_b, best_b)}**.", ""]
     c = result.get("hhi_vs_hri") or {}
-    if c.get("hri_dynamics"):
+    sources = (("hhi_dynamics", "human-human data"), ("hri_dynamics", "human-robot data's human"),
+               ("both_dynamics", "both"))
+    if sum(1 for k, _ in sources if c.get(k)) >= 2:
         lines += ["## Human prediction: dynamics fitted on HHI vs on HRI humans (MSPE, m^2, mean over 1 s)", "",
                   "| dynamics fitted on | HRI test humans | HHI test humans |", "|---|---|---|"]
-        for k, label in (("hhi_dynamics", "human-human data"), ("hri_dynamics", "human-robot data's human")):
-            d = c[k]
+        for k, label in sources:
+            d = c.get(k)
+            if not d:
+                continue
             lines.append(f"| {label} | {_f(d.get('hri_test', {}).get('mspe_mean'), 5)} | "
                          f"{_f(d.get('hhi_test', {}).get('mspe_mean'), 5)} |")
         lines.append("")
@@ -65,7 +69,8 @@ def figure_mspe(metrics: dict, rate_hz: float):
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
     c = metrics.get("hhi_vs_hri") or {}
-    for key, label in (("hhi_dynamics", "dynamics from HHI"), ("hri_dynamics", "dynamics from HRI humans")):
+    for key, label in (("hhi_dynamics", "dynamics from HHI"), ("hri_dynamics", "dynamics from HRI humans"),
+                       ("both_dynamics", "dynamics from both")):
         for test, ls in (("hri_test", "-"), ("hhi_test", "--")):
             d = (c.get(key) or {}).get(test)
             if d and d.get("mspe_per_step"):

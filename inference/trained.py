@@ -27,9 +27,12 @@ BACKENDS = ("torch", "numpy")
 
 def role_of(v: Variant) -> str:
     """The part a run plays in a comparison: ``hme`` (the paper's method), ``raw_hr``,
-    ``raw_r``, or ``hri_only`` (dynamics fitted on the HRI humans)."""
+    ``raw_r``, ``hri_only`` (dynamics fitted on the HRI humans) or ``hhi_hri`` (on both
+    human sources, ``dynamics_data = "both"``)."""
     if v.data.dynamics_data == "hri":
         return "hri_only"
+    if v.data.dynamics_data == "both":
+        return "hhi_hri"
     return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r"}[v.model.stage4_input]
 
 
