@@ -235,7 +235,7 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
     pair = ("human", "partner")
     hh = list(load_test_trials(hhi, v, kind="hhi")[0]) if hhi else None
     # the run under study is reported under the key of its own dynamics' source
-    keys = {"hri_only": "hri_dynamics", "hhi_hri": "both_dynamics"}
+    keys = {"hri_only": "hri_dynamics", "hhi_hri": "both_dynamics", "hhi_ft": "finetuned_dynamics"}
     main_key = keys.get(main.role, "hhi_dynamics")
     comparison = {"hhi_dynamics": None, "hri_dynamics": None}
     comparison[main_key] = {"hri_test": human_mspe(main, tests, spec)}

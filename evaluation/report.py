@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 LABELS = {"hme": "Human Motion Embedding (paper's method)", "raw_hr": "Raw Data HR", "raw_r": "Raw Data R",
-          "hri_only": "HRI-only dynamics", "hhi_hri": "HHI + HRI dynamics", "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP",
+          "hri_only": "HRI-only dynamics", "hhi_hri": "HHI + HRI dynamics", "hhi_ft": "HHI dynamics fine-tuned on HRI", "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP",
           "hold": "hold last pose (floor)", "const_vel": "constant velocity (floor)",
           "hold_first": "hold the first pose (floor)", "gesture_mean": "per-gesture mean trajectory (floor)"}
 
@@ -42,7 +42,7 @@ def write_table(result: dict) -> str:
                   f"**{LABELS.get(best_b, best_b)}**.", ""]
     c = result.get("hhi_vs_hri") or {}
     sources = (("hhi_dynamics", "human-human data"), ("hri_dynamics", "human-robot data's human"),
-               ("both_dynamics", "both"))
+               ("both_dynamics", "both"), ("finetuned_dynamics", "human-human, fine-tuned on HRI humans"))
     if sum(1 for k, _ in sources if c.get(k)) >= 2:
         lines += ["## Human prediction: dynamics fitted on HHI vs on HRI humans (MSPE, m^2, mean over 1 s)", "",
                   "| dynamics fitted on | HRI test humans | HHI test humans |", "|---|---|---|"]
@@ -70,7 +70,7 @@ def figure_mspe(metrics: dict, rate_hz: float):
     fig, ax = plt.subplots(figsize=(6, 3.6))
     c = metrics.get("hhi_vs_hri") or {}
     for key, label in (("hhi_dynamics", "dynamics from HHI"), ("hri_dynamics", "dynamics from HRI humans"),
-                       ("both_dynamics", "dynamics from both")):
+                       ("both_dynamics", "dynamics from both"), ("finetuned_dynamics", "HHI, fine-tuned")):
         for test, ls in (("hri_test", "-"), ("hhi_test", "--")):
             d = (c.get(key) or {}).get(test)
             if d and d.get("mspe_per_step"):

@@ -72,7 +72,8 @@ class Prepared:
     human_norm: Normaliser
     robot_norm: Normaliser
     hri_augmented: InteractionDataset | None = None   #: training trials and their speed-augmented copies
-    #: ``dynamics_data = "both"``: the HRI humans that stages 1-2 are fitted on besides the pairs
+    #: ``dynamics_data = "both"`` / ``"hhi_then_hri"``: the HRI humans that stages 1-2 (stage 2) are
+    #: fitted (fine-tuned) on besides the pairs
     dynamics_hri_train: InteractionDataset | None = None
     dynamics_hri_val: InteractionDataset | None = None
 
@@ -89,7 +90,7 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
     hri = prepare_humans(training_trials(hri), v)
     require_streams(hri, ("human", "robot"), "human-robot data")
     hri_split = hri.split(test=0.0, val=v.data.val_fraction, seed=v.seed)
-    if v.data.dynamics_data in ("hhi", "both"):
+    if v.data.dynamics_data != "hri":
         if hhi is None:
             raise DataError("stages 1-2 need human-human data (or data.dynamics_data = 'hri')", field="hhi")
         hhi = prepare_humans(training_trials(hhi), v)
@@ -102,7 +103,7 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
     human_norm = h_train.fit_normaliser(list(streams), share=share)
     robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
     augmented = speed_augmented(hri_split.train, v) if v.data.speed_augment > 0 else None
-    extra = (hri_split.train, hri_split.val) if v.data.dynamics_data == "both" else (None, None)
+    extra = (hri_split.train, hri_split.val) if v.data.dynamics_data in ("both", "hhi_then_hri") else (None, None)
     return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented,
                     *extra)
 

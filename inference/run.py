@@ -66,7 +66,7 @@ def load_run_data(v: Variant, *, hhi=None, hri=None, allow_pickle: bool = False)
         if isinstance(given, InteractionDataset):
             return given
         return load_source(spec, kind, seed=v.seed, scale=scale, allow_pickle=allow_pickle)
-    hhi_ds = source(hhi, v.data.hhi, "hhi") if v.data.dynamics_data in ("hhi", "both") else None
+    hhi_ds = source(hhi, v.data.hhi, "hhi") if v.data.dynamics_data != "hri" else None
     hri_ds = source(hri, v.data.hri, "hri")
     return prepare(v, hhi_ds, hri_ds), hri_ds
 

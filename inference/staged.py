@@ -154,7 +154,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
         if stage == 1:
             tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w, origin)
             va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
-            if data.dynamics_hri_train is not None:          # dynamics_data = "both": the HRI humans too
+            if v.data.dynamics_data == "both":                # the HRI humans too
                 tr = _cat_windows(tr, window_tensor(data.dynamics_hri_train, ("human",), data.human_norm, w, origin))
                 va = _cat_windows(va, window_tensor(data.dynamics_hri_val, ("human",), data.human_norm, w, origin))
         else:
@@ -181,7 +181,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
                 out["mask"] = mask
             return out, int(out["mask"].sum())
         (tr, nt), (va, nv) = batch(data.human_train), batch(data.human_val)
-        if data.dynamics_hri_train is not None:              # dynamics_data = "both"
+        if v.data.dynamics_data == "both":
             weight = v.data.hri_dynamics_weight
             (tr2, nt2), (va2, nv2) = batch(data.dynamics_hri_train, ("human",)), batch(data.dynamics_hri_val, ("human",))
             tr, nt = mixed_sources(tr, tr2, weight), nt + nt2
@@ -325,12 +325,27 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
             fit = fit_stage(stage, module, problem.model, problem.guide, train_args=problem.train_args,
                             val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
                             spec=v.stage_train(stage), seed=v.seed * 1000 + stage, log=log, progress=progress)
+            if stage == 2 and v.data.dynamics_data == "hhi_then_hri":
+                fit = _finetune_dynamics(v, data, models, module, log, progress)
             freeze(module)
             ckpt.save_stage(run, stage, _payload(stage, v, models, data, fit))
             results[stage] = fit
     finally:
         log.close()
     return results
+
+
+def _finetune_dynamics(v: Variant, data: Prepared, models: Models, module, log, progress: bool) -> FitResult:
+    """``dynamics_data = "hhi_then_hri"``: stage 2, fitted on the pairs, continues on the HRI
+    humans alone (single-person sequences, no JSD) for ``dynamics_finetune_steps`` steps."""
+    humans = dataclasses.replace(data, human_train=data.dynamics_hri_train, human_val=data.dynamics_hri_val,
+                                 human_streams=("human",))
+    fv = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="hri"))
+    problem = stage_problem(2, fv, humans, models)
+    spec = dataclasses.replace(v.stage_train(2), steps=v.data.dynamics_finetune_steps)
+    return fit_stage(2, module, problem.model, problem.guide, train_args=problem.train_args,
+                     val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
+                     spec=spec, seed=v.seed * 1000 + 20, log=log, progress=progress)
 
 
 def load_models(run: Path, stages: Iterable[int] = STAGES) -> tuple[Variant, Models, dict[str, Normaliser]]:

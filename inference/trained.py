@@ -28,11 +28,14 @@ BACKENDS = ("torch", "numpy")
 def role_of(v: Variant) -> str:
     """The part a run plays in a comparison: ``hme`` (the paper's method), ``raw_hr``,
     ``raw_r``, ``hri_only`` (dynamics fitted on the HRI humans) or ``hhi_hri`` (on both
-    human sources, ``dynamics_data = "both"``)."""
+    human sources, ``dynamics_data = "both"``) or ``hhi_ft`` (fitted on HHI, fine-tuned on
+    the HRI humans)."""
     if v.data.dynamics_data == "hri":
         return "hri_only"
     if v.data.dynamics_data == "both":
         return "hhi_hri"
+    if v.data.dynamics_data == "hhi_then_hri":
+        return "hhi_ft"
     return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r"}[v.model.stage4_input]
 
 

@@ -56,8 +56,11 @@ class DataSpec:
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
     #: what stages 1-2 are fitted on: "hhi" (the human-human pairs, the paper), "hri" (the
     #: human-robot trials' humans alone), or "both" (the pairs plus the HRI humans as
-    #: single-person sequences: no JSD term and no partner KL for them)
-    dynamics_data: str = choice("hhi", "hri", "both", default="hhi")
+    #: single-person sequences: no JSD term and no partner KL for them), or "hhi_then_hri"
+    #: (fitted on the pairs, then stage 2 fine-tuned on the HRI humans)
+    dynamics_data: str = choice("hhi", "hri", "both", "hhi_then_hri", default="hhi")
+    #: "hhi_then_hri": SVI steps of the stage-2 fine-tuning on the HRI humans (stage 2's other settings)
+    dynamics_finetune_steps: int = bounded(200, lo=1)
     #: "both": the weight of the HRI humans' terms in stages 1-2 relative to the pairs' (1: equal per frame)
     hri_dynamics_weight: float = bounded(1.0, lo=0.0)
     #: training-time speed augmentation of the human-robot training trials (stages 3-4): copies

@@ -170,9 +170,11 @@ def test_stage4_objectives_train(tmp_path, run_dir, objective, home):
         assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_dynamics_fitted_on_both_sources(tmp_path):
-    """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; the run trains,
-    loads and predicts the human."""
+@pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hhi_ft")])
+def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
+    """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; "hhi_then_hri":
+    stage 2 is fine-tuned on the HRI humans after the pairs. The run trains, loads and
+    predicts the human."""
     import dataclasses
 
     import numpy as np
@@ -185,12 +187,18 @@ def test_dynamics_fitted_on_both_sources(tmp_path):
     from pathlib import Path
 
     v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
-    v = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="both", hri_dynamics_weight=0.5))
+    v = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data=source, hri_dynamics_weight=0.5,
+                                                                 dynamics_finetune_steps=7))
     data = prepare(v, load_source("synthetic", "hhi", seed=0, scale=0.1), load_source("synthetic", "hri", seed=0, scale=0.1))
     assert data.dynamics_hri_train is not None and len(data.dynamics_hri_train) == len(data.hri_train)
     train_run(v, tmp_path / "run", hhi="synthetic", hri="synthetic", progress=False)
     run = load_run(tmp_path / "run")
-    assert run.variant.data.dynamics_data == "both" and run.role == "hme"
+    assert run.variant.data.dynamics_data == source and run.role == role
+    import json
+    stage2 = [json.loads(l) for l in (tmp_path / "run" / "log.jsonl").read_text().splitlines()
+              if json.loads(l).get("stage") == 2]
+    first = v.stage_train(2).steps
+    assert len(stage2) == (first + 7 if source == "hhi_then_hri" else first)
     p = run.predictor()
     rec = next(iter(run.training_trials()))
     p.observe_many(rec.streams["human"][:20], rec.streams["robot"][:20])
