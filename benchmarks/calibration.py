@@ -21,7 +21,7 @@ import numpy as np
 
 from evaluation import metrics as M
 from evaluation.ppc import finite_sample_coverage
-from evaluation.protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
+from evaluation.protocol import ProtocolSpec, run_protocols
 from evaluation.scores import sample_scores
 from inference.calibration import fit_residual, fit_spread
 from inference.run import load_run_trials
@@ -29,16 +29,9 @@ from inference.trained import load_run
 
 
 def draw(pred, trials, spec):
-    out = []
-    for rec in trials:
-        R = rec.streams["robot"].astype(float)
-        anchors = anchors_for(len(R), int(rec.active.sum()), spec)
-        if not anchors:
-            continue
-        o = predict_at_anchors(pred, rec, anchors, spec.horizon, samples=spec.samples, seed=trial_seed(spec, rec))
-        y, m = truth_after(R, anchors, spec.horizon)
-        out.append((o["robot_samples"], y, m))
-    return out
+    """``(samples (S, N, H, J), truth (N, H, J), mask (N, H))`` at the anchors of ``trials``."""
+    c = run_protocols([pred], trials, spec, protocols=("anchors",))["anchors"][pred.name]
+    return c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")
 
 
 def summary(S, Y, Mk, samples):
@@ -71,18 +64,17 @@ def main(argv=None):
     result = {"run": str(tr.path), "folds": [[str(r.trial) for r in f] for f in folds], "predictives": {}}
     for kind in ("observation", "trajectory"):
         pred = tr.predictor(calibration=None, obs_noise=kind == "observation")
-        parts = [draw(pred, f, spec) for f in folds]
-        cat = lambda ps, i, ax: np.concatenate([p[i] for p in ps], ax)
-        raw_S = np.concatenate([cat(p, 0, 1) for p in parts], 1)
-        Y = np.concatenate([cat(p, 1, 0) for p in parts])
-        Mk = np.concatenate([cat(p, 2, 0) for p in parts])
+        parts = [draw(pred, f, spec) for f in folds]       # per fold: samples, truth, mask
+        raw_S = np.concatenate([p[0] for p in parts], 1)
+        Y = np.concatenate([p[1] for p in parts])
+        Mk = np.concatenate([p[2] for p in parts])
         e = {"raw": summary(raw_S, Y, Mk, a.samples)}
         for method in ("scale", "residual"):
             cal_S = []
             for k in (0, 1):
-                fit = (cat(parts[1 - k], 0, 1), cat(parts[1 - k], 1, 0), cat(parts[1 - k], 2, 0))
+                fit = parts[1 - k]
                 cal = fit_spread(*fit, smooth=a.smooth) if method == "scale" else fit_residual(*fit)
-                cal_S.append(cal.apply(cat(parts[k], 0, 1), rng=np.random.default_rng(k)))
+                cal_S.append(cal.apply(parts[k][0], rng=np.random.default_rng(k)))
             e[method] = summary(np.concatenate(cal_S, 1), Y, Mk, a.samples)
         result["predictives"][kind] = e
         for which in ("raw", "scale", "residual"):

@@ -22,7 +22,7 @@ from inference.calibration import CALIBRATIONS, fit_residual, fit_spread
 from inference.checkpoint import RunError
 from inference.trained import load_run
 
-from .protocol import ProtocolSpec, anchors_for, predict_at_anchors, trial_seed, truth_after
+from .protocol import ProtocolSpec, run_protocols
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "scale", samples: int = 50,
@@ -51,22 +51,15 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "sca
                        "trials per gesture); name held-out trials with --hri", source=str(Path(run) / "hri_val.npz"))
     spec = ProtocolSpec(every=every, horizon=tr.variant.horizon, samples=samples, seed=seed)
     pred = tr.predictor(calibration=None)
-    S, Y, Mk = [], [], []
-    for k, rec in enumerate(val):
-        R = rec.streams["robot"].astype(float)
-        anchors = anchors_for(len(R), int(rec.active.sum()), spec)
-        if not anchors:
-            continue
-        say(f"  validation trial {k + 1}/{len(val)}: {rec.trial} ({rec.action}), {len(anchors)} anchors")
-        out = predict_at_anchors(pred, rec, anchors, spec.horizon, samples=samples, seed=trial_seed(spec, rec))
-        truth, mask = truth_after(R, anchors, spec.horizon)
-        S.append(out["robot_samples"]), Y.append(truth), Mk.append(mask)
-    if not S:
+    report = (lambda k, rec: say(f"  calibration trial {k + 1}/{len(val)}: {rec.trial} ({rec.action})")) if progress \
+        else None
+    c = run_protocols([pred], val, spec, protocols=("anchors",), progress=report)["anchors"][pred.name]
+    if c.cat("robot_samples") is None:
         raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon",
                        source=hri or str(Path(run) / "hri_val.npz"))
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
             "predictive": tr.variant.model.predictive}
-    args = (np.concatenate(S, 1), np.concatenate(Y), np.concatenate(Mk))
+    args = (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
     cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info)
     path = cal.save(tr.path)
     if method == "scale":

@@ -118,7 +118,7 @@ def human_mspe(run: TrainedRun, trials, spec: ProtocolSpec, streams: tuple[str, 
     """Stages 1-2 alone on the given human streams of test trials (``("human", "partner")``
     for human-human trials): MSPE per step, ``{}`` when no trial is long enough or the run
     has no human dynamics (Raw HR, Raw R)."""
-    if not run.predictor(backend="numpy").predicts_human:
+    if not run.chain("numpy").predicts_human:
         return {}
     preds, truths = [], []
     for rec in trials:

@@ -186,16 +186,21 @@ def _smooth(x: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
-def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
-               smooth: int = 1, info: dict | None = None) -> SpreadCalibration:
-    """Moment-matched scales from ``samples (S, N, H, J)`` and ``truth (N, H, J)`` (``mask (N, H)``)."""
+def _checked(samples, truth, mask):
+    """``samples (S, N, H, J)``, ``truth (N, H, J)`` as float arrays and ``mask (N, H)`` (all True by default)."""
     samples, truth = np.asarray(samples, float), np.asarray(truth, float)
     if samples.ndim != 4 or samples.shape[1:] != truth.shape:
         raise ValueError(f"samples must be (S, N, H, J) and truth (N, H, J); got {samples.shape}, {truth.shape}")
+    return samples, truth, np.ones(truth.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+
+
+def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
+               smooth: int = 1, info: dict | None = None) -> SpreadCalibration:
+    """Moment-matched scales from ``samples (S, N, H, J)`` and ``truth (N, H, J)`` (``mask (N, H)``)."""
+    samples, truth, mask = _checked(samples, truth, mask)
     S = samples.shape[0]
     if S < 2:
         raise ValueError(f"calibrating a spread needs at least 2 samples per future, got {S}")
-    mask = np.ones(truth.shape[:2], bool) if mask is None else np.asarray(mask, bool)
     w = mask[..., None].astype(float)
     if w.sum() == 0:
         raise ValueError("no observed futures to calibrate on")
@@ -212,10 +217,7 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
                  info: dict | None = None) -> ResidualCalibration:
     """The error model of :class:`ResidualCalibration` from ``samples (S, N, H, J)`` and
     ``truth (N, H, J)``; only futures observed over the whole horizon are used."""
-    samples, truth = np.asarray(samples, float), np.asarray(truth, float)
-    if samples.ndim != 4 or samples.shape[1:] != truth.shape:
-        raise ValueError(f"samples must be (S, N, H, J) and truth (N, H, J); got {samples.shape}, {truth.shape}")
-    mask = np.ones(truth.shape[:2], bool) if mask is None else np.asarray(mask, bool)
+    samples, truth, mask = _checked(samples, truth, mask)
     full = mask.all(1)
     N, H, J = truth.shape
     if full.sum() < 2:

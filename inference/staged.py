@@ -117,10 +117,11 @@ def _cat_windows(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _pad_time(x: torch.Tensor, T: int) -> torch.Tensor:
-    """``(B, t, ...)`` -> ``(B, T, ...)``, padded with each row's last frame (masked anyway)."""
+    """``(B, t, ...)`` -> ``(B, T, ...)``: a mask padded False, data with each row's last frame."""
     if x.shape[1] == T:
         return x
-    return torch.cat([x, x[:, -1:].expand((x.shape[0], T - x.shape[1]) + x.shape[2:])], 1)
+    fill = (x.new_zeros if x.dtype == torch.bool else lambda *shape: x[:, -1:].expand(shape))
+    return torch.cat([x, fill(x.shape[0], T - x.shape[1], *x.shape[2:])], 1)
 
 
 def mixed_sources(pairs: dict | None, singles: dict | None, weight: float) -> dict | None:
@@ -129,19 +130,13 @@ def mixed_sources(pairs: dict | None, singles: dict | None, weight: float) -> di
     ``pair`` is False), every trial a ``weight`` (1 for the pairs, ``weight`` for the singles)."""
     if singles is None:
         return pairs
-    singles = dict(singles)
-    singles["x2"], singles["q2_loc"], singles["q2_scale"] = singles["x1"], singles["q1_loc"], singles["q1_scale"]
-    parts = [p for p in (pairs, singles) if p is not None]
-    T = max(p["mask"].shape[1] for p in parts)
-    out = {}
-    for k in parts[0]:
-        if k == "mask":
-            out[k] = torch.cat([torch.cat([p[k], p[k].new_zeros(p[k].shape[0], T - p[k].shape[1])], 1) for p in parts])
-        else:
-            out[k] = torch.cat([_pad_time(p[k], T) for p in parts])
-    nb = [p["mask"].shape[0] for p in parts]
-    out["pair"] = torch.cat([torch.full((n,), p is pairs, dtype=torch.bool) for n, p in zip(nb, parts)])
-    out["weight"] = torch.cat([torch.full((n,), 1.0 if p is pairs else float(weight)) for n, p in zip(nb, parts)])
+    singles = dict(singles, x2=singles["x1"], q2_loc=singles["q1_loc"], q2_scale=singles["q1_scale"])
+    parts = [(p, is_pair) for p, is_pair in ((pairs, True), (singles, False)) if p is not None]
+    T = max(p["mask"].shape[1] for p, _ in parts)
+    out = {k: torch.cat([_pad_time(p[k], T) for p, _ in parts]) for k in singles}
+    out["pair"] = torch.cat([torch.full((p["mask"].shape[0],), is_pair) for p, is_pair in parts])
+    out["weight"] = torch.cat([torch.full((p["mask"].shape[0],), 1.0 if is_pair else float(weight))
+                               for p, is_pair in parts])
     return out
 
 

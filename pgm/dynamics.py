@@ -115,9 +115,14 @@ class TaskDynamics(DynamicsSteps, nn.Module):
     def recurrent_pass(self, batch: dict) -> dict:
         """``{s: (loc, scale) (b, T, d)}`` of ``p(d_t | h^s_t)`` for every human, in one pass."""
         humans = self.humans(batch)
+        b = batch["mask"].shape[0]
+        if "pair" in batch:      # a single human's "partner" is its own copy (never scored): not run twice
+            pair = batch["pair"].nonzero()[:, 0]
+            loc, scale = self.dynamics(torch.cat([batch["x1"], batch["x2"][pair]], 0))
+            l1, s1 = loc[:b], scale[:b]
+            return {1: (l1, s1), 2: (l1.index_put((pair,), loc[b:]), s1.index_put((pair,), scale[b:]))}
         x = torch.cat([batch[f"x{s}"] for s in humans], 0)
         loc, scale = self.dynamics(x)
-        b = batch["mask"].shape[0]
         return {s: (loc[k * b:(k + 1) * b], scale[k * b:(k + 1) * b]) for k, s in enumerate(humans)}
 
     def svi_inputs(self, batch: dict, idx: torch.Tensor | None = None) -> tuple[tuple, dict]:

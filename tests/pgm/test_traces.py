@@ -161,6 +161,16 @@ def test_mixed_sources_score_no_jsd_or_partner_kl_for_single_humans_and_weight_t
     nb_p, nb_s = pairs["mask"].shape[0], singles["mask"].shape[0]
     assert batch["pair"].tolist() == [True] * nb_p + [False] * nb_s
     assert torch.equal(batch["x2"][nb_p:], batch["x1"][nb_p:])
+    # the singles' copies are not run through the recurrence again, and the pass is the same
+    calls = []
+    original = m.dynamics
+    m.dynamics = lambda x: (calls.append(x.shape[0]), original(x))[1]
+    fast = m.recurrent_pass(batch)
+    full = m.recurrent_pass({k: v for k, v in batch.items() if k not in ("pair", "weight")})
+    m.dynamics = original
+    assert calls == [2 * nb_p + nb_s, 2 * (nb_p + nb_s)]
+    for s in (1, 2):
+        assert torch.allclose(fast[s][0], full[s][0]) and torch.allclose(fast[s][1], full[s][1])
     pyro.set_rng_seed(0)
     tr = poutine.trace(m.model).get_trace(batch)
     tr.compute_log_prob()
