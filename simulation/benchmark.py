@@ -65,8 +65,11 @@ class Episode:
 
 
 def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int = 0, snapshot_every: int = 0,
-                warmup: int = 0) -> Episode:
-    """Reset ``env`` at ``trial`` and ``start`` and let ``policy`` act until the trial ends."""
+                warmup: int = 0, probe=None) -> Episode:
+    """Reset ``env`` at ``trial`` and ``start`` and let ``policy`` act until the trial ends.
+
+    ``probe(policy, env)``, if given, is called after every command (outside the timed
+    ``select_action``), e.g. :class:`~simulation.predictive.LoopPredictive`."""
     obs, info = env.reset(options={"trial": trial, "start": start})
     if warmup:      # touch every code path before timing (the same first frame, then reset)
         policy.reset(action=info["action"], seed=seed)
@@ -79,6 +82,8 @@ def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int
         t0 = time.perf_counter()
         a = policy.select_action(obs)
         lat.append(time.perf_counter() - t0)
+        if probe is not None:
+            probe(policy, env)
         obs, _, done, _, info = env.step(a)
         commands.append(a)
         sent.append(info["sent"])

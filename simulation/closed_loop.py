@@ -24,6 +24,7 @@ from recordings.errors import DataError
 from .benchmark import METHODS, SCHEMA, ReplayPolicy, aggregate, episode_metrics, run_episode
 from .env import STARTS, HumanRobotEnv
 from .policies import MethodPolicy
+from .predictive import LoopPredictive
 from .render import FrameWriter, frame_stride
 
 LABELS = {"hme": "paper's method (hme)", "raw_hr": "Raw HR", "raw_r": "Raw R", "promp": "interaction ProMP",
@@ -72,12 +73,21 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
 def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None = None, execution: str | None = None,
                 ensemble_m: float | None = None, samples: int = 0, sample_index: int = 0, videos: bool = True,
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
-                progress: bool = True, sensor=None, video_fps: float = 20.0) -> dict:
+                progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
+                predictive_every: int = 10) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
     ``execution``/``ensemble_m`` (``None``: each run's ``[loop]`` declaration) apply to the
     trained runs; baselines command the first frame of their newest prediction.
+    ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
+    (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
+    the run's horizon) for every method that samples: ``predictive.<method>.<start>``.
     """
+    if predictive_samples and predictive_samples < 2:
+        raise DataError(f"predictive samples must be 0 (off) or >= 2, got {predictive_samples}",
+                        field="--predictive-samples")
+    if predictive_every < 1:
+        raise DataError(f"predictive_every must be >= 1, got {predictive_every}", field="--predictive-every")
     t_start = time.perf_counter()
     say = print if progress else (lambda *a, **k: None)
     out = Path(out)
@@ -109,7 +119,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
     say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
     replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
-    result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}}
+    result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}, "predictive": {}}
     ref_rows = [episode_metrics(replays[k], tests[k].streams["robot"], ranges, main.rate_hz, replays[k]) for k in picks]
     result["reference"]["recorded"] = aggregate(ref_rows)
     shown = {}
@@ -120,16 +130,21 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     for name, pol in policies.items():
         result["told_gesture"][name] = bool(getattr(pol.method, "told_gesture", False))
         result["methods"][name] = {}
+        probing = bool(predictive_samples) and bool(getattr(pol.method, "samples", False))
         for start in starts:
             rows = []
             t0 = time.perf_counter()
+            probe = (LoopPredictive(horizon=main.variant.horizon, samples=predictive_samples, every=predictive_every)
+                     if probing else None)
             for k in picks:
                 keep = videos and name == "hme" and start == starts[0] and shown.get(tests[k].action) == k
                 ep = run_episode(env, pol, k, start, seed=seed + k, snapshot_every=stride if keep else 0,
-                                 warmup=20 if name == "hme" and k == picks[0] else 0)
+                                 warmup=20 if name == "hme" and k == picks[0] else 0, probe=probe)
                 episodes[(name, start, k)] = ep
                 rows.append(episode_metrics(ep, tests[k].streams["robot"], ranges, main.rate_hz, replays[k]))
             result["methods"][name][start] = aggregate(rows)
+            if probe is not None and (e := probe.entry()) is not None:
+                result["predictive"].setdefault(name, {})[start] = e
             a = result["methods"][name][start]
             say(f"  {name:<13} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}), "
                 f"clamps {a['position_clamps']}, contact {a['contact_rate']}, {time.perf_counter() - t0:.1f} s")
@@ -147,6 +162,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "execution": {n: p.execution for n, p in policies.items()},
                          "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
+                         "predictive_samples": predictive_samples, "predictive_every": predictive_every,
                          "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),
                          "contact_m": 0.10, "dtw_window_s": 1.0}
     if videos and "hme" in policies:
@@ -236,6 +252,30 @@ def table(result: dict) -> str:
                          f"{a['position_clamps']} | {a['safety_interventions']} | {a['commands_beyond_limits']} | "
                          f"{_f(a['contact_rate'], 2)} | "
                          f"{_f(a['contact_time_error_median_s'], 2)} | {_f(a['jerk_ratio'], 2)} |")
+    if result.get("predictive"):
+        lines += ["", "## Posterior predictive in the loop", "",
+                  "Every few frames each sampling method draws futures of the robot from its closed-loop state (its "
+                  "own executed past) and they are scored against what the recorded robot did next. Calibrated: "
+                  "coverage near the expected value (quantiles of S draws); CRPS and energy score lower is better.",
+                  "", "| method | start | probes | coverage 50 % | coverage 90 % (expected) | 90 % at step 1 / last | "
+                  "CRPS | energy score | roughness ratio |", "|---|---|---|---|---|---|---|---|---|"]
+        for name, by_start in result["predictive"].items():
+            for s in starts:
+                e = by_start.get(s)
+                if not e:
+                    continue
+                ps = e["per_step_90"]
+                lines.append(f"| {LABELS.get(name, name)} | {s} | {e['predictions']} | {_f(e['coverage_50'], 2)} | "
+                             f"{_f(e['coverage_90'], 2)} ({_f(e['expected_if_calibrated_90'], 2)}) | "
+                             f"{_f(ps[0], 2)} / {_f(ps[-1], 2)} | {_f(e.get('crps_mean'))} | "
+                             f"{_f(e.get('energy_score_mean'), 2)} | {_f(e.get('roughness_ratio'), 1)} |")
+                if isinstance(e.get("raw"), dict):
+                    r = e["raw"]
+                    lines.append(f"| {LABELS.get(name, name)}, uncalibrated | {s} | {r['predictions']} | "
+                                 f"{_f(r['coverage_50'], 2)} | {_f(r['coverage_90'], 2)} | "
+                                 f"{_f(r['per_step_90'][0], 2)} / {_f(r['per_step_90'][-1], 2)} | "
+                                 f"{_f(r.get('crps_mean'))} | {_f(r.get('energy_score_mean'), 2)} | "
+                                 f"{_f(r.get('roughness_ratio'), 1)} |")
     if "latency_ms" in result:
         lat = result["latency_ms"]
         lines += ["", f"Latency of the paper's method per step (one thread): p50 {lat['p50']:.3f} ms, "

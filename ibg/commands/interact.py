@@ -62,6 +62,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--methods", default=None, metavar="NAME,...", help="a subset of the methods (default all)")
     c.add_argument("--no-fit", action="store_true", help="do not fit missing Raw HR / Raw R variants")
     c.add_argument("--no-videos", action="store_true", help="skip the videos")
+    c.add_argument("--predictive-samples", type=int, default=50, metavar="S",
+                   help="posterior-predictive draws per probe of the loop's own state, scored against the recorded "
+                        "robot (0: off; default 50)")
+    c.add_argument("--predictive-every", type=int, default=10, metavar="N",
+                   help="probe the predictive every N frames (default 10)")
     c.add_argument("--quiet", action="store_true")
     _loop_options(c)
     c.set_defaults(func=cmd_closed_loop)
@@ -126,7 +131,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     res = closed_loop(args.runs, args.hri, args.out, starts=starts, trials=args.trials, execution=args.execution,
                       ensemble_m=args.ensemble_m, samples=args.samples, sample_index=args.sample,
                       videos=not args.no_videos, fit_missing=not args.no_fit, methods=methods,
-                      progress=not args.quiet)
+                      progress=not args.quiet, predictive_samples=args.predictive_samples,
+                      predictive_every=args.predictive_every)
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'closed_loop.json'} ({res['seconds']} s)")
     return 0

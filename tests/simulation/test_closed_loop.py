@@ -198,6 +198,12 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
     assert (tmp_path / "cl" / "closed_loop.png").stat().st_size > 1000
     assert all(json.loads((tmp_path / "cl" / "closed_loop.json").read_text())["videos"].values())
     assert "told the gesture" in (tmp_path / "cl" / "table.md").read_text()
+    # the posterior predictive in the loop: for the sampling method only, one entry per start
+    assert set(data["predictive"]) == {"hme"} and set(data["predictive"]["hme"]) == {"recorded", "home"}
+    e = data["predictive"]["hme"]["home"]
+    assert {"coverage_50", "coverage_90", "per_step_90", "crps_mean", "energy_score_mean", "roughness_ratio"} <= set(e)
+    assert len(e["per_step_90"]) == data["predictive"]["hme"]["home"]["horizon"] and e["samples"] == 50
+    assert "Posterior predictive in the loop" in (tmp_path / "cl" / "table.md").read_text()
 
 
 def test_benchmark_refuses_training_trials(tmp_path):
@@ -214,3 +220,68 @@ def test_benchmark_refuses_training_trials(tmp_path):
     train_run(load_variant(cfg), tmp_path / "run", hhi="synthetic", hri=str(path), progress=False)
     assert main(["closed-loop", str(tmp_path / "run"), "--hri", str(path), "--out", str(tmp_path / "o"),
                  "--no-fit", "--quiet"]) == 2
+
+
+class _Gauss:
+    """A fake sampling method whose predictive is exactly N(recorded future, sigma^2): calibrated."""
+
+    name, samples, told_gesture, window = "gauss", True, False, 3
+
+    def __init__(self, env, sigma=0.05):
+        self.env, self.sigma = env, sigma
+
+    def reset(self, *, action=None, seed=0):
+        self.rng = np.random.default_rng(seed)
+
+    def observe(self, human, robot):
+        pass
+
+    def predict(self, horizon, *, samples=0):
+        t = self.env.t
+        mean = self.env.recorded[t + 1:t + 1 + horizon]
+        mean = np.concatenate([mean, np.repeat(mean[-1:], horizon - len(mean), 0)]) if len(mean) < horizon else mean
+        centre = mean + self.sigma * self.rng.standard_normal(mean.shape)   # the truth is one more draw
+        out = {"robot": centre}
+        if samples:
+            out["robot_samples"] = centre[None] + self.sigma * self.rng.standard_normal((samples,) + mean.shape)
+        return out
+
+
+def test_loop_predictive_by_hand(run, trials):
+    from simulation.predictive import LoopPredictive
+
+    env = HumanRobotEnv(trials, home_pose=run.home_pose, ranges=run.joint_ranges)
+    pol = MethodPolicy(_Gauss(env), execution="receding")
+    probe = LoopPredictive(horizon=20, samples=200, every=5)
+    run_episode(env, pol, 0, "recorded", probe=probe)
+    T = len(trials[0].streams["robot"])
+    assert len(probe.collected.index) == len([t for t in range(1, T) if t % 5 == 0 and t + 20 < T])
+    e = probe.entry()
+    # truth and samples come from one Gaussian each step: the truth is N(c, s^2) and the samples
+    # N(c, s^2) around the same centre c, so the truth's quantile is uniform
+    assert e["coverage_90"] == pytest.approx(e["expected_if_calibrated_90"], abs=0.03)
+    assert e["coverage_50"] == pytest.approx(e["expected_if_calibrated_50"], abs=0.04)
+    assert len(e["per_step_90"]) == 20 and e["horizon"] == 20 and e["predictions"] == len(probe.collected.index)
+    # overconfident samples are caught
+    env.reset(options={"trial": 0})
+    narrow = MethodPolicy(_Gauss(env), execution="receding")
+    narrow.method.predict = (lambda f: lambda h, samples=0: {k: (v if k == "robot" else
+                             v.mean(0, keepdims=True) + 0.2 * (v - v.mean(0, keepdims=True)))
+                             for k, v in f(h, samples=samples).items()})(narrow.method.predict)
+    probe2 = LoopPredictive(horizon=20, samples=200, every=5)
+    run_episode(env, narrow, 0, "recorded", probe=probe2)
+    assert probe2.entry()["coverage_90"] < 0.6
+    with pytest.raises(ValueError, match="samples"):
+        LoopPredictive(samples=1)
+
+
+def test_probing_does_not_change_the_episode(run, trials):
+    from simulation.predictive import LoopPredictive
+
+    env = HumanRobotEnv(trials, home_pose=run.home_pose, ranges=run.joint_ranges)
+    pol = MethodPolicy(run.predictor(backend="numpy"), representation=run.online_representation(), execution="receding")
+    plain = run_episode(env, pol, 1, "home", seed=3)
+    probe = LoopPredictive(horizon=run.variant.horizon, samples=8, every=7)
+    probed = run_episode(env, pol, 1, "home", seed=3, probe=probe)
+    np.testing.assert_array_equal(plain.executed, probed.executed)
+    assert probe.collected.robot_samples and probe.entry()["samples"] == 8
