@@ -41,6 +41,7 @@ class ChainPredictor:
         chain: the run's generative chain (torch or numpy stages).
         human_norm, robot_norm: ``(mean, std)`` pairs of ``(Dh,)``, ``(Dr,)`` arrays.
         stride: frames of each decoded window fed back in a rollout (default the window).
+        robot_stride: the same for the robot's windows (default ``stride``).
         obs_noise: add the decoder's observation noise to the sampled futures (the
             predictive of one observation); ``False``: the predictive of the mean trajectory.
         draws: ``"paths"`` (default) or ``"sample"`` (see the module doc).
@@ -52,13 +53,15 @@ class ChainPredictor:
     samples = True
     told_gesture = False
 
-    def __init__(self, chain: Chain, human_norm, robot_norm, *, stride: int | None = None, obs_noise: bool = True,
+    def __init__(self, chain: Chain, human_norm, robot_norm, *, stride: int | None = None,
+                 robot_stride: int | None = None, obs_noise: bool = True,
                  draws: str = "paths", seed: int = 0, name: str = "model", anchor_frames: float = 0.0,
                  calibration=None):
         self.chain, self.ops = chain, chain.ops
         self.hm, self.hs = (np.asarray(a, np.float64) for a in human_norm)
         self.rm, self.rs = (np.asarray(a, np.float64) for a in robot_norm)
         self.stride, self.obs_noise, self.draw_mode, self.seed = stride, obs_noise, draws, seed
+        self.robot_stride = robot_stride
         if anchor_frames < 0:
             raise ValueError(f"anchor_frames must be >= 0, got {anchor_frames}")
         self.anchor = float(anchor_frames)
@@ -159,7 +162,8 @@ class ChainPredictor:
     def advance(self, n: int) -> None:
         """``n`` frames pass unobserved: the state consumes the model's own mean predictions."""
         if n > 0:
-            _, _, self.state = self.chain.rollout(self.state, n, stride=self.stride, human=False)
+            _, _, self.state = self.chain.rollout(self.state, n, stride=self.stride, robot_stride=self.robot_stride,
+                                                 human=False)
             self.frames += n
             self.residual = self.residual * float(np.exp(-n / self.anchor)) if self.anchor else self.residual
 
@@ -170,14 +174,16 @@ class ChainPredictor:
         if samples < 0:
             raise ValueError(f"samples must be >= 0, got {samples}")
         want_h = human and self.predicts_human
-        ph, pr, _ = self.chain.rollout(self.state, horizon, stride=self.stride, human=want_h)
+        ph, pr, _ = self.chain.rollout(self.state, horizon, stride=self.stride, robot_stride=self.robot_stride,
+                                       human=want_h)
         shift = self.residual * self._decay(horizon)
         out = {"robot": self._denorm(pr[0], self.rm, self.rs) + shift}
         if want_h:
             out["human"] = self._denorm(ph[0], self.hm, self.hs)
         if samples:
             st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
-            sh, sr, _ = self.chain.rollout(st, horizon, draws=self._draws, stride=self.stride, human=want_h,
+            sh, sr, _ = self.chain.rollout(st, horizon, draws=self._draws, stride=self.stride,
+                                           robot_stride=self.robot_stride, human=want_h,
                                            obs_noise=self.obs_noise, gen=self._noise_gen)
             out["robot_samples"] = self._denorm(sr, self.rm, self.rs) + shift
             if self.calibration is not None:

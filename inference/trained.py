@@ -101,6 +101,7 @@ class TrainedRun:
         run's calibration (if any) is applied (``calibration=None``: the model's own)."""
         hn, rn = self.norms["human"], self.norms["robot"]
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
+        kwargs.setdefault("robot_stride", self.variant.model.robot_rollout_stride or None)
         kwargs.setdefault("anchor_frames", self.variant.model.anchor_frames)
         kwargs.setdefault("obs_noise", self.variant.model.predictive == "observation")
         if "calibration" not in kwargs:          # not read at all when the caller names one (or None)

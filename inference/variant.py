@@ -11,7 +11,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
@@ -102,6 +102,9 @@ class ModelSpec:
     anchor_frames: float = bounded(0.0, lo=0.0)
     #: frames of each decoded window fed back in rollouts (evaluation); 0: the whole window
     rollout_stride: int = bounded(0, lo=0)
+    #: the same for the robot's windows (0: as rollout_stride); 1 feeds back only the first
+    #: frame of each robot window, as free-running training and the receding closed loop do
+    robot_rollout_stride: int = bounded(0, lo=0)
     #: what a posterior-predictive sample of the robot is: "observation" (the decoder's
     #: observation noise drawn on every frame and joint: the predictive of one recording) or
     #: "trajectory" (no observation noise: the spread comes from the sampled latent path)

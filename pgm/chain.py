@@ -172,31 +172,38 @@ class Chain:
                                            relative=self.relative)
 
     def rollout(self, state: ChainState, horizon: int, *, draws: Draws | None = None, stride: int | None = None,
-                obs_noise: bool = False, gen=None, human: bool = True):
+                robot_stride: int | None = None, obs_noise: bool = False, gen=None, human: bool = True):
         """Predict ``horizon`` frames by feeding predictions back.
 
         Returns ``xh (B, horizon, Dh)`` (the human-human model's prediction of the human;
         the held last pose for "Raw HR" and "Raw R", and ``None`` with ``human=False``),
-        ``xr (B, horizon, Dr)`` and the state after consuming the predictions. Observation
-        noise (``obs_noise``) is added to the returned frames, never to what is fed back.
+        ``xr (B, horizon, Dr)`` and the state after consuming the predictions. The human's
+        window is decoded every ``stride`` frames, the robot's every ``robot_stride``
+        (default ``stride``; 1: the robot chain feeds back only the first frame of each window,
+        as in free-running training and the receding closed loop). Observation noise
+        (``obs_noise``) is added to the returned frames, never to what is fed back.
         """
         ops = self.ops
         draws = draws or Draws(ops, "mean")
         stride = stride or self.window
-        if not 1 <= stride <= self.window:
-            raise ValueError(f"stride must be in 1..{self.window} (the window), got {stride}")
+        robot_stride = robot_stride or stride
+        for name, k in (("stride", stride), ("robot_stride", robot_stride)):
+            if not 1 <= k <= self.window:
+                raise ValueError(f"{name} must be in 1..{self.window} (the window), got {k}")
         hold = not self.predicts_human
         out_h, out_r = [], []
-        n = 0
-        while n < horizon:
-            wh = self.human_window(state, draws) if not hold else None
-            wr = self.robot_window(state, draws)
-            for j in range(min(stride, horizon - n)):
-                xh = state.last_human if hold else wh[:, j]
-                out_h.append(xh)
-                out_r.append(wr[:, j])
-                state = self.consume(state, xh, wr[:, j], hold_human=hold)
-                n += 1
+        wh = wr = None
+        ih, ir = stride, robot_stride
+        for _ in range(horizon):
+            if not hold and ih == stride:
+                wh, ih = self.human_window(state, draws), 0
+            if ir == robot_stride:
+                wr, ir = self.robot_window(state, draws), 0
+            xh = state.last_human if hold else wh[:, ih]
+            out_h.append(xh)
+            out_r.append(wr[:, ir])
+            state = self.consume(state, xh, wr[:, ir], hold_human=hold)
+            ih, ir = ih + 1, ir + 1
         xr = ops.stack(out_r, 1)
         xh = ops.stack(out_h, 1) if human else None
         if obs_noise:

@@ -56,14 +56,18 @@ def test_filtering_matches_the_sequence_pass_of_the_pyro_models(cell, inp, origi
 
 
 @pytest.mark.parametrize("cell,inp,origin", GRID)
-@pytest.mark.parametrize("stride", [1, 5])
-def test_rollout_is_the_sequence_pass_over_its_own_predictions(cell, inp, origin, stride):
+@pytest.mark.parametrize("stride,robot_stride", [(1, None), (5, None), (5, 1), (2, 3)])
+def test_rollout_is_the_sequence_pass_over_its_own_predictions(cell, inp, origin, stride, robot_stride):
     """A rollout's robot windows are what the Pyro model's sequence pass decodes when its
-    input is the observed frames followed by the rollout's own (mean) predictions."""
+    input is the observed frames followed by the rollout's own (mean) predictions; the
+    human's future does not depend on how often the robot's windows are decoded."""
     v, m, tc, _ = make(cell, inp, origin)
     xh, xr = frames(20)
     state, _ = tc.observe(tc.initial_state(1), xh, xr)
-    ph, pr, _ = tc.rollout(state, 12, stride=stride)
+    ph, pr, _ = tc.rollout(state, 12, stride=stride, robot_stride=robot_stride)
+    if robot_stride is not None:
+        np.testing.assert_allclose(ph, tc.rollout(state, 12, stride=stride)[0], atol=1e-6)
+    stride = robot_stride or stride
     hold = inp != "dynamics"
     all_h = torch.cat([xh, ph], 1)
     all_r = torch.cat([xr, pr], 1)
