@@ -10,7 +10,11 @@ is in-sample. Printed per predictive: coverage of the central 50 / 90 % interval
 calibration (``scale``, ``residual``). The test
 trials are never read: this is how ``model.predictive`` is chosen.
 
-    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 1] [--json OUT]
+``--robot-stride K`` decodes the robot's windows every ``K`` frames in the rollouts
+(``model.robot_rollout_stride``; default the run's); the NRMSD of the predictive mean is
+printed beside the scores.
+
+    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 1] [--robot-stride K] [--json OUT]
 """
 from __future__ import annotations
 
@@ -22,16 +26,16 @@ import numpy as np
 from evaluation import metrics as M
 from evaluation.ppc import finite_sample_coverage
 from evaluation.protocol import ProtocolSpec, run_protocols
-from evaluation.scores import sample_scores
+from evaluation.scores import roughness, sample_scores
 from inference.calibration import fit_residual, fit_spread
 from inference.run import load_run_trials
 from inference.trained import load_run
 
 
 def draw(pred, trials, spec):
-    """``(samples (S, N, H, J), truth (N, H, J), mask (N, H))`` at the anchors of ``trials``."""
+    """``(samples (S, N, H, J), truth (N, H, J), mask (N, H), mean (N, H, J))`` at the anchors of ``trials``."""
     c = run_protocols([pred], trials, spec, protocols=("anchors",))["anchors"][pred.name]
-    return c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")
+    return c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"), c.cat("robot_pred")
 
 
 def summary(S, Y, Mk, samples):
@@ -51,6 +55,7 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=50)
     ap.add_argument("--every", type=int, default=5)
     ap.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps")
+    ap.add_argument("--robot-stride", type=int, default=None, help="robot windows decoded every K frames")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     tr = load_run(a.run)
@@ -61,18 +66,24 @@ def main(argv=None):
     for n, r in enumerate(sorted(val, key=lambda r: (r.action, str(r.trial)))):   # round robin within gestures
         folds[n % 2].append(r)
     spec = ProtocolSpec(every=a.every, horizon=tr.variant.horizon, samples=a.samples)
-    result = {"run": str(tr.path), "folds": [[str(r.trial) for r in f] for f in folds], "predictives": {}}
+    result = {"run": str(tr.path), "robot_stride": a.robot_stride, "folds": [[str(r.trial) for r in f] for f in folds], "predictives": {}}
     for kind in ("observation", "trajectory"):
-        pred = tr.predictor(calibration=None, obs_noise=kind == "observation")
-        parts = [draw(pred, f, spec) for f in folds]       # per fold: samples, truth, mask
+        kw = {} if a.robot_stride is None else {"robot_stride": a.robot_stride}
+        pred = tr.predictor(calibration=None, obs_noise=kind == "observation", **kw)
+        parts = [draw(pred, f, spec) for f in folds]       # per fold: samples, truth, mask, mean
         raw_S = np.concatenate([p[0] for p in parts], 1)
         Y = np.concatenate([p[1] for p in parts])
         Mk = np.concatenate([p[2] for p in parts])
-        e = {"raw": summary(raw_S, Y, Mk, a.samples)}
+        mean = np.concatenate([p[3] for p in parts])
+        e = {"raw": summary(raw_S, Y, Mk, a.samples),
+             "nrmsd_mean": M.nrmsd((mean - Y) ** 2, tr.joint_ranges, Mk)["mean"],
+             "mean_roughness_ratio": roughness(mean, Mk) / roughness(Y, Mk)}
+        print(f"{kind:11s} predictive mean: NRMSD {e['nrmsd_mean']:.4f}, roughness ratio "
+              f"{e['mean_roughness_ratio']:.2f}", flush=True)
         for method in ("scale", "residual"):
             cal_S = []
             for k in (0, 1):
-                fit = parts[1 - k]
+                fit = parts[1 - k][:3]
                 cal = fit_spread(*fit, smooth=a.smooth) if method == "scale" else fit_residual(*fit)
                 cal_S.append(cal.apply(parts[k][0], rng=np.random.default_rng(k)))
             e[method] = summary(np.concatenate(cal_S, 1), Y, Mk, a.samples)

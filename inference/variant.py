@@ -16,7 +16,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
   ``chunk_frames``, ``burn_in``
-* ``[loop]``: ``execution``, ``ensemble_m`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -137,8 +137,10 @@ class LoopSpec:
 
     #: "receding": command the first frame of each newly predicted window; "ensemble": average every
     #: window still covering the next frame, weights exp(-ensemble_m * age) (temporal ensembling)
-    execution: str = choice("receding", "ensemble", default="receding")
+    #: "chunk": execute the first chunk_frames frames of a window, then decode the next (0: the window)
+    execution: str = choice("receding", "ensemble", "chunk", default="receding")
     ensemble_m: float = bounded(0.1, lo=0.0)
+    chunk_frames: int = bounded(0, lo=0)
 
 
 @dataclass(frozen=True)

@@ -50,7 +50,7 @@ def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
 
 
 def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | None, ensemble_m: float | None,
-                   samples: int, sample_index: int, methods=METHODS) -> dict:
+                   samples: int, sample_index: int, methods=METHODS, chunk_frames: int | None = None) -> dict:
     """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
     out = {}
     rep = main.online_representation
@@ -60,7 +60,8 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
             out[role] = MethodPolicy(r.predictor(backend="numpy"), representation=r.online_representation(),
                                      rate_hz=rate_hz, execution=execution or r.variant.loop.execution,
                                      ensemble_m=r.variant.loop.ensemble_m if ensemble_m is None else ensemble_m,
-                                     samples=samples, sample_index=sample_index, window=r.variant.window)
+                                     samples=samples, sample_index=sample_index, window=r.variant.window,
+                                     chunk_frames=chunk_frames or r.variant.loop.chunk_frames or None)
     baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
     for name, make in baselines.items():
@@ -74,10 +75,10 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 ensemble_m: float | None = None, samples: int = 0, sample_index: int = 0, videos: bool = True,
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
                 progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
-                predictive_every: int = 10) -> dict:
+                predictive_every: int = 10, chunk_frames: int | None = None) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
-    ``execution``/``ensemble_m`` (``None``: each run's ``[loop]`` declaration) apply to the
+    ``execution``/``ensemble_m``/``chunk_frames`` (``None``: each run's ``[loop]`` declaration) apply to the
     trained runs; baselines command the first frame of their newest prediction.
     ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
     (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
@@ -115,7 +116,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     train = main.training_trials()
     ranges = main.joint_ranges
     policies = build_policies(by_role, main, train, rate_hz=main.rate_hz, execution=execution,
-                              ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods)
+                              ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
+                              chunk_frames=chunk_frames)
     env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
     say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
     replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
@@ -161,6 +163,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     result["options"] = {"starts": list(starts),
                          "execution": {n: p.execution for n, p in policies.items()},
                          "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
+                         "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
                          "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),

@@ -26,7 +26,7 @@ from .render import FrameWriter, frame_stride
 def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_index: int = 0,
              execution: str | None = None, ensemble_m: float | None = None, sensor_stream: np.ndarray | None = None,
              out_dir: str | Path | None = None, render: str = "mp4", camera: str = "side", fps: float = 20.0,
-             warmup: int = 20, meta: dict | None = None) -> dict:
+             warmup: int = 20, meta: dict | None = None, chunk_frames: int | None = None) -> dict:
     """Run the closed loop over one recorded trial; returns (and writes) ``interact.json``.
 
     Args:
@@ -36,14 +36,15 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
         sensor_stream: ``(T, Dh)`` what the tracker delivers, if not the recording itself
             (faults injected, :class:`~simulation.sensor.SensorFaults`).
         samples, sample_index: ``0``: command the predictive mean; else path ``k`` of ``S``.
-        execution, ensemble_m: how the windows become commands (default: the run's ``[loop]``).
+        execution, ensemble_m, chunk_frames: how the windows become commands (default: the run's ``[loop]``).
     """
     env = HumanRobotEnv([rec], home_pose=run.home_pose, ranges=run.joint_ranges,
                         sensor=None if sensor_stream is None else (lambda k: sensor_stream))
     policy = MethodPolicy(run.predictor(backend="numpy"), representation=run.online_representation(),
                           rate_hz=rec.rate_hz, execution=execution or run.variant.loop.execution,
                           ensemble_m=run.variant.loop.ensemble_m if ensemble_m is None else ensemble_m, samples=samples,
-                          sample_index=sample_index, window=run.variant.window)
+                          sample_index=sample_index, window=run.variant.window,
+                          chunk_frames=chunk_frames or run.variant.loop.chunk_frames or None)
     stride = frame_stride(rec.rate_hz, fps) if out_dir is not None and render != "none" else 0
     ep = run_episode(env, policy, 0, start, snapshot_every=stride, warmup=warmup)
     replay = run_episode(env, ReplayPolicy(env), 0, "recorded")

@@ -15,7 +15,10 @@
    * ``ensemble`` -- temporal ensembling (as ACT executes its action chunks): the command
      for ``t+1`` averages what every window still covering ``t+1`` predicted for it,
      weighted ``exp(-m * age)`` (``age`` in steps; ``m = ensemble_m``), which smooths the
-     switch from one window to the next.
+     switch from one window to the next;
+   * ``chunk`` -- execute the first ``chunk_frames`` frames of a window one by one (the
+     method still observes every frame), then decode a new window: the window is what the
+     model predicts in one piece, not the first frame of a new guess at every step.
 
 Like an agent of any RL framework, the policy keeps its actions inside the action space:
 a command beyond the robot's declared position limits is clipped to them before it is sent
@@ -32,7 +35,7 @@ import numpy as np
 
 from .sensor import HumanGuard
 
-EXECUTIONS = ("receding", "ensemble")
+EXECUTIONS = ("receding", "ensemble", "chunk")
 
 
 class MethodPolicy:
@@ -42,13 +45,13 @@ class MethodPolicy:
         method: any object of the method interface (``reset``/``observe``/``predict``).
         representation: the method's online human representation (``None``: identity).
         guard: the human-stream screen (default :class:`HumanGuard` at ``rate_hz``).
-        execution, ensemble_m: see the module doc.
+        execution, ensemble_m, chunk_frames: see the module doc (``chunk_frames`` default: the window).
         samples, sample_index: command posterior-predictive path ``sample_index`` of ``samples``.
     """
 
     def __init__(self, method, *, representation=None, guard: HumanGuard | None = None, rate_hz: float = 40.0,
                  execution: str = "receding", ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0,
-                 window: int | None = None, limits=None):
+                 window: int | None = None, limits=None, chunk_frames: int | None = None):
         if execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
         if samples < 0 or (samples and not 0 <= sample_index < samples):
@@ -61,6 +64,9 @@ class MethodPolicy:
         self.execution, self.m = execution, float(ensemble_m)
         self.samples, self.k = samples, sample_index
         self.window = window or getattr(method, "window", 10)
+        self.chunk = int(chunk_frames or self.window)
+        if not 1 <= self.chunk <= self.window:
+            raise ValueError(f"chunk_frames must be in 1..{self.window} (the window), got {chunk_frames}")
         self._fast = hasattr(method, "next_window")
         if limits is None:
             from robot.safety import SafetyLimits
@@ -75,6 +81,7 @@ class MethodPolicy:
         if self.rep is not None:
             self.rep.reset()
         self._windows: list[tuple[int, np.ndarray]] = []     # (step predicted, (w, 7) window)
+        self._current, self._next = None, 0                  # chunk: the window being executed, its next frame
         self.t = 0
         self.beyond_limits = 0
 
@@ -97,9 +104,14 @@ class MethodPolicy:
         if frame is not None and self.rep is not None:
             frame = self.rep(frame)
         self.method.observe(frame, obs["robot"])
+        self.t += 1
+        if self.execution == "chunk":
+            if self._current is None or self._next >= self.chunk:
+                self._current, self._next = np.asarray(self._window(self.window), float), 0
+            self._next += 1
+            return self._current[self._next - 1]
         horizon = 1 if self.execution == "receding" else self.window
         win = self._window(horizon)
-        self.t += 1
         if self.execution == "receding":
             return np.asarray(win[0], float)
         self._windows = [(s, w) for s, w in self._windows if self.t - s < len(w)] + [(self.t, np.asarray(win, float))]

@@ -13,9 +13,13 @@ from .play import pick_trial
 
 
 def _loop_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--execution", choices=("receding", "ensemble"), default=None,
-                   help="command the first frame of each new window (receding) or average the windows that cover "
-                        "the next frame (ensemble); default: the run's [loop] execution")
+    p.add_argument("--execution", choices=("receding", "ensemble", "chunk"), default=None,
+                   help="command the first frame of each new window (receding), average the windows that cover "
+                        "the next frame (ensemble) or execute a window's first frames before decoding the next "
+                        "(chunk); default: the run's [loop] execution")
+    p.add_argument("--chunk-frames", type=int, default=None, metavar="K",
+                   help="chunk execution: frames of each window executed (default: the run's [loop] chunk_frames, "
+                        "else the window)")
     p.add_argument("--ensemble-m", type=float, default=None,
                    help="ensemble weights exp(-m * age) (default: the run's [loop] ensemble_m)")
     p.add_argument("--samples", type=int, default=0,
@@ -111,7 +115,7 @@ def cmd_interact(args: argparse.Namespace) -> int:
     res = interact(run, rec, start=args.start, samples=args.samples, sample_index=args.sample,
                    execution=args.execution or run.variant.loop.execution,
                    ensemble_m=run.variant.loop.ensemble_m if args.ensemble_m is None else args.ensemble_m,
-                   sensor_stream=stream, out_dir=args.out,
+                   sensor_stream=stream, out_dir=args.out, chunk_frames=args.chunk_frames,
                    render=args.render, camera=args.camera, fps=args.fps,
                    meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
                          "faults": bool(args.faults)})
@@ -131,7 +135,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
     res = closed_loop(args.runs, args.hri, args.out, starts=starts, trials=args.trials, execution=args.execution,
                       ensemble_m=args.ensemble_m, samples=args.samples, sample_index=args.sample,
                       videos=not args.no_videos, fit_missing=not args.no_fit, methods=methods,
-                      progress=not args.quiet, predictive_samples=args.predictive_samples,
+                      progress=not args.quiet, predictive_samples=args.predictive_samples, chunk_frames=args.chunk_frames,
                       predictive_every=args.predictive_every)
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'closed_loop.json'} ({res['seconds']} s)")

@@ -145,6 +145,16 @@ def test_ensemble_execution_by_hand():
     for _ in range(3):
         np.testing.assert_array_equal(clip.select_action(obs), lim.upper)
     assert clip.beyond_limits == 3
+    # chunk: the window's first chunk_frames frames one by one, observing every frame, then a new window
+    ch = MethodPolicy(_Const(), execution="chunk", chunk_frames=2)
+    ch.reset()
+    assert [ch._command(obs)[0] for _ in range(5)] == [100.0, 101.0, 300.0, 301.0, 500.0]
+    assert ch.method.s == 5
+    full = MethodPolicy(_Const(), execution="chunk")          # default: the whole window
+    full.reset()
+    assert [full._command(obs)[0] for _ in range(4)] == [100.0, 101.0, 102.0, 400.0]
+    with pytest.raises(ValueError, match="chunk_frames"):
+        MethodPolicy(_Const(), execution="chunk", chunk_frames=4)
     with pytest.raises(ValueError, match="execution"):
         MethodPolicy(_Const(), execution="chunked")
     with pytest.raises(ValueError, match="samples"):
