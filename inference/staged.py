@@ -203,7 +203,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         return out, int(mask.sum())
 
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
-    fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent)
+    fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent, stride=m.free_running_stride)
     if m.stage4_objective != "teacher_forced" and m.rollout_home_fraction > 0:
         tr, va, nv = _home_starts(tr, va, nv, data, m.rollout_home_fraction)
     batch_size = spec.batch_size

@@ -11,7 +11,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
@@ -93,6 +93,9 @@ class ModelSpec:
     stage4_objective: str = choice(*STAGE4_OBJECTIVES, default="teacher_forced")
     #: free-running rollouts draw z^r: its "mean", or "sample" (loc + scale * eps, eps a latent site)
     rollout_latent: str = choice(*ROLLOUT_LATENTS, default="mean")
+    #: free running: frames of each decoded window fed back before the next is decoded (1: every
+    #: frame, as the receding loop executes; k: as the loop's "chunk" execution with chunk_frames = k)
+    free_running_stride: int = bounded(1, lo=1)
     #: free running: the share of training rollouts started from the home pose (the training
     #: shakes' and fist bumps' mean first pose) instead of the trial's recorded first pose, so
     #: that the gesture is read from the person and not from where the arm starts

@@ -22,7 +22,8 @@ Two objectives (``stage4_objective``), as two Pyro programs:
   The chain consumes the recorded start pose, then draws ``z^r_t`` (its mean, or
   ``loc + scale * eps_t`` with the standard-normal ``eps_t`` the program's latent site,
   whose guide is its prior), decodes the window of the next frames, feeds the window's
-  first frame back as the next robot frame and goes on; every decoded window is scored
+  first frame (first ``free_running_stride`` frames) back as the next robot frame(s) and goes
+  on; every decoded window is scored
   against the recorded window under the decoder's likelihood --
   :meth:`EmbodimentMapping.free_running_model` / ``free_running_guide``. ``both`` adds the
   two objectives.
@@ -126,60 +127,72 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
     # ------------------------------------------------------------ free running
     def free_run(self, xr0: torch.Tensor, u: torch.Tensor, decoder, *, relative: bool,
-                 eps: torch.Tensor | None = None) -> torch.Tensor:
+                 eps: torch.Tensor | None = None, stride: int = 1) -> torch.Tensor:
         """The robot chain on its own, exactly as in the closed loop.
 
         ``xr0 (B, R)`` the first recorded frame (the start pose), ``u (B, T, U)``. The state
-        consumes the start pose (with ``u_0``); then at every step ``t`` it decodes the window
-        of frames ``t+1 .. t+w`` and consumes that window's first frame (with ``u_{t+1}``) as
-        frame ``t+1``. Returns the windows ``(B, T - 1, w, R)`` (``[:, t]`` predicts frames
-        ``t+1 ..``); ``eps (B, T - 1, Z)`` draws ``z^r_t = loc + scale * eps_t`` (``None``: the means).
+        consumes the start pose (with ``u_0``); then at every ``stride``-th step ``t`` it decodes
+        the window of frames ``t+1 .. t+w`` and consumes that window's first ``stride`` frames
+        (with ``u_{t+1} ..``) as frames ``t+1 .. t+stride`` -- ``stride = 1`` as the receding loop
+        executes, ``stride = k`` as the ``chunk`` execution does. Returns the windows
+        ``(B, N, w, R)``, ``N = ceil((T - 1) / stride)`` (``[:, i]`` predicts frames ``i * stride + 1 ..``);
+        ``eps (B, N, Z)`` draws ``z^r = loc + scale * eps`` (``None``: the means).
         """
         B, T = u.shape[:2]
+        if not 1 <= stride <= decoder.window:
+            raise ValueError(f"stride must be in 1..{decoder.window} (the window), got {stride}")
         state = self.step(self.initial_state(B, like=xr0), xr0, u[:, 0])
         last = xr0
         wins = []
-        for t in range(T - 1):
-            win = self.next_window(state, decoder, last, eps=None if eps is None else eps[:, t], relative=relative)
+        t = 0
+        while t < T - 1:
+            i = len(wins)
+            win = self.next_window(state, decoder, last, eps=None if eps is None else eps[:, i], relative=relative)
             wins.append(win)
-            last = win[:, 0]
-            if t + 1 < T - 1:
-                state = self.step(state, last, u[:, t + 1])
+            for j in range(min(stride, T - 1 - t)):
+                last = win[:, j]
+                if t + 1 < T - 1:
+                    state = self.step(state, last, u[:, t + 1])
+                t += 1
         return torch.stack(wins, 1)
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
-                           idx: torch.Tensor | None = None, size: int | None = None) -> None:
+                           idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1) -> None:
         """The robot chain's generative program, scored against the recorded windows.
 
         ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, optionally ``xr0 (B, R)`` the start pose
         of each rollout (default the recorded first frame), ``target (B, T, w, R)`` the recorded
         windows (absolute, normalised; ``[:, t]`` holds frames ``t .. t+w-1``) and
         ``target_mask (B, T, w)``; the window decoded after frame ``t`` is scored against
-        ``target[:, t + 1]`` (:meth:`free_run`); ``decoder`` the frozen
-        stage-3 embedding. Its plates are ``rollouts`` and ``steps`` (so that the
-        ``both`` objective can run it beside the teacher-forced program).
+        ``target[:, t + 1]`` (:meth:`free_run`, every ``stride`` frames; each scored window then
+        counts ``stride`` times, so that the objective weighs the same frames whatever the
+        stride); ``decoder`` the frozen stage-3 embedding. Its plates are ``rollouts`` and
+        ``steps`` (so that the ``both`` objective can run it beside the teacher-forced program).
         """
         pyro.module(self.name, self)
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
+        n = -(-(T - 1) // stride)
+        at = torch.arange(n) * stride + 1          # the frame each decoded window starts at
         with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
-            with pyro.plate("steps", T - 1, dim=-1):
+            with pyro.plate("steps", n, dim=-1), pyro.poutine.scale(scale=float(stride)):
                 eps = None
                 if latent == "sample":
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
                 xr0 = sub["xr0"] if "xr0" in sub else sub["xr"][:, 0]
-                wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps)
-                fm = sub["target_mask"][:, 1:]
+                wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps, stride=stride)
+                fm = sub["target_mask"][:, at]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
-                pyro.sample("x_r", obs, obs=sub["target"][:, 1:])
+                pyro.sample("x_r", obs, obs=sub["target"][:, at])
 
     def free_running_guide(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
-                           idx: torch.Tensor | None = None, size: int | None = None) -> None:
+                           idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1) -> None:
         pyro.module(self.name, self)
         if latent != "sample":
             return
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
+        n = -(-(T - 1) // stride)
         with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
-            with pyro.plate("steps", T - 1, dim=-1):
+            with pyro.plate("steps", n, dim=-1), pyro.poutine.scale(scale=float(stride)):
                 pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))

@@ -130,6 +130,40 @@ def test_free_running_program(latent, relative):
     assert torch.allclose(tr.nodes["x_r"]["log_prob_sum"], tr3.nodes["x_r"]["log_prob_sum"])
 
 
+@pytest.mark.parametrize("relative", [False, True])
+def test_free_running_with_a_stride_is_the_chunk_execution(relative):
+    """With ``stride = k`` a window is decoded every k frames and its first k frames are fed
+    back (the closed loop's chunk execution); each scored window counts k times."""
+    k = 3
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    emb.requires_grad_(False)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8)
+    xr, u = torch.randn(B, T, 7), torch.randn(B, T, D_)
+    b = {"xr": xr, "u": u, "target": torch.randn(B, T, 4, 7), "target_mask": torch.ones(B, T, 4, dtype=torch.bool),
+         "mask": torch.ones(B, T, dtype=torch.bool)}
+    wins = m.free_run(xr[:, 0], u, emb, relative=relative, stride=k)
+    n = -(-(T - 1) // k)
+    assert wins.shape == (B, n, 4, 7)
+    state, last, t = m.step(m.initial_state(B), xr[:, 0], u[:, 0]), xr[:, 0], 0
+    for i in range(n):
+        w = m.next_window(state, emb, last, relative=relative)
+        assert torch.allclose(w, wins[:, i], atol=1e-6)
+        for j in range(min(k, T - 1 - t)):
+            last = w[:, j]
+            if t + 1 < T - 1:
+                state = m.step(state, last, u[:, t + 1])
+            t += 1
+    kw = dict(decoder=emb, relative=relative, latent="mean", stride=k)
+    tr = poutine.trace(m.free_running_model).get_trace(b, **kw)
+    tr.compute_log_prob()
+    assert tr.nodes["x_r"]["fn"].batch_shape == (B, n)
+    at = torch.arange(n) * k + 1
+    by_hand = emb.obs_dist(wins).to_event(2).log_prob(b["target"][:, at]).sum() * k
+    assert torch.allclose(tr.nodes["x_r"]["log_prob_sum"], by_hand, rtol=1e-5)
+    with pytest.raises(ValueError, match="stride"):
+        m.free_run(xr[:, 0], u, emb, relative=relative, stride=5)
+
+
 def test_causality_of_the_recurrent_prior():
     """h_t depends only on x_{<t}: changing frame t leaves p(d_t | h_t) unchanged."""
     m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8)
