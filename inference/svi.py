@@ -43,8 +43,8 @@ class FitResult:
 
 def make_optimizer(spec: TrainSpec):
     if spec.optimizer == "adam":
-        return Adam({"lr": spec.lr})
-    return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm})
+        return Adam({"lr": spec.lr, "weight_decay": spec.weight_decay})
+    return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm, "weight_decay": spec.weight_decay})
 
 
 def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *,

@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
-  (overrides): ``optimizer``, ``lr``, ``batch_size``, ``steps``, ``eval_every``,
+  (overrides): ``optimizer``, ``lr``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
   ``chunk_frames``, ``burn_in``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
@@ -118,6 +118,8 @@ class ModelSpec:
 class TrainSpec:
     optimizer: str = choice("adam", "clipped_adam", default="clipped_adam")
     lr: float = bounded(1e-3, lo=0.0, lo_open=True)
+    #: L2 penalty of the optimiser on every parameter (Adam's weight_decay; 0: none)
+    weight_decay: float = bounded(0.0, lo=0.0)
     batch_size: int = bounded(256, lo=1)
     steps: int = bounded(2000, lo=1)
     eval_every: int = bounded(100, lo=1)
