@@ -66,7 +66,8 @@ def _build_models(v: Variant, human_channels: int, robot_channels: int) -> Model
                               jsd_weight=m.jsd_weight, jsd_samples=m.jsd_samples),
         robot=MotionEmbedding(channels=robot_channels, name="robot_embedding", **common),
         embodiment=EmbodimentMapping(robot_channels=robot_channels, input_dim=stage4_input_dim(v, human_channels),
-                                     z_dim=m.z_dim, rnn_hidden=m.rnn_hidden, hidden=m.hidden, cell=m.cell,
+                                     z_dim=m.z_dim, rnn_hidden=m.stage4_rnn_hidden or m.rnn_hidden,
+                                     hidden=m.stage4_hidden or m.hidden, cell=m.cell,
                                      kl_direction=m.kl_direction),
     )
 

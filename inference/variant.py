@@ -9,7 +9,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
-* ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``cell``, ``likelihood``,
+* ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
@@ -77,6 +77,9 @@ class ModelSpec:
     d_dim: int = bounded(5, lo=1)
     hidden: int = bounded(128, lo=1)
     rnn_hidden: int = bounded(64, lo=1)
+    #: stage 4's own GRU width and MLP width (0: rnn_hidden / hidden): its capacity apart from stages 1-3
+    stage4_rnn_hidden: int = bounded(0, lo=0)
+    stage4_hidden: int = bounded(0, lo=0)
     cell: str = choice("gru", "lstm", default="gru")
     likelihood: str = choice(*LIKELIHOODS, default="normal")
     obs_scale: float = bounded(0.1, lo=0.0, lo_open=True)
