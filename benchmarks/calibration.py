@@ -10,11 +10,12 @@ is in-sample. Printed per predictive: coverage of the central 50 / 90 % interval
 calibration (``scale``, ``residual``). The test
 trials are never read: this is how ``model.predictive`` is chosen.
 
+``--mean-smoothing F`` smooths the predicted futures (``model.predictive_smoothing``);
 ``--robot-stride K`` decodes the robot's windows every ``K`` frames in the rollouts
 (``model.robot_rollout_stride``; default the run's); the NRMSD of the predictive mean is
 printed beside the scores.
 
-    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 1] [--robot-stride K] [--json OUT]
+    python benchmarks/calibration.py RUN [--samples 50] [--every 5] [--smooth 1] [--robot-stride K] [--mean-smoothing F] [--json OUT]
 """
 from __future__ import annotations
 
@@ -56,6 +57,8 @@ def main(argv=None):
     ap.add_argument("--every", type=int, default=5)
     ap.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps")
     ap.add_argument("--robot-stride", type=int, default=None, help="robot windows decoded every K frames")
+    ap.add_argument("--mean-smoothing", type=float, default=None,
+                    help="Gaussian smoothing (frames) of the predicted futures (default: the run's)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     tr = load_run(a.run)
@@ -66,9 +69,11 @@ def main(argv=None):
     for n, r in enumerate(sorted(val, key=lambda r: (r.action, str(r.trial)))):   # round robin within gestures
         folds[n % 2].append(r)
     spec = ProtocolSpec(every=a.every, horizon=tr.variant.horizon, samples=a.samples)
-    result = {"run": str(tr.path), "robot_stride": a.robot_stride, "folds": [[str(r.trial) for r in f] for f in folds], "predictives": {}}
+    result = {"run": str(tr.path), "robot_stride": a.robot_stride, "mean_smoothing": a.mean_smoothing, "folds": [[str(r.trial) for r in f] for f in folds], "predictives": {}}
     for kind in ("observation", "trajectory"):
         kw = {} if a.robot_stride is None else {"robot_stride": a.robot_stride}
+        if a.mean_smoothing is not None:
+            kw["smoothing"] = a.mean_smoothing
         pred = tr.predictor(calibration=None, obs_noise=kind == "observation", **kw)
         parts = [draw(pred, f, spec) for f in folds]       # per fold: samples, truth, mask, mean
         raw_S = np.concatenate([p[0] for p in parts], 1)

@@ -48,6 +48,9 @@ class ChainPredictor:
         seed: seeds the draws; :meth:`reset` restarts them.
         calibration: a post-hoc :class:`~inference.calibration.SpreadCalibration` applied
             to ``robot_samples`` (the model's own are then ``robot_samples_raw``).
+        smoothing: Gaussian smoothing (std in frames; 0: none) of the predicted robot
+            futures along the horizon -- the mean and every sample path, before any
+            calibration -- which removes the jumps between decoded windows.
     """
 
     samples = True
@@ -56,7 +59,7 @@ class ChainPredictor:
     def __init__(self, chain: Chain, human_norm, robot_norm, *, stride: int | None = None,
                  robot_stride: int | None = None, obs_noise: bool = True,
                  draws: str = "paths", seed: int = 0, name: str = "model", anchor_frames: float = 0.0,
-                 calibration=None):
+                 calibration=None, smoothing: float = 0.0):
         self.chain, self.ops = chain, chain.ops
         self.hm, self.hs = (np.asarray(a, np.float64) for a in human_norm)
         self.rm, self.rs = (np.asarray(a, np.float64) for a in robot_norm)
@@ -65,6 +68,9 @@ class ChainPredictor:
         if anchor_frames < 0:
             raise ValueError(f"anchor_frames must be >= 0, got {anchor_frames}")
         self.anchor = float(anchor_frames)
+        if smoothing < 0:
+            raise ValueError(f"smoothing must be >= 0 frames, got {smoothing}")
+        self.smoothing = float(smoothing)
         self._decays: dict = {}
         self.name, self.calibration = name, calibration
         self._like = None
@@ -177,7 +183,7 @@ class ChainPredictor:
         ph, pr, _ = self.chain.rollout(self.state, horizon, stride=self.stride, robot_stride=self.robot_stride,
                                        human=want_h)
         shift = self.residual * self._decay(horizon)
-        out = {"robot": self._denorm(pr[0], self.rm, self.rs) + shift}
+        out = {"robot": self._smooth(self._denorm(pr[0], self.rm, self.rs) + shift)}
         if want_h:
             out["human"] = self._denorm(ph[0], self.hm, self.hs)
         if samples:
@@ -185,13 +191,21 @@ class ChainPredictor:
             sh, sr, _ = self.chain.rollout(st, horizon, draws=self._draws, stride=self.stride,
                                            robot_stride=self.robot_stride, human=want_h,
                                            obs_noise=self.obs_noise, gen=self._noise_gen)
-            out["robot_samples"] = self._denorm(sr, self.rm, self.rs) + shift
+            out["robot_samples"] = self._smooth(self._denorm(sr, self.rm, self.rs) + shift)
             if self.calibration is not None:
                 out["robot_samples_raw"] = out["robot_samples"]
                 out["robot_samples"] = self.calibration.apply(out["robot_samples_raw"], rng=self._cal_rng)
             if want_h:
                 out["human_samples"] = self._denorm(sh, self.hm, self.hs)
         return out
+
+    def _smooth(self, x: np.ndarray) -> np.ndarray:
+        """``(..., H, Dr)`` smoothed along ``H`` (``smoothing`` frames std; edges held)."""
+        if not self.smoothing or x.shape[-2] < 2:
+            return x
+        from scipy.ndimage import gaussian_filter1d
+
+        return gaussian_filter1d(x, self.smoothing, axis=-2, mode="nearest")
 
     def next_window(self, *, samples: int = 0) -> np.ndarray:
         """The robot's next decoded window, rad: ``(w, Dr)`` (mean) or ``(S, w, Dr)`` (paths;

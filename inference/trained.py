@@ -103,6 +103,7 @@ class TrainedRun:
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
         kwargs.setdefault("robot_stride", self.variant.model.robot_rollout_stride or None)
         kwargs.setdefault("anchor_frames", self.variant.model.anchor_frames)
+        kwargs.setdefault("smoothing", self.variant.model.predictive_smoothing)
         kwargs.setdefault("obs_noise", self.variant.model.predictive == "observation")
         if "calibration" not in kwargs:          # not read at all when the caller names one (or None)
             kwargs["calibration"] = self.calibration

@@ -11,7 +11,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
@@ -115,6 +115,9 @@ class ModelSpec:
     #: observation noise drawn on every frame and joint: the predictive of one recording) or
     #: "trajectory" (no observation noise: the spread comes from the sampled latent path)
     predictive: str = choice("observation", "trajectory", default="observation")
+    #: Gaussian smoothing (std, frames) of the predicted robot futures along the horizon, mean and
+    #: samples (0: none): removes the jumps between decoded windows (inference.predictor)
+    predictive_smoothing: float = bounded(0.0, lo=0.0)
 
 
 @dataclass(frozen=True)

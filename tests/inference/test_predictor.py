@@ -118,3 +118,25 @@ def test_anchoring_continues_from_the_observed_frame(run, trial):
     np.testing.assert_allclose(bulk.residual, anchored.residual, atol=1e-6)
     with pytest.raises(ValueError, match="anchor_frames"):
         run.predictor(anchor_frames=-1.0)
+
+
+def test_smoothing_removes_the_jumps_between_windows(run, trial):
+    """Predictive smoothing: the mean and every sample path are the unsmoothed ones filtered
+    along the horizon (a Gaussian of `smoothing` frames), so the jumps between decoded windows go."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from evaluation.scores import roughness
+
+    H, R = trial
+    plain, smooth = run.predictor(smoothing=0.0, seed=2), run.predictor(smoothing=3.0, seed=2)
+    for t in range(40):
+        plain.observe(H[t], R[t])
+        smooth.observe(H[t], R[t])
+    a, b = plain.predict(40, samples=5), smooth.predict(40, samples=5)
+    np.testing.assert_allclose(b["robot"], gaussian_filter1d(a["robot"], 3.0, axis=0, mode="nearest"), atol=1e-9)
+    np.testing.assert_allclose(b["robot_samples"], gaussian_filter1d(a["robot_samples"], 3.0, axis=1, mode="nearest"),
+                               atol=1e-9)
+    assert roughness(b["robot"][None]) < 0.5 * roughness(a["robot"][None])
+    np.testing.assert_array_equal(plain.next_window(), smooth.next_window())     # the loop's commands are not smoothed
+    with pytest.raises(ValueError, match="smoothing"):
+        run.predictor(smoothing=-1.0)
