@@ -72,6 +72,29 @@ def _build_models(v: Variant, human_channels: int, robot_channels: int) -> Model
     )
 
 
+def resolve_device(spec: str) -> torch.device:
+    """``train.device`` -> a torch device: ``"auto"`` is CUDA where torch sees a GPU, else the CPU."""
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if spec == "cuda" and not torch.cuda.is_available():
+        from .variant import VariantError
+        raise VariantError("train.device = 'cuda', but torch sees no CUDA device here (use 'auto' or 'cpu')")
+    if spec not in ("cpu", "cuda"):
+        raise ValueError(f"train.device must be 'auto', 'cpu' or 'cuda', got {spec!r}")
+    return torch.device(spec)
+
+
+def to_device(x, device: torch.device):
+    """Tensors (in dicts, tuples and lists, recursively) moved to ``device``; anything else as is."""
+    if isinstance(x, torch.Tensor):
+        return x.to(device)
+    if isinstance(x, dict):
+        return {k: to_device(v, device) for k, v in x.items()}
+    if isinstance(x, (tuple, list)):
+        return type(x)(to_device(v, device) for v in x)
+    return x
+
+
 def freeze(module: torch.nn.Module) -> None:
     module.requires_grad_(False)
     module.eval()
@@ -102,10 +125,13 @@ def _subsample(B: int, batch_size: int) -> torch.Tensor | None:
 
 
 def _sequence_problem(module, model, guide, train: dict, val: dict | None, units: tuple[int, int],
-                      batch_size: int, inputs: Callable, spec=None) -> StageProblem:
+                      batch_size: int, inputs: Callable, spec=None, chunk: bool = True) -> StageProblem:
     """Minibatches of trials (or of chunks, with ``spec.chunk_frames``); validation on whole trials."""
-    if spec is not None and spec.chunk_frames:
+    if spec is not None and spec.chunk_frames and chunk:
         train = chunk_sequences(train, spec.chunk_frames, spec.burn_in)
+    if spec is not None:      # the data live where the stage is fitted (train.device)
+        dev = resolve_device(spec.device)
+        train, val = to_device(train, dev), to_device(val, dev)
     B = train["mask"].shape[0]
     return StageProblem(model, guide, lambda step: inputs(train, _subsample(B, batch_size)),
                         (lambda: inputs(val, None)) if val is not None else None, units[0], max(units[1], 1))
@@ -162,6 +188,8 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
             warm = min(1.0, step / spec.kl_anneal_steps) if spec.kl_anneal_steps else 1.0
             return spec.kl_weight * warm
 
+        dev = resolve_device(spec.device)
+        tr, va = tr.to(dev), va.to(dev)
         val = (lambda: ((va,), {"batch_size": None, "kl_weight": spec.kl_weight})) if len(va) else None
         return StageProblem(emb.model, emb.guide, lambda step: ((tr,), {"batch_size": bs, "kl_weight": kl_weight(step)}),
                             val, len(tr), max(len(va), 1))
@@ -215,7 +243,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         if "_home" in b:     # draw this step's start poses: home for a random share of the rollouts
             b = dict(b)
             home, frac = b.pop("_home"), b.pop("_home_fraction")
-            at_home = torch.rand(b["xr"].shape[0]) < frac
+            at_home = torch.rand(b["xr"].shape[0], device=b["xr"].device) < frac
             b["xr0"] = torch.where(at_home[:, None], home.expand_as(b["xr"][:, 0]), b["xr"][:, 0])
         if m.stage4_objective == "free_running":
             return (b,), {"idx": idx, "size": b["mask"].shape[0]}
@@ -236,7 +264,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         def guide(b, *, pass_=None, size=None, idx=None):
             emb.guide(select(b, idx), pass_=pass_, size=size)
             emb.free_running_guide(b, idx=idx, size=size, **fr)
-    return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs)
+    return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs, spec, chunk=False)
 
 
 def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: float):
@@ -315,12 +343,18 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
                 freeze(module)
                 results[stage] = None
                 continue
-            problem = stage_problem(stage, v, data, models)
+            problem = stage_problem(stage, v, data, models)     # built on the CPU, its data moved to the device
+            device = resolve_device(v.stage_train(stage).device)
+            _models_to(models, device)
             module.train()
             module.requires_grad_(True)
-            fit = fit_stage(stage, module, problem.model, problem.guide, train_args=problem.train_args,
-                            val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
-                            spec=v.stage_train(stage), seed=v.seed * 1000 + stage, log=log, progress=progress)
+            try:
+                fit = fit_stage(stage, module, problem.model, problem.guide, train_args=problem.train_args,
+                                val_args=problem.val_args, train_units=problem.train_units,
+                                val_units=problem.val_units, spec=v.stage_train(stage), seed=v.seed * 1000 + stage,
+                                log=log, progress=progress)
+            finally:
+                _models_to(models, torch.device("cpu"))
             if stage == 2 and v.data.dynamics_data == "hhi_then_hri":
                 fit = _finetune_dynamics(v, data, models, module, log, progress)
             freeze(module)
@@ -331,6 +365,11 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
     return results
 
 
+def _models_to(models: Models, device: torch.device) -> None:
+    for stage in STAGES:
+        models.module(stage).to(device)
+
+
 def _finetune_dynamics(v: Variant, data: Prepared, models: Models, module, log, progress: bool) -> FitResult:
     """``dynamics_data = "hhi_then_hri"``: stage 2, fitted on the pairs, continues on the HRI
     humans alone (single-person sequences, no JSD) for ``dynamics_finetune_steps`` steps."""
@@ -339,9 +378,13 @@ def _finetune_dynamics(v: Variant, data: Prepared, models: Models, module, log, 
     fv = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="hri"))
     problem = stage_problem(2, fv, humans, models)
     spec = dataclasses.replace(v.stage_train(2), steps=v.data.dynamics_finetune_steps)
-    return fit_stage(2, module, problem.model, problem.guide, train_args=problem.train_args,
-                     val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
-                     spec=spec, seed=v.seed * 1000 + 20, log=log, progress=progress)
+    _models_to(models, resolve_device(spec.device))
+    try:
+        return fit_stage(2, module, problem.model, problem.guide, train_args=problem.train_args,
+                         val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
+                         spec=spec, seed=v.seed * 1000 + 20, log=log, progress=progress)
+    finally:
+        _models_to(models, torch.device("cpu"))
 
 
 def load_models(run: Path, stages: Iterable[int] = STAGES) -> tuple[Variant, Models, dict[str, Normaliser]]:

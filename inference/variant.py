@@ -14,7 +14,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
-  ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``,
+  ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
 """
@@ -140,6 +140,9 @@ class TrainSpec:
     #: 0 keeps whole trials. ``batch_size`` then counts chunks.
     chunk_frames: int = bounded(0, lo=0)
     burn_in: int = bounded(40, lo=0)
+    #: where a stage is fitted: "auto" (CUDA where torch sees a GPU, else the CPU), "cpu" or "cuda".
+    #: Checkpoints are written from the CPU either way; predictions and the closed loop run on the CPU
+    device: str = choice("auto", "cpu", "cuda", default="auto")
 
 
 @dataclass(frozen=True)

@@ -204,3 +204,27 @@ def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     p.observe_many(rec.streams["human"][:20], rec.streams["robot"][:20])
     out = p.predict(10)
     assert out["human"].shape == (10, 9) and np.all(np.isfinite(out["robot"]))
+
+
+def test_device_auto_fits_where_torch_can_and_checkpoints_from_the_cpu(tmp_path, run_dir):
+    """``train.device``: "auto" is CUDA where torch sees a GPU, else the CPU (this machine:
+    the same parameters as "cpu"); "cuda" without one is a clear error; checkpoints are CPU tensors."""
+    from inference.staged import resolve_device, to_device
+    from inference.variant import VariantError
+
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    assert resolve_device("auto").type == expected
+    if not torch.cuda.is_available():
+        with pytest.raises(VariantError, match="train.device"):
+            resolve_device("cuda")
+    nested = to_device({"a": torch.zeros(2), "b": (torch.ones(1), 3)}, torch.device("cpu"))
+    assert nested["b"][1] == 3 and nested["a"].device.type == "cpu"
+    full_run, _ = run_dir                       # fitted with the default, "auto"
+    v = smoke(steps=60, eval_every=20, device="cpu")
+    train_run(v, tmp_path / "cpu", progress=False)
+    for stage in (1, 2, 3, 4):
+        a, b = load_stage(full_run, stage)["state_dict"], load_stage(tmp_path / "cpu", stage)["state_dict"]
+        assert all(t.device.type == "cpu" for t in a.values())
+        if expected == "cpu":
+            for name in a:
+                assert torch.equal(a[name], b[name]), (stage, name)
