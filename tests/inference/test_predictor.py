@@ -72,10 +72,10 @@ def test_a_missing_human_frame_never_poisons_the_state(run, trial):
 
 def test_advance_consumes_the_models_own_predictions(run, trial):
     H, R = trial
-    p = run.predictor(anchor_frames=0.0)       # the chain's own predictions (anchoring only shifts outputs)
-    p.observe_many(H[:20], R[:20])
+    p = run.predictor(anchor_frames=0.0, smoothing=0.0)   # the chain's own predictions (anchoring and
+    p.observe_many(H[:20], R[:20])                          # smoothing only change the outputs)
     pred = p.predict(10)
-    q = run.predictor(anchor_frames=0.0)
+    q = run.predictor(anchor_frames=0.0, smoothing=0.0)
     q.observe_many(H[:20], R[:20])
     p.advance(10)
     q.observe_many(pred["human"], pred["robot"])
@@ -106,7 +106,7 @@ def test_anchoring_continues_from_the_observed_frame(run, trial):
     """With anchor_frames the first predicted frame moves toward the last observed one by the
     decayed residual; observing frame by frame or all at once leaves the same residual."""
     H, R = trial
-    plain, anchored = run.predictor(anchor_frames=0.0), run.predictor(anchor_frames=5.0)
+    plain, anchored = run.predictor(anchor_frames=0.0, smoothing=0.0), run.predictor(anchor_frames=5.0, smoothing=0.0)
     for t in range(40):
         plain.observe(H[t], R[t])
         anchored.observe(H[t], R[t])
