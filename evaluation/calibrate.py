@@ -2,11 +2,12 @@
 
 The run's own predictor (no calibration) predicts the robot at anchors of the validation
 trials stored in the run (``RUN/hri_val.npz``: training trials held out from every
-parameter update), with ``samples`` posterior-predictive draws per anchor; the
-per-step, per-joint spread scales are moment-matched to the errors of the ensemble mean
-(:func:`inference.calibration.fit_spread`; ``method="residual"``: a smooth Gaussian
-error model around the mean, :func:`inference.calibration.fit_residual`) and written to
-``RUN/calibration.json``.
+parameter update), with ``samples`` posterior-predictive draws per anchor; by default
+(``method="residual"``) a smooth Gaussian error model around the samples' mean, correlated
+over the horizon, is fitted to the errors of that mean (:func:`inference.calibration.fit_residual`;
+chosen on validation: as well covered as ``scale`` and as smooth as real motion); with
+``method="scale"`` per-step, per-joint spread scales are moment-matched to them
+(:func:`inference.calibration.fit_spread`). Written to ``RUN/calibration.json``.
 From then on :meth:`inference.trained.TrainedRun.predictor` applies it, so ``ibg
 evaluate``, ``ibg ppc`` and ``ibg interact`` report the calibrated predictive (and, in
 ``metrics.json`` / ``calibration.json``, the model's own under ``raw``). The test
@@ -25,7 +26,7 @@ from inference.trained import load_run
 from .protocol import ProtocolSpec, run_protocols
 
 
-def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "scale", samples: int = 50,
+def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 

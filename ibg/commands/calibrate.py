@@ -15,10 +15,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hri", metavar="VAL", default=None,
                    help="calibrate on these human-robot trials instead of the run's stored validation trials "
                         "(a path or synthetic; refused if they are training trials; never the test trials)")
-    p.add_argument("--method", choices=("scale", "residual"), default="scale",
-                   help="scale: the model's samples widened or narrowed per step and joint (default); residual: "
-                        "samples replaced by a Gaussian error model around their mean, correlated over the horizon "
-                        "(smooth)")
+    p.add_argument("--method", choices=("scale", "residual"), default="residual",
+                   help="residual (default): samples replaced by a Gaussian error model around their mean, correlated "
+                        "over the horizon (smooth samples); scale: the model's samples widened or narrowed per step "
+                        "and joint")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")

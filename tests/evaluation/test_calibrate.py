@@ -24,7 +24,8 @@ def test_calibrate_writes_applies_and_reports_raw(tmp_path, smoke_run, capsys):
     assert main(["calibrate", str(run), "--quiet"]) == 2
     assert "--hri" in capsys.readouterr().err
     # trials the run never saw, named explicitly (synthetic: another seed than training)
-    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "6", "--every", "20", "--quiet"]) == 0
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "6", "--every", "20",
+                 "--method", "scale", "--quiet"]) == 0
     stored = json.loads((run / "calibration.json").read_text())
     assert stored["schema"] == "ibg.calibration/1" and stored["trials"] and len(stored["scale"]) == 40
     tr = load_run(run)
@@ -58,6 +59,5 @@ def test_a_broken_calibration_file_is_named_and_can_be_refitted(tmp_path, smoke_
     from inference.checkpoint import RunError
     with pytest.raises(RunError, match=r"calibration\.json.*'method'"):
         load_run(run).predictor()
-    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40",
-                 "--method", "residual", "--quiet"]) == 0
-    assert load_run(run).calibration.method == "residual"
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40", "--quiet"]) == 0
+    assert load_run(run).calibration.method == "residual"      # the default
