@@ -27,12 +27,19 @@ from .protocol import ProtocolSpec, run_protocols
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
-                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True):
+                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, loop: bool = False):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
     ``"synthetic"``; refused where they are training trials of the run). Never the trials
-    the calibrated predictive is then judged on."""
+    the calibrated predictive is then judged on. ``loop``: calibrate the closed loop's
+    predictive instead (``RUN/calibration_loop.json``): the run drives the simulated robot
+    over the trials from both starts (its ``[loop]`` execution, mean commands) and its
+    futures are drawn from the loop's own state every ``every`` frames
+    (:class:`simulation.predictive.LoopPredictive`), scored against the recorded robot. The
+    stored validation trials are kept in the run's human representation, which the loop's
+    online representation leaves as it is (shoulder frame and arm scale are already applied);
+    ``hri`` trials enter the loop as recorded."""
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
     if method not in CALIBRATIONS:
@@ -42,7 +49,9 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     from inference.run import load_run_trials
     if hri is not None:
         from .evaluate import load_test_trials
-        val = list(load_test_trials(hri, tr.variant, run=tr, seed_offset=20011)[0])
+        rep, raw = load_test_trials(hri, tr.variant, run=tr, seed_offset=20011)
+        # the loop puts the person into the run's representation itself, frame by frame
+        val = list(raw.resample(tr.rate_hz)) if loop else list(rep)
         where = f"the trials of {hri}"
     else:
         val = list(load_run_trials(tr.path, "val"))
@@ -51,18 +60,22 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
         raise RunError("the run holds no validation trials to calibrate on (data.val_fraction = 0, or too few "
                        "trials per gesture); name held-out trials with --hri", source=str(Path(run) / "hri_val.npz"))
     spec = ProtocolSpec(every=every, horizon=tr.variant.horizon, samples=samples, seed=seed)
-    pred = tr.predictor(calibration=None)
     report = (lambda k, rec: say(f"  calibration trial {k + 1}/{len(val)}: {rec.trial} ({rec.action})")) if progress \
         else None
-    c = run_protocols([pred], val, spec, protocols=("anchors",), progress=report)["anchors"][pred.name]
+    if loop:
+        c = _loop_probes(tr, val, spec, report)
+        where += ", closed loop from the recorded and the home start"
+    else:
+        pred = tr.predictor(calibration=None)
+        c = run_protocols([pred], val, spec, protocols=("anchors",), progress=report)["anchors"][pred.name]
     if c.cat("robot_samples") is None:
         raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon",
                        source=hri or str(Path(run) / "hri_val.npz"))
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
-            "predictive": tr.variant.model.predictive}
+            "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
     args = (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
     cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info)
-    path = cal.save(tr.path)
+    path = cal.save(tr.path, loop=loop)
     if method == "scale":
         say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "
             f"(step 1 mean {cal.scale[0].mean():.2f}, step {len(cal.scale)} mean {cal.scale[-1].mean():.2f})")
@@ -71,3 +84,24 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
         say(f"wrote {path}: residual error model, std step 1 {sd[:, 0].mean():.3f} rad, "
             f"step {sd.shape[1]} {sd[:, -1].mean():.3f} rad (mean over joints)")
     return cal
+
+
+def _loop_probes(tr, trials, spec: ProtocolSpec, report=None):
+    """The closed-loop posterior-predictive probes of ``tr`` (uncalibrated) over ``trials``."""
+    from simulation.benchmark import run_episode
+    from simulation.env import STARTS, HumanRobotEnv
+    from simulation.policies import MethodPolicy
+    from simulation.predictive import LoopPredictive
+
+    env = HumanRobotEnv(list(trials), home_pose=tr.home_pose, ranges=tr.joint_ranges)
+    pol = MethodPolicy(tr.predictor(backend="numpy", calibration=None, seed=spec.seed),
+                       representation=tr.online_representation(), rate_hz=tr.rate_hz,
+                       execution=tr.variant.loop.execution, ensemble_m=tr.variant.loop.ensemble_m,
+                       window=tr.variant.window, chunk_frames=tr.variant.loop.chunk_frames or None)
+    probe = LoopPredictive(horizon=spec.horizon, samples=spec.samples, every=spec.every)
+    for k, rec in enumerate(trials):
+        if report:
+            report(k, rec)
+        for start in STARTS:
+            run_episode(env, pol, k, start, seed=spec.seed + k, probe=probe)
+    return probe.collected

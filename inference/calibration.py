@@ -36,6 +36,9 @@ import numpy as np
 
 SCHEMA = "ibg.calibration/1"
 FILE = "calibration.json"
+#: the calibration of the closed loop's predictive (``ibg calibrate RUN --loop``): fitted on
+#: closed-loop episodes, where the robot is where it drove itself
+LOOP_FILE = "calibration_loop.json"
 
 
 @dataclass
@@ -78,9 +81,9 @@ class SpreadCalibration:
     def from_dict(cls, d: dict, *, source: str = "<dict>") -> "SpreadCalibration":
         return _from_dict(cls, "scale", d, source)
 
-    def save(self, run: str | Path) -> Path:
+    def save(self, run: str | Path, *, loop: bool = False) -> Path:
         from recordings.atomic import write_text
-        path = Path(run) / FILE
+        path = Path(run) / (LOOP_FILE if loop else FILE)
         write_text(path, json.dumps(self.to_dict(), indent=1))
         return path
 
@@ -162,9 +165,9 @@ def calibration_from_dict(d: dict, *, source: str = "<dict>"):
     return CALIBRATIONS[method].from_dict(d, source=source)
 
 
-def load_calibration(run: str | Path):
-    """``RUN/calibration.json`` or None where the run holds none."""
-    path = Path(run) / FILE
+def load_calibration(run: str | Path, *, loop: bool = False):
+    """``RUN/calibration.json`` (``loop``: ``RUN/calibration_loop.json``) or None where the run holds none."""
+    path = Path(run) / (LOOP_FILE if loop else FILE)
     if not path.exists():
         return None
     from .checkpoint import RunError

@@ -75,6 +75,14 @@ class TrainedRun:
             self._calibration = load_calibration(self.path) if self.path is not None else None
         return self._calibration
 
+    @property
+    def loop_calibration(self):
+        """The closed loop's calibration (``RUN/calibration_loop.json``, ``ibg calibrate --loop``), or None."""
+        if not hasattr(self, "_loop_calibration"):
+            from .calibration import load_calibration
+            self._loop_calibration = load_calibration(self.path, loop=True) if self.path is not None else None
+        return self._loop_calibration
+
     def training_trials(self) -> InteractionDataset:
         """The HRI training and validation trials stored in the run (its representation)."""
         from .run import load_run_trials

@@ -57,7 +57,8 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
     for role in MODEL_ROLES:
         if role in runs and role in methods:
             r = runs[role]
-            out[role] = MethodPolicy(r.predictor(backend="numpy"), representation=r.online_representation(),
+            cal = r.loop_calibration if r.loop_calibration is not None else r.calibration
+            out[role] = MethodPolicy(r.predictor(backend="numpy", calibration=cal), representation=r.online_representation(),
                                      rate_hz=rate_hz, execution=execution or r.variant.loop.execution,
                                      ensemble_m=r.variant.loop.ensemble_m if ensemble_m is None else ensemble_m,
                                      samples=samples, sample_index=sample_index, window=r.variant.window,
@@ -166,6 +167,9 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
+                         "calibration": {role: ("closed_loop" if r.loop_calibration is not None else
+                                                "open_loop" if r.calibration is not None else None)
+                                         for role, r in by_role.items() if role in policies},
                          "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),
                          "contact_m": 0.10, "dtw_window_s": 1.0}
     if videos and "hme" in policies:

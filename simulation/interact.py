@@ -40,7 +40,8 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
     """
     env = HumanRobotEnv([rec], home_pose=run.home_pose, ranges=run.joint_ranges,
                         sensor=None if sensor_stream is None else (lambda k: sensor_stream))
-    policy = MethodPolicy(run.predictor(backend="numpy"), representation=run.online_representation(),
+    cal = run.loop_calibration if run.loop_calibration is not None else run.calibration
+    policy = MethodPolicy(run.predictor(backend="numpy", calibration=cal), representation=run.online_representation(),
                           rate_hz=rec.rate_hz, execution=execution or run.variant.loop.execution,
                           ensemble_m=run.variant.loop.ensemble_m if ensemble_m is None else ensemble_m, samples=samples,
                           sample_index=sample_index, window=run.variant.window,

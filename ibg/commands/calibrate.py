@@ -23,6 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--loop", action="store_true",
+                   help="calibrate the closed loop's predictive (futures drawn from the loop's own state while the run "
+                        "drives the simulated robot over the trials): RUN/calibration_loop.json, used by closed-loop "
+                        "and interact")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_calibrate)
 
@@ -31,5 +35,5 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from evaluation.calibrate import calibrate_run
 
     calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet)
+                  progress=not args.quiet, loop=args.loop)
     return 0

@@ -61,3 +61,28 @@ def test_a_broken_calibration_file_is_named_and_can_be_refitted(tmp_path, smoke_
         load_run(run).predictor()
     assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40", "--quiet"]) == 0
     assert load_run(run).calibration.method == "residual"      # the default
+
+
+def test_the_closed_loop_gets_its_own_calibration(tmp_path, smoke_run):
+    """``ibg calibrate --loop`` fits on closed-loop probes (RUN/calibration_loop.json); the
+    closed loop then applies it (and reports the model's own under ``raw``), open loop keeps its own."""
+    from inference.calibration import LOOP_FILE
+    from recordings import InteractionDataset, save_hri
+    from recordings.synthetic import synth_human_robot
+    from simulation.closed_loop import closed_loop
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "20", "--loop",
+                 "--quiet"]) == 0
+    stored = json.loads((run / LOOP_FILE).read_text())
+    assert stored["setting"] == "closed_loop" and stored["method"] == "residual"
+    assert not (run / "calibration.json").exists()
+    tr = load_run(run)
+    assert tr.loop_calibration is not None and tr.calibration is None
+    test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:1]), tmp_path / "test.npz")
+    res = closed_loop([run], str(test), tmp_path / "cl", methods=("hme",), fit_missing=False, progress=False,
+                      videos=False, figures=False, predictive_samples=4, predictive_every=20)
+    e = res["predictive"]["hme"]["recorded"]
+    assert e["calibrated"] and e["raw"]["samples"] == 4
+    assert res["options"]["calibration"] == {"hme": "closed_loop"}
