@@ -87,7 +87,8 @@ def closed_loop_summary(d: Path, hri_test: str, role: str, trials, seed: int) ->
     policy = role if role in ("raw_hr", "raw_r") else "hme"
     methods = (policy,) + (CLOSED_LOOP_BASELINES if role == "hme" else ())
     res = closed_loop([d / "run"], hri_test, d / "closed_loop", methods=methods, videos=False, figures=False,
-                      fit_missing=False, progress=False, seed=seed, trials=trials)
+                      fit_missing=False, progress=False, seed=seed, trials=trials,
+                      predictive_samples=0)        # the loop's predictive check is `ibg closed-loop`'s, not the sweep's
     out = {}
     for name, by_start in res["methods"].items():
         out[name] = {}
