@@ -85,15 +85,16 @@ def main(argv=None):
              "mean_roughness_ratio": roughness(mean, Mk) / roughness(Y, Mk)}
         print(f"{kind:11s} predictive mean: NRMSD {e['nrmsd_mean']:.4f}, roughness ratio "
               f"{e['mean_roughness_ratio']:.2f}", flush=True)
-        for method in ("scale", "residual"):
+        for method in ("scale", "residual_gauss", "residual"):
             cal_S = []
             for k in (0, 1):
                 fit = parts[1 - k][:3]
-                cal = fit_spread(*fit, smooth=a.smooth) if method == "scale" else fit_residual(*fit)
+                cal = (fit_spread(*fit, smooth=a.smooth) if method == "scale" else
+                       fit_residual(*fit, tails=method == "residual"))
                 cal_S.append(cal.apply(parts[k][0], rng=np.random.default_rng(k)))
             e[method] = summary(np.concatenate(cal_S, 1), Y, Mk, a.samples)
         result["predictives"][kind] = e
-        for which in ("raw", "scale", "residual"):
+        for which in ("raw", "scale", "residual_gauss", "residual"):
             s = e[which]
             print(f"{kind:11s} {which:10s} cov50 {s['coverage_50']:.3f} (steps {s['per_step_50_range'][0]:.2f}-"
                   f"{s['per_step_50_range'][1]:.2f})  cov90 {s['coverage_90']:.3f} (steps {s['per_step_90_range'][0]:.2f}-"

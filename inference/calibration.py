@@ -97,7 +97,10 @@ class ResidualCalibration:
     the S samples of one future are replaced by ``m + L_j eps`` (``m`` their mean,
     ``eps ~ N(0, I)`` per sample and joint): Gaussian marginals with the validation
     errors' variance at every step, and their correlation over the horizon, so a sample
-    is as smooth as the errors are. The model then contributes its mean, not its spread:
+    is as smooth as the errors are. With ``info["df"]`` (fitted by :func:`fit_residual`
+    with ``tails=True``) each path is scaled by ``amplitude / sqrt(chi2_df / df)``: a
+    multivariate t whose central 50 % and 90 % intervals both match the validation errors
+    (heavier-tailed than a Gaussian). The model then contributes its mean, not its spread:
     a post-hoc predictive, stated as such (``method = "residual"``)."""
 
     chol: np.ndarray
@@ -123,8 +126,12 @@ class ResidualCalibration:
         rng = rng if rng is not None else np.random.default_rng(0)
         m = samples.mean(0)
         eps = rng.standard_normal(samples.shape)
+        df, amp = self.info.get("df"), float(self.info.get("amplitude", 1.0))
+        if df is not None:      # one chi-square draw per path and joint: a multivariate t, each path smooth
+            w = rng.chisquare(float(df), size=samples.shape[:-2] + (1, J)) / float(df)
+            eps = eps / np.sqrt(w)
         L = self.chol[:, :H, :H]                       # a leading block of a Cholesky factor is the block's
-        return m[None] + np.einsum("jhk,...kj->...hj", L, eps)
+        return m[None] + amp * np.einsum("jhk,...kj->...hj", L, eps)
 
     def to_dict(self) -> dict:
         return {"schema": SCHEMA, "method": self.method,
@@ -216,10 +223,29 @@ def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None =
                                      **(info or {})})
 
 
+DFS = (2.5, 3.0, 4.0, 5.0, 7.0, 10.0, 20.0, 50.0)
+
+
+def fit_tails(r: np.ndarray, sd: np.ndarray) -> tuple[float | None, float]:
+    """``(df, amplitude)`` of a scaled t over the standardised errors ``r / sd`` (pooled):
+    ``df`` (None: Gaussian) from the ratio of their 90 % and 50 % central quantiles, the
+    amplitude so that the 90 % one matches. ``r (n, H, J)``, ``sd (H, J)``."""
+    from scipy import stats
+
+    u = np.abs(r / np.maximum(sd, 1e-12)[None]).ravel()
+    q50, q90 = np.quantile(u, [0.5, 0.9])
+    ratio = q90 / max(q50, 1e-12)
+    cands = [(None, stats.norm)] + [(df, stats.t(df)) for df in DFS]
+    df, d = min(cands, key=lambda c: abs(c[1].ppf(0.95) / c[1].ppf(0.75) - ratio))
+    return df, float(q90 / d.ppf(0.95))
+
+
 def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
-                 info: dict | None = None) -> ResidualCalibration:
+                 info: dict | None = None, tails: bool = True) -> ResidualCalibration:
     """The error model of :class:`ResidualCalibration` from ``samples (S, N, H, J)`` and
-    ``truth (N, H, J)``; only futures observed over the whole horizon are used."""
+    ``truth (N, H, J)``; only futures observed over the whole horizon are used. ``tails``:
+    also fit a t's degrees of freedom and amplitude (:func:`fit_tails`), so that the 50 %
+    and the 90 % intervals both match; ``False``: Gaussian, second moments only."""
     samples, truth, mask = _checked(samples, truth, mask)
     full = mask.all(1)
     N, H, J = truth.shape
@@ -229,4 +255,10 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
     second = np.einsum("nhj,nkj->jhk", r, r) / len(r)                         # (J, H, H)
     jitter = 1e-9 * np.trace(second, axis1=1, axis2=2)[:, None, None] / H + 1e-12
     chol = np.linalg.cholesky(second + jitter * np.eye(H))
-    return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **(info or {})})
+    extra = {}
+    if tails:
+        sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))           # (H, J)
+        df, amp = fit_tails(r, sd)
+        extra = {"df": df, "amplitude": amp}
+    return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **extra,
+                                      **(info or {})})

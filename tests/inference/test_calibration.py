@@ -97,6 +97,35 @@ def test_the_residual_error_model_is_calibrated_and_smooth():
         cal.apply(np.zeros((2, 1, 25, J)))
 
 
+def test_heavy_tailed_errors_get_a_t_error_model():
+    """Errors whose size varies from future to future (a t with 3 degrees of freedom): the
+    Gaussian error model covers too much with its 50 % interval; the fitted t matches 50 % and 90 %."""
+    from inference.calibration import calibration_from_dict, fit_residual
+
+    rng = np.random.default_rng(5)
+    H, J, S = 20, 2, 60
+
+    def world(n):
+        t = np.arange(1, H + 1)[None, :, None] / H
+        mu = rng.normal(size=(n, 1, J))
+        truth = mu + rng.standard_t(3, size=(n, 1, J)) * t
+        return mu[None] + 1e-4 * rng.normal(size=(S, n, H, J)), truth
+
+    fit_s, fit_y = world(3000)
+    gauss, heavy = fit_residual(fit_s, fit_y, tails=False), fit_residual(fit_s, fit_y)
+    assert heavy.info["df"] is not None and heavy.info["df"] <= 5 and "df" not in gauss.info
+    s, y = world(2000)
+    ref50, ref90 = finite_sample_coverage(0.5, S), finite_sample_coverage(0.9, S)
+    g = {lv: M.central_interval_coverage(gauss.apply(s, rng=np.random.default_rng(1)), y, lv)["overall"]
+         for lv in (0.5, 0.9)}
+    h = {lv: M.central_interval_coverage(heavy.apply(s, rng=np.random.default_rng(1)), y, lv)["overall"]
+         for lv in (0.5, 0.9)}
+    assert g[0.5] > ref50 + 0.08                       # the Gaussian is too wide in the middle
+    assert abs(h[0.5] - ref50) < 0.04 and abs(h[0.9] - ref90) < 0.03
+    back = calibration_from_dict(json.loads(json.dumps(heavy.to_dict())))
+    assert back.info["df"] == heavy.info["df"] and back.info["amplitude"] == heavy.info["amplitude"]
+
+
 def test_an_unknown_calibration_method_is_named(tmp_path):
     (tmp_path / "calibration.json").write_text(json.dumps({"schema": "ibg.calibration/1", "method": "magic"}))
     with pytest.raises(RunError, match="unknown calibration method 'magic'"):
