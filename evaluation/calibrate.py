@@ -27,7 +27,8 @@ from .protocol import ProtocolSpec, run_protocols
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
-                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, loop: bool = False):
+                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, loop: bool = False,
+                  collect=None):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -36,7 +37,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     predictive instead (``RUN/calibration_loop.json``): the run drives the simulated robot
     over the trials from both starts (its ``[loop]`` execution, mean commands) and its
     futures are drawn from the loop's own state every ``every`` frames
-    (:class:`simulation.predictive.LoopPredictive`), scored against the recorded robot. The
+    (``collect``: :func:`simulation.predictive.loop_probes`, handed in by ``ibg calibrate
+    --loop``, since evaluation does not import the simulator), scored against the recorded robot. The
     stored validation trials are kept in the run's human representation, which the loop's
     online representation leaves as it is (shoulder frame and arm scale are already applied);
     ``hri`` trials enter the loop as recorded."""
@@ -63,7 +65,9 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     report = (lambda k, rec: say(f"  calibration trial {k + 1}/{len(val)}: {rec.trial} ({rec.action})")) if progress \
         else None
     if loop:
-        c = _loop_probes(tr, val, spec, report)
+        if collect is None:
+            raise ValueError("loop=True needs collect= (simulation.predictive.loop_probes): the closed-loop probes")
+        c = collect(tr, val, spec, report)
         where += ", closed loop from the recorded and the home start"
     else:
         pred = tr.predictor(calibration=None)
@@ -85,23 +89,3 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
             f"step {sd.shape[1]} {sd[:, -1].mean():.3f} rad (mean over joints)")
     return cal
 
-
-def _loop_probes(tr, trials, spec: ProtocolSpec, report=None):
-    """The closed-loop posterior-predictive probes of ``tr`` (uncalibrated) over ``trials``."""
-    from simulation.benchmark import run_episode
-    from simulation.env import STARTS, HumanRobotEnv
-    from simulation.policies import MethodPolicy
-    from simulation.predictive import LoopPredictive
-
-    env = HumanRobotEnv(list(trials), home_pose=tr.home_pose, ranges=tr.joint_ranges)
-    pol = MethodPolicy(tr.predictor(backend="numpy", calibration=None, seed=spec.seed),
-                       representation=tr.online_representation(), rate_hz=tr.rate_hz,
-                       execution=tr.variant.loop.execution, ensemble_m=tr.variant.loop.ensemble_m,
-                       window=tr.variant.window, chunk_frames=tr.variant.loop.chunk_frames or None)
-    probe = LoopPredictive(horizon=spec.horizon, samples=spec.samples, every=spec.every)
-    for k, rec in enumerate(trials):
-        if report:
-            report(k, rec)
-        for start in STARTS:
-            run_episode(env, pol, k, start, seed=spec.seed + k, probe=probe)
-    return probe.collected

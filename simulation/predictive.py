@@ -71,3 +71,25 @@ class LoopPredictive:
                     e["raw"].pop(k)
             e.update(horizon=self.horizon, every=self.every)
         return e
+
+
+def loop_probes(tr, trials, spec, report=None) -> Collected:
+    """The closed-loop posterior-predictive probes of the trained run ``tr`` (uncalibrated)
+    over ``trials`` from both starts: ``spec`` (a :class:`~evaluation.protocol.ProtocolSpec`)
+    gives the horizon, draws and spacing; ``report(k, rec)`` is told each trial."""
+    from .benchmark import run_episode
+    from .env import STARTS, HumanRobotEnv
+    from .policies import MethodPolicy
+
+    env = HumanRobotEnv(list(trials), home_pose=tr.home_pose, ranges=tr.joint_ranges)
+    pol = MethodPolicy(tr.predictor(backend="numpy", calibration=None, seed=spec.seed),
+                       representation=tr.online_representation(), rate_hz=tr.rate_hz,
+                       execution=tr.variant.loop.execution, ensemble_m=tr.variant.loop.ensemble_m,
+                       window=tr.variant.window, chunk_frames=tr.variant.loop.chunk_frames or None)
+    probe = LoopPredictive(horizon=spec.horizon, samples=spec.samples, every=spec.every)
+    for k, rec in enumerate(trials):
+        if report:
+            report(k, rec)
+        for start in STARTS:
+            run_episode(env, pol, k, start, seed=spec.seed + k, probe=probe)
+    return probe.collected

@@ -33,7 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from evaluation.calibrate import calibrate_run
+    from simulation.predictive import loop_probes
 
     calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet, loop=args.loop)
+                  progress=not args.quiet, loop=args.loop, collect=loop_probes if args.loop else None)
     return 0
