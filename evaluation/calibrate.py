@@ -27,18 +27,18 @@ from .protocol import ProtocolSpec, run_protocols
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
-                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, loop: bool = False,
-                  collect=None):
+                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
     ``"synthetic"``; refused where they are training trials of the run). Never the trials
-    the calibrated predictive is then judged on. ``loop``: calibrate the closed loop's
-    predictive instead (``RUN/calibration_loop.json``): the run drives the simulated robot
-    over the trials from both starts (its ``[loop]`` execution, mean commands) and its
-    futures are drawn from the loop's own state every ``every`` frames
-    (``collect``: :func:`simulation.predictive.loop_probes`, handed in by ``ibg calibrate
-    --loop``, since evaluation does not import the simulator), scored against the recorded robot. The
+    the calibrated predictive is then judged on. ``collect``: calibrate the closed loop's
+    predictive instead (``RUN/calibration_loop.json``) on what ``collect(run, trials, spec,
+    report)`` gathers -- :func:`simulation.predictive.loop_probes`, handed in by ``ibg
+    calibrate --loop``, since evaluation does not import the simulator: the run drives the
+    simulated robot over the trials from both starts (its ``[loop]`` execution, mean
+    commands) and its futures are drawn from the loop's own state every ``every`` frames,
+    scored against the recorded robot. The
     stored validation trials are kept in the run's human representation, which the loop's
     online representation leaves as it is (shoulder frame and arm scale are already applied);
     ``hri`` trials enter the loop as recorded."""
@@ -47,6 +47,7 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     if method not in CALIBRATIONS:
         raise ValueError(f"method must be one of {sorted(CALIBRATIONS)}, got {method!r}")
     say = print if progress else (lambda *a, **k: None)
+    loop = collect is not None
     tr = load_run(run)
     from inference.run import load_run_trials
     if hri is not None:
@@ -65,8 +66,6 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     report = (lambda k, rec: say(f"  calibration trial {k + 1}/{len(val)}: {rec.trial} ({rec.action})")) if progress \
         else None
     if loop:
-        if collect is None:
-            raise ValueError("loop=True needs collect= (simulation.predictive.loop_probes): the closed-loop probes")
         c = collect(tr, val, spec, report)
         where += ", closed loop from the recorded and the home start"
     else:
@@ -88,4 +87,3 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
         say(f"wrote {path}: residual error model, std step 1 {sd[:, 0].mean():.3f} rad, "
             f"step {sd.shape[1]} {sd[:, -1].mean():.3f} rad (mean over joints)")
     return cal
-

@@ -44,6 +44,11 @@ STAGE4_OBJECTIVES = ("teacher_forced", "free_running", "both")
 ROLLOUT_LATENTS = ("mean", "sample")
 
 
+def decoded_windows(T: int, stride: int) -> int:
+    """Windows a free-running rollout over ``T`` frames decodes: ``ceil((T - 1) / stride)``."""
+    return -(-(T - 1) // stride)
+
+
 class EmbodimentSteps:
     """One step of the robot chain, one definition for the torch module and its numpy mirror:
     needs ``rnn``, ``z_head``, ``robot_channels``, ``input_dim`` and ``ops``.
@@ -172,7 +177,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         pyro.module(self.name, self)
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
-        n = -(-(T - 1) // stride)
+        n = decoded_windows(T, stride)
         at = torch.arange(n) * stride + 1          # the frame each decoded window starts at
         with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
             with pyro.plate("steps", n, dim=-1), pyro.poutine.scale(scale=float(stride)):
@@ -192,7 +197,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
             return
         sub = select(batch, idx)
         B, T = sub["xr"].shape[:2]
-        n = -(-(T - 1) // stride)
+        n = decoded_windows(T, stride)
         with pyro.plate("rollouts", size or B, subsample=torch.arange(B), dim=-2):
             with pyro.plate("steps", n, dim=-1), pyro.poutine.scale(scale=float(stride)):
                 pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))

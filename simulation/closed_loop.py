@@ -23,7 +23,7 @@ from recordings.errors import DataError
 
 from .benchmark import METHODS, SCHEMA, ReplayPolicy, aggregate, episode_metrics, run_episode
 from .env import STARTS, HumanRobotEnv
-from .policies import MethodPolicy
+from .policies import MethodPolicy, loop_calibration, run_policy
 from .predictive import LoopPredictive
 from .render import FrameWriter, frame_stride
 
@@ -56,13 +56,8 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
     rep = main.online_representation
     for role in MODEL_ROLES:
         if role in runs and role in methods:
-            r = runs[role]
-            cal = r.loop_calibration if r.loop_calibration is not None else r.calibration
-            out[role] = MethodPolicy(r.predictor(backend="numpy", calibration=cal), representation=r.online_representation(),
-                                     rate_hz=rate_hz, execution=execution or r.variant.loop.execution,
-                                     ensemble_m=r.variant.loop.ensemble_m if ensemble_m is None else ensemble_m,
-                                     samples=samples, sample_index=sample_index, window=r.variant.window,
-                                     chunk_frames=chunk_frames or r.variant.loop.chunk_frames or None)
+            out[role] = run_policy(runs[role], rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m,
+                                   chunk_frames=chunk_frames, samples=samples, sample_index=sample_index)
     baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
     for name, make in baselines.items():
@@ -167,9 +162,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
-                         "calibration": {role: ("closed_loop" if r.loop_calibration is not None else
-                                                "open_loop" if r.calibration is not None else None)
-                                         for role, r in by_role.items() if role in policies},
+                         "calibration": {role: loop_calibration(r)[1] for role, r in by_role.items()
+                                         if role in policies},
                          "home_pose_rad": main.home_pose.tolist(), "joint_ranges_rad": ranges.tolist(),
                          "contact_m": 0.10, "dtw_window_s": 1.0}
     if videos and "hme" in policies:
@@ -266,23 +260,21 @@ def table(result: dict) -> str:
                   "coverage near the expected value (quantiles of S draws); CRPS and energy score lower is better.",
                   "", "| method | start | probes | coverage 50 % | coverage 90 % (expected) | 90 % at step 1 / last | "
                   "CRPS | energy score | roughness ratio |", "|---|---|---|---|---|---|---|---|---|"]
+        def row(label, s, e, expected):
+            ps = e["per_step_90"]
+            exp = f" ({_f(e['expected_if_calibrated_90'], 2)})" if expected else ""
+            return (f"| {label} | {s} | {e['predictions']} | {_f(e['coverage_50'], 2)} | "
+                    f"{_f(e['coverage_90'], 2)}{exp} | {_f(ps[0], 2)} / {_f(ps[-1], 2)} | {_f(e.get('crps_mean'))} | "
+                    f"{_f(e.get('energy_score_mean'), 2)} | {_f(e.get('roughness_ratio'), 1)} |")
+
         for name, by_start in result["predictive"].items():
             for s in starts:
                 e = by_start.get(s)
                 if not e:
                     continue
-                ps = e["per_step_90"]
-                lines.append(f"| {LABELS.get(name, name)} | {s} | {e['predictions']} | {_f(e['coverage_50'], 2)} | "
-                             f"{_f(e['coverage_90'], 2)} ({_f(e['expected_if_calibrated_90'], 2)}) | "
-                             f"{_f(ps[0], 2)} / {_f(ps[-1], 2)} | {_f(e.get('crps_mean'))} | "
-                             f"{_f(e.get('energy_score_mean'), 2)} | {_f(e.get('roughness_ratio'), 1)} |")
+                lines.append(row(LABELS.get(name, name), s, e, True))
                 if isinstance(e.get("raw"), dict):
-                    r = e["raw"]
-                    lines.append(f"| {LABELS.get(name, name)}, uncalibrated | {s} | {r['predictions']} | "
-                                 f"{_f(r['coverage_50'], 2)} | {_f(r['coverage_90'], 2)} | "
-                                 f"{_f(r['per_step_90'][0], 2)} / {_f(r['per_step_90'][-1], 2)} | "
-                                 f"{_f(r.get('crps_mean'))} | {_f(r.get('energy_score_mean'), 2)} | "
-                                 f"{_f(r.get('roughness_ratio'), 1)} |")
+                    lines.append(row(f"{LABELS.get(name, name)}, uncalibrated", s, e["raw"], False))
     if "latency_ms" in result:
         lat = result["latency_ms"]
         lines += ["", f"Latency of the paper's method per step (one thread): p50 {lat['p50']:.3f} ms, "

@@ -19,7 +19,7 @@ from recordings.atomic import atomic_path, write_text
 
 from .benchmark import ReplayPolicy, episode_metrics, run_episode
 from .env import CONTACT_M, HumanRobotEnv
-from .policies import MethodPolicy
+from .policies import run_policy
 from .render import FrameWriter, frame_stride
 
 
@@ -40,12 +40,8 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
     """
     env = HumanRobotEnv([rec], home_pose=run.home_pose, ranges=run.joint_ranges,
                         sensor=None if sensor_stream is None else (lambda k: sensor_stream))
-    cal = run.loop_calibration if run.loop_calibration is not None else run.calibration
-    policy = MethodPolicy(run.predictor(backend="numpy", calibration=cal), representation=run.online_representation(),
-                          rate_hz=rec.rate_hz, execution=execution or run.variant.loop.execution,
-                          ensemble_m=run.variant.loop.ensemble_m if ensemble_m is None else ensemble_m, samples=samples,
-                          sample_index=sample_index, window=run.variant.window,
-                          chunk_frames=chunk_frames or run.variant.loop.chunk_frames or None)
+    policy = run_policy(run, rate_hz=rec.rate_hz, execution=execution, ensemble_m=ensemble_m,
+                        chunk_frames=chunk_frames, samples=samples, sample_index=sample_index)
     stride = frame_stride(rec.rate_hz, fps) if out_dir is not None and render != "none" else 0
     ep = run_episode(env, policy, 0, start, snapshot_every=stride, warmup=warmup)
     replay = run_episode(env, ReplayPolicy(env), 0, "recorded")

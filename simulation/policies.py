@@ -122,3 +122,32 @@ class MethodPolicy:
             num = num + wt * w[age]
             den += wt
         return num / den
+
+
+def loop_calibration(run) -> tuple[object, str | None]:
+    """The post-hoc calibration a trained run's predictive carries in the loop, and which:
+    ``RUN/calibration_loop.json`` (``"closed_loop"``), else ``RUN/calibration.json``
+    (``"open_loop"``), else ``(None, None)``."""
+    if run.loop_calibration is not None:
+        return run.loop_calibration, "closed_loop"
+    if run.calibration is not None:
+        return run.calibration, "open_loop"
+    return None, None
+
+
+def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, execution: str | None = None,
+               ensemble_m: float | None = None, chunk_frames: int | None = None, samples: int = 0,
+               sample_index: int = 0, seed: int | None = None) -> MethodPolicy:
+    """A trained run (:class:`~inference.trained.TrainedRun`) as a closed-loop policy: its numpy
+    predictor (with :func:`loop_calibration`, or the model's own predictive with
+    ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
+    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` are not given."""
+    kw = {} if seed is None else {"seed": seed}
+    loop = run.variant.loop
+    return MethodPolicy(run.predictor(backend="numpy", calibration=loop_calibration(run)[0] if calibrated else None,
+                                      **kw),
+                        representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
+                        execution=execution or loop.execution,
+                        ensemble_m=loop.ensemble_m if ensemble_m is None else ensemble_m,
+                        samples=samples, sample_index=sample_index, window=run.variant.window,
+                        chunk_frames=chunk_frames or loop.chunk_frames or None)

@@ -64,11 +64,9 @@ class LoopPredictive:
             return None
         e = calibration({"m": self.collected}).get("m")
         if e is not None:
-            for k in [k for k in e if k.startswith("per_joint")]:
-                e.pop(k)
-            if isinstance(e.get("raw"), dict):
-                for k in [k for k in e["raw"] if k.startswith("per_joint")]:
-                    e["raw"].pop(k)
+            for part in (e, e.get("raw")):
+                for k in [k for k in (part or {}) if k.startswith("per_joint")]:
+                    part.pop(k)
             e.update(horizon=self.horizon, every=self.every)
         return e
 
@@ -79,13 +77,10 @@ def loop_probes(tr, trials, spec, report=None) -> Collected:
     gives the horizon, draws and spacing; ``report(k, rec)`` is told each trial."""
     from .benchmark import run_episode
     from .env import STARTS, HumanRobotEnv
-    from .policies import MethodPolicy
+    from .policies import run_policy
 
     env = HumanRobotEnv(list(trials), home_pose=tr.home_pose, ranges=tr.joint_ranges)
-    pol = MethodPolicy(tr.predictor(backend="numpy", calibration=None, seed=spec.seed),
-                       representation=tr.online_representation(), rate_hz=tr.rate_hz,
-                       execution=tr.variant.loop.execution, ensemble_m=tr.variant.loop.ensemble_m,
-                       window=tr.variant.window, chunk_frames=tr.variant.loop.chunk_frames or None)
+    pol = run_policy(tr, calibrated=False, seed=spec.seed)
     probe = LoopPredictive(horizon=spec.horizon, samples=spec.samples, every=spec.every)
     for k, rec in enumerate(trials):
         if report:

@@ -33,8 +33,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from evaluation.calibrate import calibrate_run
-    from simulation.predictive import loop_probes
+
+    collect = None
+    if args.loop:          # the simulator is loaded only for the closed loop's calibration
+        from simulation.predictive import loop_probes as collect
 
     calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet, loop=args.loop, collect=loop_probes if args.loop else None)
+                  progress=not args.quiet, collect=collect)
     return 0
