@@ -23,7 +23,7 @@ from recordings import Normaliser
 from . import checkpoint as ckpt
 from .data import Prepared, chunk_sequences, sequence_tensors, target_windows, window_tensor
 from .svi import FitResult, fit_stage
-from .variant import Variant, dump_variant
+from .variant import Variant, VariantError, dump_variant
 
 STAGES = (1, 2, 3, 4)
 STAGE_NAMES = {1: "human motion embedding", 2: "task dynamics", 3: "robot motion embedding",
@@ -77,7 +77,6 @@ def resolve_device(spec: str) -> torch.device:
     if spec == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if spec == "cuda" and not torch.cuda.is_available():
-        from .variant import VariantError
         raise VariantError("train.device = 'cuda', but torch sees no CUDA device here (use 'auto' or 'cpu')")
     if spec not in ("cpu", "cuda"):
         raise ValueError(f"train.device must be 'auto', 'cpu' or 'cuda', got {spec!r}")
@@ -232,23 +231,38 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         return out, int(mask.sum())
 
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
-    fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent, stride=m.free_running_stride)
+    if spec.rollout_segment % m.free_running_stride:
+        raise VariantError(f"train.rollout_segment ({spec.rollout_segment}) must be a multiple of "
+                           f"model.free_running_stride ({m.free_running_stride})")
+    fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent, stride=m.free_running_stride,
+              segment=spec.rollout_segment)
     if m.stage4_objective != "teacher_forced" and m.rollout_home_fraction > 0:
         tr, va, nv = _home_starts(tr, va, nv, data, m.rollout_home_fraction)
     batch_size = spec.batch_size
     if m.stage4_objective == "teacher_forced":
         return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs, spec)
 
+    tf_size = None
+    if m.stage4_objective == "both" and spec.chunk_frames:   # the teacher-forced half on chunks
+        tr = dict(tr, _tf=chunk_sequences({k: tr[k] for k in ("xr", "u", "qr_loc", "qr_scale", "mask")},
+                                          spec.chunk_frames, spec.burn_in))
+        tf_size = tr["_tf"]["mask"].shape[0]
+
     def inputs(b, idx):
+        b = dict(b)
         if "_home" in b:     # draw this step's start poses: home for a random share of the rollouts
-            b = dict(b)
             home, frac = b.pop("_home"), b.pop("_home_fraction")
             at_home = torch.rand(b["xr"].shape[0], device=b["xr"].device) < frac
             b["xr0"] = torch.where(at_home[:, None], home.expand_as(b["xr"][:, 0]), b["xr"][:, 0])
         if m.stage4_objective == "free_running":
             return (b,), {"idx": idx, "size": b["mask"].shape[0]}
-        _, kw = emb.svi_inputs(b, idx)
-        return (b,), {**kw, "idx": idx}
+        tf = b.pop("_tf", None)
+        if tf is None:
+            _, kw = emb.svi_inputs(b, idx)
+            return (b,), {**kw, "idx": idx}
+        # the chunks' own minibatch: batch_size chunks (train.chunk_frames), the rollouts batch_size trials
+        (sub,), kw = emb.svi_inputs(tf, _subsample(tf["mask"].shape[0], batch_size))
+        return (b,), {"pass_": kw["pass_"], "size": b["mask"].shape[0], "idx": idx, "tf": sub}
 
     if m.stage4_objective == "free_running":
         def model(b, *, pass_=None, size=None, idx=None):
@@ -257,12 +271,12 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         def guide(b, *, pass_=None, size=None, idx=None):
             emb.free_running_guide(b, idx=idx, size=size, **fr)
     else:   # both: the paper's teacher-forced KL plus the free-running likelihood
-        def model(b, *, pass_=None, size=None, idx=None):
-            emb.model(select(b, idx), pass_=pass_, size=size)
+        def model(b, *, pass_=None, size=None, idx=None, tf=None):
+            emb.model(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
             emb.free_running_model(b, idx=idx, size=size, **fr)
 
-        def guide(b, *, pass_=None, size=None, idx=None):
-            emb.guide(select(b, idx), pass_=pass_, size=size)
+        def guide(b, *, pass_=None, size=None, idx=None, tf=None):
+            emb.guide(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
             emb.free_running_guide(b, idx=idx, size=size, **fr)
     return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs, spec, chunk=False)
 

@@ -140,6 +140,10 @@ class TrainSpec:
     #: 0 keeps whole trials. ``batch_size`` then counts chunks.
     chunk_frames: int = bounded(0, lo=0)
     burn_in: int = bounded(40, lo=0)
+    #: free-running stage 4: truncated back-propagation through its rollouts, in segments of this
+    #: many frames (a multiple of ``model.free_running_stride``). The whole rollout still runs (the
+    #: same windows are scored); the gradient stops at segment boundaries. 0: through the whole trial
+    rollout_segment: int = bounded(0, lo=0)
     #: where a stage is fitted: "auto" (CUDA where torch sees a GPU, else the CPU), "cpu" or "cuda".
     #: Checkpoints are written from the CPU either way; predictions and the closed loop run on the CPU
     device: str = choice("auto", "cpu", "cuda", default="auto")

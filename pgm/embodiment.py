@@ -49,6 +49,20 @@ def decoded_windows(T: int, stride: int) -> int:
     return -(-(T - 1) // stride)
 
 
+def _cat_states(states: list):
+    """Concatenate recurrent states (tensors, or LSTM pairs) along the batch."""
+    if isinstance(states[0], tuple):
+        return tuple(torch.cat(parts, 0) for parts in zip(*states))
+    return torch.cat(states, 0)
+
+
+def _edge_pad(x: torch.Tensor, T: int) -> torch.Tensor:
+    """``(B, t, ...)`` -> ``(B, T, ...)``, ``T >= t``, repeating the last frame."""
+    if x.shape[1] >= T:
+        return x[:, :T]
+    return torch.cat([x, x[:, -1:].expand(x.shape[0], T - x.shape[1], *x.shape[2:])], 1)
+
+
 class EmbodimentSteps:
     """One step of the robot chain, one definition for the torch module and its numpy mirror:
     needs ``rnn``, ``z_head``, ``robot_channels``, ``input_dim`` and ``ops``.
@@ -77,6 +91,24 @@ class EmbodimentSteps:
         z = loc if eps is None else loc + scale * eps
         win = decoder.decode(z)
         return win + last[:, None] if relative else win
+
+    def roll(self, state, last, u_next, decoder, n: int, *, relative: bool, eps=None, stride: int = 1,
+             keep_every: int = 0):
+        """``n`` windows from ``state`` and the last consumed frame ``last (B, R)``;
+        ``u_next (B, >= (n - 1) * stride, U)`` the inputs consumed with the fed-back frames.
+        Returns the windows ``(B, n, w, R)`` and, with ``keep_every = k``, the ``(state, last)``
+        before every ``k``-th window."""
+        wins, marks = [], []
+        for i in range(n):
+            if keep_every and i % keep_every == 0:
+                marks.append((state, last))
+            win = self.next_window(state, decoder, last, eps=None if eps is None else eps[:, i], relative=relative)
+            wins.append(win)
+            if i < n - 1:                        # the last window's frames are never consumed
+                for j in range(stride):
+                    last = win[:, j]
+                    state = self.step(state, last, u_next[:, i * stride + j])
+        return self.ops.stack(wins, 1), marks
 
 
 class EmbodimentMapping(EmbodimentSteps, nn.Module):
@@ -132,7 +164,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
     # ------------------------------------------------------------ free running
     def free_run(self, xr0: torch.Tensor, u: torch.Tensor, decoder, *, relative: bool,
-                 eps: torch.Tensor | None = None, stride: int = 1) -> torch.Tensor:
+                 eps: torch.Tensor | None = None, stride: int = 1, segment: int = 0) -> torch.Tensor:
         """The robot chain on its own, exactly as in the closed loop.
 
         ``xr0 (B, R)`` the first recorded frame (the start pose), ``u (B, T, U)``. The state
@@ -142,27 +174,55 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         executes, ``stride = k`` as the ``chunk`` execution does. Returns the windows
         ``(B, N, w, R)``, ``N = ceil((T - 1) / stride)`` (``[:, i]`` predicts frames ``i * stride + 1 ..``);
         ``eps (B, N, Z)`` draws ``z^r = loc + scale * eps`` (``None``: the means).
+
+        ``segment = K`` frames (with gradients enabled): truncated back-propagation through
+        the rollout. The whole rollout runs once without gradients, its state and last frame
+        kept every ``K`` frames; then the ``ceil(N / (K / stride))`` segments run again as one
+        batch from those (detached) starts, ``K / stride`` windows each, with gradients. The
+        windows are the same as the whole rollout's (the forward pass is unchanged); the
+        gradient stops at segment boundaries, and the sequential path with gradients is ``K``
+        frames instead of ``T``. ``K`` is a multiple of ``stride``; 0: the whole trial.
         """
         B, T = u.shape[:2]
         if not 1 <= stride <= decoder.window:
             raise ValueError(f"stride must be in 1..{decoder.window} (the window), got {stride}")
+        if segment < 0 or segment % stride:
+            raise ValueError(f"segment must be 0 or a positive multiple of stride={stride}, got {segment}")
+        n = decoded_windows(T, stride)
         state = self.step(self.initial_state(B, like=xr0), xr0, u[:, 0])
-        last = xr0
-        wins = []
-        t = 0
-        while t < T - 1:
-            i = len(wins)
-            win = self.next_window(state, decoder, last, eps=None if eps is None else eps[:, i], relative=relative)
-            wins.append(win)
-            for j in range(min(stride, T - 1 - t)):
-                last = win[:, j]
-                if t + 1 < T - 1:
-                    state = self.step(state, last, u[:, t + 1])
-                t += 1
-        return torch.stack(wins, 1)
+        per = segment // stride
+        if not per or per >= n or not torch.is_grad_enabled():
+            return self.roll(state, xr0, u[:, 1:], decoder, n, relative=relative, eps=eps, stride=stride)[0]
+        marks = self._segment_starts(state, xr0, u, decoder, n, relative=relative, eps=eps, stride=stride,
+                                     every=per)
+        marks[0] = (state, xr0)                 # the first segment keeps its gradient to the start
+        k = len(marks)
+        states = _cat_states([m[0] for m in marks])                  # (k * B, H), segment-major
+        lasts = torch.cat([m[1] for m in marks], 0)
+        span = per * stride                      # frames fed back per segment
+        u_next = _edge_pad(u[:, 1:], k * span)   # (B, k * span, U)
+        u_seg = u_next.reshape(B, k, span, -1).transpose(0, 1).reshape(k * B, span, -1)
+        e_seg = None
+        if eps is not None:
+            e = torch.cat([eps, eps.new_zeros(B, k * per - n, eps.shape[-1])], 1) if k * per > n else eps
+            e_seg = e.reshape(B, k, per, -1).transpose(0, 1).reshape(k * B, per, -1)
+        wins, _ = self.roll(states, lasts, u_seg, decoder, per, relative=relative, eps=e_seg, stride=stride)
+        wins = wins.reshape(k, B, *wins.shape[1:]).transpose(0, 1).reshape(B, k * per, *wins.shape[2:])
+        return wins[:, :n]
+
+    def _segment_starts(self, state, xr0, u, decoder, n, *, relative, eps, stride, every):
+        """``(state, last)`` before every ``every``-th window of the whole rollout, computed
+        without gradients (in inference mode, then copied out as plain tensors)."""
+        det = (lambda s: tuple(x.detach() for x in s)) if isinstance(state, tuple) else (lambda s: s.detach())
+        with torch.inference_mode():
+            marks = self.roll(det(state), xr0.detach(), u[:, 1:].detach(), decoder, n, relative=relative,
+                              eps=None if eps is None else eps.detach(), stride=stride, keep_every=every)[1]
+        clone = (lambda s: tuple(x.clone() for x in s)) if isinstance(state, tuple) else (lambda s: s.clone())
+        return [(clone(st), last.clone()) for st, last in marks]
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
-                           idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1) -> None:
+                           idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1,
+                           segment: int = 0) -> None:
         """The robot chain's generative program, scored against the recorded windows.
 
         ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, optionally ``xr0 (B, R)`` the start pose
@@ -171,7 +231,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         ``target_mask (B, T, w)``; the window decoded after frame ``t`` is scored against
         ``target[:, t + 1]`` (:meth:`free_run`, every ``stride`` frames; each scored window then
         counts ``stride`` times, so that the objective weighs the same frames whatever the
-        stride); ``decoder`` the frozen stage-3 embedding. Its plates are ``rollouts`` and
+        stride); ``decoder`` the frozen stage-3 embedding; ``segment`` truncates the
+        back-propagation through the rollout (:meth:`free_run`). Its plates are ``rollouts`` and
         ``steps`` (so that the ``both`` objective can run it beside the teacher-forced program).
         """
         pyro.module(self.name, self)
@@ -185,13 +246,15 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                 if latent == "sample":
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
                 xr0 = sub["xr0"] if "xr0" in sub else sub["xr"][:, 0]
-                wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps, stride=stride)
+                wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps, stride=stride,
+                                     segment=segment)
                 fm = sub["target_mask"][:, at]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
                 pyro.sample("x_r", obs, obs=sub["target"][:, at])
 
     def free_running_guide(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
-                           idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1) -> None:
+                           idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1,
+                           segment: int = 0) -> None:
         pyro.module(self.name, self)
         if latent != "sample":
             return

@@ -1,4 +1,6 @@
 """Truncated back-propagation: trials cut into chunks with an unscored burn-in."""
+from pathlib import Path
+
 import torch
 
 from inference.data import chunk_sequences
@@ -69,3 +71,49 @@ def test_chunk_padding_repeats_the_last_frame_so_scales_stay_positive():
     last = out["x"][-1, :, 0]
     assert last[:9].tolist() == list(range(16, 25)) and bool((last[9:] == 24).all())
     assert int(out["mask"][-1].sum()) == 5
+
+
+def test_stage4_both_on_chunks_and_segments_scores_what_whole_trials_score():
+    """Stage 4's ``both`` objective with ``train.chunk_frames`` (the teacher-forced half on
+    chunks, a minibatch of ``batch_size`` of them) and ``train.rollout_segment`` (truncated
+    back-propagation through the free-running half): with every chunk in the step and a
+    burn-in as long as the trials, its loss is the whole-trial loss; the gradient differs."""
+    import dataclasses
+
+    import pyro
+    from pyro.infer import TraceMeanField_ELBO
+
+    from inference import load_variant
+    from inference.data import prepare
+    from inference.staged import build_models, data_channels, stage_problem
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
+    v = dataclasses.replace(v, model=dataclasses.replace(v.model, rollout_home_fraction=0.0))
+    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1))
+    torch.manual_seed(0)
+    models = build_models(v, *data_channels(data))
+    T = max(r.n_frames for r in data.hri_fit)
+
+    def problem(**train):
+        spec = dataclasses.replace(v.stage_train(4), **{"batch_size": 10_000, **train})
+        return stage_problem(4, dataclasses.replace(v, stages={**v.stages, 4: spec}), data, models)
+
+    whole, cut = problem(), problem(chunk_frames=16, burn_in=T, rollout_segment=8)
+    (b,), kw = cut.train_args(1)
+    assert kw["tf"]["mask"].shape[1] == 16 + T and kw["tf"]["mask"].sum() == b["mask"].sum()
+    elbo = TraceMeanField_ELBO()
+
+    def loss_and_grad(p):
+        pyro.clear_param_store()
+        args, kw = p.train_args(1)
+        loss = elbo.differentiable_loss(p.model, p.guide, *args, **kw)
+        params = [q for q in models.embodiment.parameters()]
+        return loss.detach(), torch.autograd.grad(loss, params)
+
+    (lw, gw), (lc, gc) = loss_and_grad(whole), loss_and_grad(cut)
+    assert torch.allclose(lw, lc, rtol=1e-4), (lw, lc)
+    assert not all(torch.allclose(a, b_, rtol=1e-3) for a, b_ in zip(gw, gc))
+    small = problem(chunk_frames=16, burn_in=4, batch_size=3)
+    (_,), kw = small.train_args(1)
+    assert kw["tf"]["mask"].shape == (3, 20)

@@ -217,3 +217,46 @@ def test_mixed_sources_score_no_jsd_or_partner_kl_for_single_humans_and_weight_t
     unw.compute_log_prob()
     assert torch.allclose(kl1[nb_p:], 0.25 * unw.nodes["kl_1"]["log_prob"][nb_p:], atol=1e-5)
     assert torch.allclose(kl1[:nb_p], unw.nodes["kl_1"]["log_prob"][:nb_p], atol=1e-5)
+
+
+@pytest.mark.parametrize("stride,latent,cell", [(1, "mean", "gru"), (2, "sample", "gru"), (1, "mean", "lstm")])
+def test_segmented_free_run_has_the_whole_rollouts_windows_and_a_truncated_gradient(stride, latent, cell):
+    """``segment = K``: the same windows as the whole rollout, with gradients that stop at
+    the segment boundaries (checked against a rollout detached there by hand)."""
+    torch.manual_seed(0)
+    T_ = 23
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    emb.requires_grad_(False)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8, cell=cell)
+    xr0, u = torch.randn(B, 7), torch.randn(B, T_, D_)
+    n = -(-(T_ - 1) // stride)
+    eps = torch.randn(B, n, Z) if latent == "sample" else None
+    K = 3 * stride * 2                      # six windows of stride 1, or three of stride 2 ... per segment
+    whole = m.free_run(xr0, u, emb, relative=False, eps=eps, stride=stride)
+    seg = m.free_run(xr0, u, emb, relative=False, eps=eps, stride=stride, segment=K)
+    assert seg.shape == whole.shape == (B, n, 4, 7)
+    assert torch.allclose(seg, whole, atol=1e-5)
+    # the gradient: as a rollout whose state and last frame are detached every K frames
+    per = K // stride
+    g_seg = torch.autograd.grad((seg * torch.linspace(0, 1, n)[None, :, None, None]).sum(), list(m.parameters()))
+    state, last, wins = m.step(m.initial_state(B), xr0, u[:, 0]), xr0, []
+    for i in range(n):
+        if i and i % per == 0:
+            state = tuple(s.detach() for s in state) if isinstance(state, tuple) else state.detach()
+            last = last.detach()
+        w = m.next_window(state, emb, last, eps=None if eps is None else eps[:, i])
+        wins.append(w)
+        for j in range(stride):
+            last = w[:, j]
+            state = m.step(state, last, u[:, min(i * stride + j + 1, T_ - 1)])
+    by_hand = torch.stack(wins, 1)
+    g_hand = torch.autograd.grad((by_hand * torch.linspace(0, 1, n)[None, :, None, None]).sum(), list(m.parameters()))
+    for a, b_ in zip(g_seg, g_hand):
+        assert torch.allclose(a, b_, atol=1e-5)
+    g_whole = torch.autograd.grad((whole * torch.linspace(0, 1, n)[None, :, None, None]).sum(), list(m.parameters()))
+    assert not all(torch.allclose(a, b_, atol=1e-5) for a, b_ in zip(g_seg, g_whole))   # truncated: not the same
+    # without gradients (validation) a segmented rollout is the whole one
+    with torch.no_grad():
+        assert torch.allclose(m.free_run(xr0, u, emb, relative=False, eps=eps, stride=stride, segment=K), whole, atol=1e-5)
+    with pytest.raises(ValueError, match="segment"):
+        m.free_run(xr0, u, emb, relative=False, stride=2, segment=3)
