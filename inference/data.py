@@ -189,7 +189,8 @@ def chunk_sequences(batch: dict, chunk: int, burn_in: int) -> dict:
     first ``burn_in`` frames (none for the first chunk) only warm the recurrent state up:
     their mask is False. Chunks without a scored frame are dropped; the last chunk of a
     trial is padded with its last frame (mask False), so scales stay valid distributions. Every tensor of the
-    batch is cut the same way: ``(n_chunks, burn_in + chunk, ...)``.
+    batch is cut the same way: ``(n_chunks, burn_in + chunk, ...)``; per-trial values ``(B,)``
+    (``pair``, ``weight``) become each chunk's ``(n_chunks,)``.
     """
     mask = batch["mask"]
     B, T = mask.shape
@@ -204,6 +205,9 @@ def chunk_sequences(batch: dict, chunk: int, burn_in: int) -> dict:
             if not m.any():
                 continue
             for k, v in batch.items():
+                if v.dim() == 1:       # a per-trial value (``pair``, ``weight``): each chunk keeps its trial's
+                    pieces[k].append(v[b])
+                    continue
                 x = (m if k == "mask" else v[b])[lo:start + chunk]
                 pad = L - x.shape[0]
                 if pad:    # the mask pads False; data repeat their last frame (scales stay valid)

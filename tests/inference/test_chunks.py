@@ -117,3 +117,13 @@ def test_stage4_both_on_chunks_and_segments_scores_what_whole_trials_score():
     small = problem(chunk_frames=16, burn_in=4, batch_size=3)
     (_,), kw = small.train_args(1)
     assert kw["tf"]["mask"].shape == (3, 20)
+
+
+def test_chunks_keep_per_trial_values():
+    """A mixed-source stage-2 batch carries ``pair`` and ``weight`` per trial: every chunk keeps its trial's."""
+    x = torch.randn(2, 30, 3)
+    batch = {"x1": x, "mask": torch.ones(2, 30, dtype=torch.bool), "pair": torch.tensor([True, False]),
+             "weight": torch.tensor([1.0, 0.5])}
+    c = chunk_sequences(batch, chunk=10, burn_in=5)
+    assert c["pair"].tolist() == [True] * 3 + [False] * 3 and c["weight"].tolist() == [1.0] * 3 + [0.5] * 3
+    assert c["x1"].shape == (6, 15, 3)
