@@ -76,6 +76,12 @@ class Prepared:
     #: fitted (fine-tuned) on besides the pairs
     dynamics_hri_train: InteractionDataset | None = None
     dynamics_hri_val: InteractionDataset | None = None
+    human_augmented: InteractionDataset | None = None   #: stages 1-2's training trials and their augmented copies
+
+    @property
+    def human_fit(self) -> InteractionDataset:
+        """What stages 1-2 are fitted on: the augmented training trials, else the training trials."""
+        return self.human_augmented if self.human_augmented is not None else self.human_train
 
     @property
     def hri_fit(self) -> InteractionDataset:
@@ -104,8 +110,36 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
     robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
     augmented = speed_augmented(hri_split.train, v) if v.data.speed_augment > 0 else None
     extra = (hri_split.train, hri_split.val) if v.data.dynamics_data in ("both", "hhi_then_hri") else (None, None)
+    h_aug = dynamics_augmented(h_train, streams, v) if v.data.dynamics_augment_copies else None
     return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented,
-                    *extra)
+                    *extra, human_augmented=h_aug)
+
+
+def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Variant) -> InteractionDataset:
+    """The trials and ``data.dynamics_augment_copies`` copies of each: every person (stream)
+    of a copy turned about their shoulder by its own random heading and elevation, the copy
+    played at a random speed (``data.dynamics_yaw_deg``, ``dynamics_pitch_deg``,
+    ``dynamics_speed``; seeded by the variant's seed). The copies' ids end in ``~k``; the
+    normalisation stays the one fitted on the trials themselves."""
+    import dataclasses
+
+    from recordings.resample import resample_recording
+    from recordings.transforms import turn_about_origin
+
+    d = v.data
+    rng = np.random.default_rng([v.seed, 14])
+    out = list(ds)
+    for k in range(1, d.dynamics_augment_copies + 1):
+        for r in ds:
+            c = r
+            for s in streams:
+                yaw, pitch = np.deg2rad(rng.uniform(-1, 1, 2) * [d.dynamics_yaw_deg, d.dynamics_pitch_deg])
+                c = turn_about_origin(c, s, yaw=float(yaw), pitch=float(pitch))
+            speed = 1.0 + rng.uniform(-1, 1) * d.dynamics_speed
+            if d.dynamics_speed > 0:
+                c = dataclasses.replace(resample_recording(c, v.rate_hz / speed), rate_hz=r.rate_hz)
+            out.append(dataclasses.replace(c, trial=f"{r.trial}~{k}"))
+    return InteractionDataset(out, name=ds.name)
 
 
 def speeds(v: Variant) -> list[float]:

@@ -173,7 +173,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
     if stage in (1, 3):
         emb = models.module(stage)
         if stage == 1:
-            tr = window_tensor(data.human_train, data.human_streams, data.human_norm, w, origin)
+            tr = window_tensor(data.human_fit, data.human_streams, data.human_norm, w, origin)
             va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
             if v.data.dynamics_data == "both":                # the HRI humans too
                 tr = _cat_windows(tr, window_tensor(data.dynamics_hri_train, ("human",), data.human_norm, w, origin))
@@ -203,7 +203,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
                 out[f"q{s}_loc"], out[f"q{s}_scale"] = encode_sequence_windows(models.human, win)
                 out["mask"] = mask
             return out, int(out["mask"].sum())
-        (tr, nt), (va, nv) = batch(data.human_train), batch(data.human_val)
+        (tr, nt), (va, nv) = batch(data.human_fit), batch(data.human_val)
         if v.data.dynamics_data == "both":
             weight = v.data.hri_dynamics_weight
             (tr2, nt2), (va2, nv2) = batch(data.dynamics_hri_train, ("human",)), batch(data.dynamics_hri_val, ("human",))
@@ -388,7 +388,7 @@ def _finetune_dynamics(v: Variant, data: Prepared, models: Models, module, log, 
     """``dynamics_data = "hhi_then_hri"``: stage 2, fitted on the pairs, continues on the HRI
     humans alone (single-person sequences, no JSD) for ``dynamics_finetune_steps`` steps."""
     humans = dataclasses.replace(data, human_train=data.dynamics_hri_train, human_val=data.dynamics_hri_val,
-                                 human_streams=("human",))
+                                 human_augmented=None, human_streams=("human",))
     fv = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="hri"))
     problem = stage_problem(2, fv, humans, models)
     spec = dataclasses.replace(v.stage_train(2), steps=v.data.dynamics_finetune_steps)

@@ -42,9 +42,14 @@ class FitResult:
 
 
 def make_optimizer(spec: TrainSpec):
+    """The stage's Pyro optimiser; ``lr_final < 1`` decays the learning rate geometrically
+    to ``lr * lr_final`` at step ``steps`` (ClippedAdam's per-step factor ``lrd``)."""
     if spec.optimizer == "adam":
+        if spec.lr_final != 1.0:
+            raise ValueError(f"train.lr_final = {spec.lr_final} needs optimizer = 'clipped_adam' (got 'adam')")
         return Adam({"lr": spec.lr, "weight_decay": spec.weight_decay})
-    return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm, "weight_decay": spec.weight_decay})
+    lrd = spec.lr_final ** (1.0 / spec.steps)      # ClippedAdam multiplies before each step
+    return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm, "weight_decay": spec.weight_decay, "lrd": lrd})
 
 
 def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *,

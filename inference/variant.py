@@ -8,12 +8,13 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
 * top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
-  ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+  ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
+  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
-  (overrides): ``optimizer``, ``lr``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
+  (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
@@ -68,6 +69,15 @@ class DataSpec:
     #: person and the robot are sped up together, as a faster or slower partner would be
     speed_augment: float = bounded(0.0, lo=0.0, hi=0.5)
     speed_copies: int = bounded(4, lo=1)
+    #: training-time augmentation of what stages 1-2 are fitted on (issue 14): this many copies of
+    #: each training trial, every person of a copy turned about their own shoulder by a random
+    #: heading (uniform in +- dynamics_yaw_deg about the vertical) and elevation (+-
+    #: dynamics_pitch_deg about the lateral axis), the trial played at a random speed in
+    #: 1 +- dynamics_speed (0: none). Validation trials are never augmented
+    dynamics_augment_copies: int = bounded(0, lo=0)
+    dynamics_yaw_deg: float = bounded(0.0, lo=0.0, hi=180.0)
+    dynamics_pitch_deg: float = bounded(0.0, lo=0.0, hi=90.0)
+    dynamics_speed: float = bounded(0.0, lo=0.0, hi=0.5)
     synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
 
 
@@ -124,6 +134,9 @@ class ModelSpec:
 class TrainSpec:
     optimizer: str = choice("adam", "clipped_adam", default="clipped_adam")
     lr: float = bounded(1e-3, lo=0.0, lo_open=True)
+    #: learning-rate schedule: the fraction of ``lr`` reached at the last step, decayed
+    #: geometrically step by step (ClippedAdam's ``lrd``; 1: constant). Needs clipped_adam
+    lr_final: float = bounded(1.0, lo=0.0, hi=1.0, lo_open=True)
     #: L2 penalty of the optimiser on every parameter (Adam's weight_decay; 0: none)
     weight_decay: float = bounded(0.0, lo=0.0)
     batch_size: int = bounded(256, lo=1)

@@ -127,3 +127,33 @@ def test_chunks_keep_per_trial_values():
     c = chunk_sequences(batch, chunk=10, burn_in=5)
     assert c["pair"].tolist() == [True] * 3 + [False] * 3 and c["weight"].tolist() == [1.0] * 3 + [0.5] * 3
     assert c["x1"].shape == (6, 15, 3)
+
+
+def test_dynamics_augmentation_turns_and_retimes_copies_of_the_training_trials_only():
+    import dataclasses
+
+    import numpy as np
+
+    from inference.data import prepare
+    from inference.variant import Variant
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    v = Variant()
+    v = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_augment_copies=2, dynamics_yaw_deg=30.0,
+                                                        dynamics_pitch_deg=40.0, dynamics_speed=0.2))
+    hhi, hri = synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1)
+    data = prepare(v, hhi, hri)
+    plain = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_augment_copies=0)), hhi, hri)
+    assert data.human_augmented is not None and plain.human_augmented is None
+    assert len(data.human_fit) == 3 * len(data.human_train) and data.human_fit is not data.human_train
+    assert [str(r.trial) for r in data.human_val] == [str(r.trial) for r in plain.human_val]   # never augmented
+    assert np.allclose(data.human_norm.mean["human"], plain.human_norm.mean["human"])          # fitted on the trials
+    by_id = {str(r.trial): r for r in data.human_train}
+    for c in [r for r in data.human_fit if "~" in str(r.trial)][:6]:
+        r = by_id[str(c.trial).split("~")[0]]
+        assert abs(c.n_frames / r.n_frames - 1) <= 0.25 + 1e-6          # retimed within 1 +- 0.2
+        for s in ("human", "partner"):       # every person turned about the shoulder: distances kept
+            a = np.linalg.norm(r.streams[s][0].reshape(3, 3), axis=-1)
+            b = np.linalg.norm(c.streams[s][0].reshape(3, 3), axis=-1)
+            assert np.allclose(a, b, atol=1e-4)
+        assert not np.allclose(c.streams["human"][0], r.streams["human"][0], atol=1e-3)

@@ -228,3 +228,32 @@ def test_device_auto_fits_where_torch_can_and_checkpoints_from_the_cpu(tmp_path,
         if expected == "cpu":
             for name in a:
                 assert torch.equal(a[name], b[name]), (stage, name)
+
+
+def test_lr_final_decays_the_learning_rate_to_its_fraction_at_the_last_step():
+    import dataclasses
+
+    import pyro
+    import pyro.distributions as dist
+    from pyro.infer import SVI, Trace_ELBO
+
+    from inference.svi import make_optimizer
+    from inference.variant import TrainSpec
+
+    spec = dataclasses.replace(TrainSpec(), lr=0.01, steps=20, lr_final=0.1)
+    pyro.clear_param_store()
+
+    def model():           # a parameter of the model itself, fitted by maximum likelihood
+        pyro.sample("x", dist.Normal(pyro.param("w", torch.tensor(0.5)), 1.0), obs=torch.tensor(2.0))
+
+    def guide():
+        pass
+
+    opt = make_optimizer(spec)
+    svi = SVI(model, guide, opt, Trace_ELBO())
+    for _ in range(spec.steps):
+        svi.step()
+    (o,) = opt.optim_objs.values()
+    assert abs(o.param_groups[0]["lr"] - 0.001) < 1e-9
+    with pytest.raises(ValueError, match="lr_final"):
+        make_optimizer(dataclasses.replace(spec, optimizer="adam"))

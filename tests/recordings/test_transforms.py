@@ -2,7 +2,7 @@
 import numpy as np
 
 from recordings import HUMAN_CHANNELS, Recording
-from recordings.transforms import OnlineHumanFrame, causal_arm_scale, scale_arm, shoulder_frame
+from recordings.transforms import OnlineHumanFrame, causal_arm_scale, scale_arm, shoulder_frame, turn_about_origin
 
 
 def _arm(T=120, seed=0, length=0.4):
@@ -37,3 +37,17 @@ def test_online_equals_offline_frame_by_frame():
     assert np.all(s[20:] == s[19]) and abs(np.median(np.linalg.norm(off[40:, 6:9] - off[40:, 3:6], axis=1)
                                                  + np.linalg.norm(off[40:, 3:6] - off[40:, 0:3], axis=1)) - 0.55) < 0.02
     assert np.all(np.isnan(rep(np.full(9, np.nan))))
+
+
+def test_turning_about_the_shoulder_keeps_the_arm_and_turns_it_as_stated():
+    x = shoulder_frame(_rec(_arm(seed=1))).streams["human"]
+    pts = x.reshape(-1, 3, 3)
+    y = turn_about_origin(_rec(x), "human", yaw=0.3, pitch=-0.5).streams["human"].reshape(-1, 3, 3)
+    np.testing.assert_allclose(np.linalg.norm(y, axis=-1), np.linalg.norm(pts, axis=-1), atol=1e-5)  # about the origin
+    np.testing.assert_allclose(np.linalg.norm(y[:, 2] - y[:, 1], axis=-1),
+                               np.linalg.norm(pts[:, 2] - pts[:, 1], axis=-1), atol=1e-5)           # the forearm's length
+    point = np.tile(np.array([1.0, 0.0, 0.0], np.float32), 3)[None].repeat(2, 0)
+    down = turn_about_origin(_rec(point), "human", pitch=np.pi / 2).streams["human"][0, :3]
+    left = turn_about_origin(_rec(point), "human", yaw=np.pi / 2).streams["human"][0, :3]
+    np.testing.assert_allclose(down, [0, 0, -1], atol=1e-6)    # a point in front goes down
+    np.testing.assert_allclose(left, [0, 1, 0], atol=1e-6)     # ... or to the left (y)
