@@ -118,13 +118,14 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
 def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Variant) -> InteractionDataset:
     """The trials and ``data.dynamics_augment_copies`` copies of each: every person (stream)
     of a copy turned about their shoulder by its own random heading and elevation, the copy
-    played at a random speed (``data.dynamics_yaw_deg``, ``dynamics_pitch_deg``,
-    ``dynamics_speed``; seeded by the variant's seed). The copies' ids end in ``~k``; the
+    played at a random speed, each person's arm re-proportioned (``data.dynamics_yaw_deg``,
+    ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``; seeded by the
+    variant's seed). The copies' ids end in ``~k``; the
     normalisation stays the one fitted on the trials themselves."""
     import dataclasses
 
     from recordings.resample import resample_recording
-    from recordings.transforms import turn_about_origin
+    from recordings.transforms import reproportion_arm, turn_about_origin
 
     d = v.data
     rng = np.random.default_rng([v.seed, 14])
@@ -135,6 +136,9 @@ def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Vari
             for s in streams:
                 yaw, pitch = np.deg2rad(rng.uniform(-1, 1, 2) * [d.dynamics_yaw_deg, d.dynamics_pitch_deg])
                 c = turn_about_origin(c, s, yaw=float(yaw), pitch=float(pitch))
+                if d.dynamics_segment_ratio:
+                    a = float(rng.uniform(-1, 1) * d.dynamics_segment_ratio)
+                    c = reproportion_arm(c, s, upper=1.0 + a, fore=1.0 - a)
             speed = 1.0 + rng.uniform(-1, 1) * d.dynamics_speed
             if d.dynamics_speed > 0:
                 c = dataclasses.replace(resample_recording(c, v.rate_hz / speed), rate_hz=r.rate_hz)

@@ -9,7 +9,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
-  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``
@@ -78,6 +78,9 @@ class DataSpec:
     dynamics_yaw_deg: float = bounded(0.0, lo=0.0, hi=180.0)
     dynamics_pitch_deg: float = bounded(0.0, lo=0.0, hi=90.0)
     dynamics_speed: float = bounded(0.0, lo=0.0, hi=0.5)
+    #: ... and its proportions changed: the upper arm scaled by 1 + a, the forearm by 1 - a,
+    #: a uniform in +- dynamics_segment_ratio per person (the sets' segments differ: docs/evaluation.md)
+    dynamics_segment_ratio: float = bounded(0.0, lo=0.0, hi=0.5)
     synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
 
 

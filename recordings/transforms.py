@@ -103,6 +103,17 @@ def turn_about_origin(rec: Recording, stream: str, *, yaw: float = 0.0, pitch: f
     return rec.with_streams({**rec.streams, stream: pts.reshape(len(x), 9).astype(x.dtype)})
 
 
+def reproportion_arm(rec: Recording, stream: str, *, upper: float = 1.0, fore: float = 1.0) -> Recording:
+    """Stream ``stream`` (``(T, 9)``) with its upper arm scaled by ``upper`` and its forearm by
+    ``fore``, every frame: the elbow moves along the shoulder-elbow line, the wrist keeps its
+    direction from the elbow (the shoulder stays)."""
+    x = _check(rec, stream)
+    sh, el, wr = x[:, 0:3], x[:, 3:6], x[:, 6:9]
+    el2 = sh + upper * (el - sh)
+    wr2 = el2 + fore * (wr - el)
+    return rec.with_streams({**rec.streams, stream: np.concatenate([sh, el2, wr2], 1).astype(x.dtype)})
+
+
 class OnlineHumanFrame:
     """The human representation applied frame by frame, causally (the online loop).
 

@@ -2,7 +2,8 @@
 import numpy as np
 
 from recordings import HUMAN_CHANNELS, Recording
-from recordings.transforms import OnlineHumanFrame, causal_arm_scale, scale_arm, shoulder_frame, turn_about_origin
+from recordings.transforms import (OnlineHumanFrame, causal_arm_scale, reproportion_arm, scale_arm, shoulder_frame,
+                                   turn_about_origin)
 
 
 def _arm(T=120, seed=0, length=0.4):
@@ -51,3 +52,15 @@ def test_turning_about_the_shoulder_keeps_the_arm_and_turns_it_as_stated():
     left = turn_about_origin(_rec(point), "human", yaw=np.pi / 2).streams["human"][0, :3]
     np.testing.assert_allclose(down, [0, 0, -1], atol=1e-6)    # a point in front goes down
     np.testing.assert_allclose(left, [0, 1, 0], atol=1e-6)     # ... or to the left (y)
+
+
+def test_reproportioning_scales_each_segment_and_keeps_the_joint_directions():
+    x = _arm(seed=2)
+    y = reproportion_arm(_rec(x), "human", upper=1.2, fore=0.8).streams["human"]
+    sh, el, wr = x[:, 0:3], x[:, 3:6], x[:, 6:9]
+    sh2, el2, wr2 = y[:, 0:3], y[:, 3:6], y[:, 6:9]
+    np.testing.assert_allclose(sh2, sh)
+    np.testing.assert_allclose(np.linalg.norm(el2 - sh2, axis=1), 1.2 * np.linalg.norm(el - sh, axis=1), rtol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(wr2 - el2, axis=1), 0.8 * np.linalg.norm(wr - el, axis=1), rtol=1e-5)
+    unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
+    np.testing.assert_allclose(unit(wr2 - el2), unit(wr - el), atol=1e-5)
