@@ -8,7 +8,7 @@ from inference.variant import VariantError, dump_variant, load_variant, variant_
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
-@pytest.mark.parametrize("name", ["paper", "raw_hr", "raw_r", "hri_only", "smoke", "demo", "open_loop"])
+@pytest.mark.parametrize("name", sorted(f.stem for f in CONFIGS.glob("*.toml")))
 def test_shipped_configs_load(name):
     v = load_variant(CONFIGS / f"{name}.toml")
     assert v.name == name and v.rate_hz == 40.0 and v.horizon == 40
@@ -78,6 +78,9 @@ def test_new_fields_are_checked():
 
     for raw, msg in (({"model": {"stage4_objective": "sometimes"}}, "model.stage4_objective"),
                      ({"model": {"rollout_home_fraction": 1.5}}, "model.rollout_home_fraction"),
+                     ({"train": {"rollout_segment": -1}}, "train.rollout_segment"),
+                     ({"train": {"lr_final": 0.0}}, "train.lr_final"),
+                     ({"data": {"dynamics_pitch_deg": 100.0}}, "data.dynamics_pitch_deg"),
                      ({"loop": {"execution": "chunked"}}, "loop.execution"),
                      ({"train": {"chunk_frames": -1}}, "train.chunk_frames"),
                      ({"data": {"speed_augment": 0.9}}, "data.speed_augment")):
