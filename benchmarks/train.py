@@ -3,10 +3,11 @@
 Stages 1-2 on NuiSI (``../shared/data/nuisi/hhi.npz``), stages 3-4 on the YuMi training
 trials (``../shared/data/buetepage_hri/train.npz``), with ``configs/paper.toml`` (or
 ``--config``). ``--compare FILE`` fits a second variant on the same data in the same run
-(e.g. the previous code path: whole trials instead of chunks) and prints the ratios,
-since these machines are noisy. Peak memory is the process's maximum resident set size.
+and prints the ratios, since these machines are noisy: ``benchmarks/whole_trials.toml`` is
+the previous code path (stages 2 and 4 back-propagating through whole trials). Peak memory
+is the process's maximum resident set size.
 
-    python benchmarks/train.py [--config configs/paper.toml] [--compare OTHER.toml] [--stages 1,2,3,4]
+    python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
 """
 from __future__ import annotations
 
