@@ -124,7 +124,6 @@ def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Vari
     normalisation stays the one fitted on the trials themselves."""
     import dataclasses
 
-    from recordings.resample import resample_recording
     from recordings.transforms import reproportion_arm, turn_about_origin
 
     d = v.data
@@ -141,7 +140,7 @@ def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Vari
                     c = reproportion_arm(c, s, upper=1.0 + a, fore=1.0 - a)
             speed = 1.0 + rng.uniform(-1, 1) * d.dynamics_speed
             if d.dynamics_speed > 0:
-                c = dataclasses.replace(resample_recording(c, v.rate_hz / speed), rate_hz=r.rate_hz)
+                c = played_at(c, speed)
             out.append(dataclasses.replace(c, trial=f"{r.trial}~{k}"))
     return InteractionDataset(out, name=ds.name)
 
@@ -159,14 +158,21 @@ def speed_augmented(ds: InteractionDataset, v: Variant) -> InteractionDataset:
     ids end in ``@speed``; they are training trials only (never validation)."""
     import dataclasses
 
-    from recordings.resample import resample_recording
-
     out = list(ds)
     for s in speeds(v):
         for r in ds:
-            fast = resample_recording(r, v.rate_hz / s)
-            out.append(dataclasses.replace(fast, rate_hz=r.rate_hz, trial=f"{r.trial}@{s:.3f}"))
+            out.append(dataclasses.replace(played_at(r, s), trial=f"{r.trial}@{s:.3f}"))
     return InteractionDataset(out, name=f"{ds.name} (speed-augmented)")
+
+
+def played_at(rec, speed: float):
+    """``rec`` played at ``speed`` (``> 1``: faster): resampled to ``rate / speed`` and read at
+    its own rate."""
+    import dataclasses
+
+    from recordings.resample import resample_recording
+
+    return dataclasses.replace(resample_recording(rec, rec.rate_hz / speed), rate_hz=rec.rate_hz)
 
 
 def _t(x: np.ndarray) -> torch.Tensor:

@@ -16,7 +16,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
-  ``chunk_frames``, ``burn_in``
+  ``chunk_frames``, ``burn_in``, ``rollout_segment``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
 """
 from __future__ import annotations

@@ -49,6 +49,11 @@ def decoded_windows(T: int, stride: int) -> int:
     return -(-(T - 1) // stride)
 
 
+def _map_state(fn, state):
+    """``fn`` applied to a recurrent state: a tensor, or each tensor of an LSTM pair."""
+    return tuple(fn(x) for x in state) if isinstance(state, tuple) else fn(state)
+
+
 def _cat_states(states: list):
     """Concatenate recurrent states (tensors, or LSTM pairs) along the batch."""
     if isinstance(states[0], tuple):
@@ -213,12 +218,11 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
     def _segment_starts(self, state, xr0, u, decoder, n, *, relative, eps, stride, every):
         """``(state, last)`` before every ``every``-th window of the whole rollout, computed
         without gradients (in inference mode, then copied out as plain tensors)."""
-        det = (lambda s: tuple(x.detach() for x in s)) if isinstance(state, tuple) else (lambda s: s.detach())
         with torch.inference_mode():
-            marks = self.roll(det(state), xr0.detach(), u[:, 1:].detach(), decoder, n, relative=relative,
-                              eps=None if eps is None else eps.detach(), stride=stride, keep_every=every)[1]
-        clone = (lambda s: tuple(x.clone() for x in s)) if isinstance(state, tuple) else (lambda s: s.clone())
-        return [(clone(st), last.clone()) for st, last in marks]
+            marks = self.roll(_map_state(torch.Tensor.detach, state), xr0.detach(), u[:, 1:].detach(), decoder, n,
+                              relative=relative, eps=None if eps is None else eps.detach(), stride=stride,
+                              keep_every=every)[1]
+        return [(_map_state(torch.Tensor.clone, st), last.clone()) for st, last in marks]
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
                            idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1,

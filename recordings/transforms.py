@@ -94,11 +94,10 @@ def turn_about_origin(rec: Recording, stream: str, *, yaw: float = 0.0, pitch: f
     shoulder frame: the shoulder at frame 0) by ``pitch`` radians about the lateral axis
     (y; positive lowers a point in front), then ``yaw`` about the vertical (z; positive
     turns x towards y). Body-frame axes: x forward, y left, z up."""
+    from scipy.spatial.transform import Rotation
+
     x = _check(rec, stream)
-    cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
-    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    Ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    R = Rz @ Ry
+    R = Rotation.from_euler("ZY", [yaw, pitch]).as_matrix()      # intrinsic: Rz(yaw) @ Ry(pitch)
     pts = x.reshape(len(x), 3, 3) @ R.T
     return rec.with_streams({**rec.streams, stream: pts.reshape(len(x), 9).astype(x.dtype)})
 

@@ -65,8 +65,9 @@ class LoopPredictive:
         e = calibration({"m": self.collected}).get("m")
         if e is not None:
             for part in (e, e.get("raw")):
-                for k in [k for k in (part or {}) if k.startswith("per_joint")]:
-                    part.pop(k)
+                if isinstance(part, dict):
+                    for k in [k for k in part if k.startswith("per_joint")]:
+                        part.pop(k)
             e.update(horizon=self.horizon, every=self.every)
         return e
 
