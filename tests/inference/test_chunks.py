@@ -157,3 +157,22 @@ def test_dynamics_augmentation_turns_and_retimes_copies_of_the_training_trials_o
             b = np.linalg.norm(c.streams[s][0].reshape(3, 3), axis=-1)
             assert np.allclose(a, b, atol=1e-4)
         assert not np.allclose(c.streams["human"][0], r.streams["human"][0], atol=1e-3)
+
+
+def test_a_rollout_segment_that_is_no_multiple_of_the_stride_is_refused_naming_both_fields():
+    import dataclasses
+
+    import pytest
+
+    from inference import load_variant
+    from inference.data import prepare
+    from inference.staged import build_models, data_channels, stage_problem
+    from inference.variant import VariantError
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
+    v = dataclasses.replace(v, model=dataclasses.replace(v.model, free_running_stride=2),
+                            stages={**v.stages, 4: dataclasses.replace(v.stage_train(4), rollout_segment=3)})
+    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1))
+    with pytest.raises(VariantError, match=r"train.rollout_segment \(3\).*model.free_running_stride \(2\)"):
+        stage_problem(4, v, data, build_models(v, *data_channels(data)))
