@@ -124,15 +124,19 @@ def _subsample(B: int, batch_size: int) -> torch.Tensor | None:
 
 
 def _sequence_problem(module, model, guide, train: dict, val: dict | None, units: tuple[int, int],
-                      batch_size: int, inputs: Callable, spec=None, chunk: bool = True) -> StageProblem:
-    """Minibatches of trials (or of chunks, with ``spec.chunk_frames``); validation on whole trials."""
+                      batch_size: int, inputs: Callable, spec=None, chunk: bool = True,
+                      perturb: Callable | None = None) -> StageProblem:
+    """Minibatches of trials (or of chunks, with ``spec.chunk_frames``); validation on whole trials.
+    ``perturb(batch)``: a copy of the training batch with this step's training-time noise
+    (never applied to validation)."""
     if spec is not None and spec.chunk_frames and chunk:
         train = chunk_sequences(train, spec.chunk_frames, spec.burn_in)
     if spec is not None:      # the data live where the stage is fitted (train.device)
         dev = resolve_device(spec.device)
         train, val = to_device(train, dev), to_device(val, dev)
     B = train["mask"].shape[0]
-    return StageProblem(model, guide, lambda step: inputs(train, _subsample(B, batch_size)),
+    perturb = perturb or (lambda b: b)
+    return StageProblem(model, guide, lambda step: inputs(perturb(train), _subsample(B, batch_size)),
                         (lambda: inputs(val, None)) if val is not None else None, units[0], max(units[1], 1))
 
 
@@ -225,12 +229,22 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         xr, win, mask = sequence_tensors(ds, "robot", data.robot_norm, "robot", w, origin)
         qloc, qscale = encode_sequence_windows(models.robot, win)
         xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w, origin)
-        out = {"xr": xr, "u": human_input(v, models, xh), "qr_loc": qloc, "qr_scale": qscale, "mask": mask}
+        u, u_scale = human_input(v, models, xh, scale=True)
+        out = {"xr": xr, "u": u, "qr_loc": qloc, "qr_scale": qscale, "mask": mask}
+        if m.stage4_input_noise:
+            out["u_scale"] = u_scale * m.stage4_input_noise
         if m.stage4_objective != "teacher_forced":
             out["target"], out["target_mask"] = target_windows(ds, "robot", data.robot_norm, w)
         return out, int(mask.sum())
 
+    if m.stage4_input_noise and m.stage4_input == "none":
+        raise VariantError("model.stage4_input_noise needs an input stream (model.stage4_input is 'none')")
+    if m.rollout_feedback_noise and m.stage4_objective == "teacher_forced":
+        raise VariantError("model.rollout_feedback_noise needs free-running rollouts "
+                           "(model.stage4_objective is 'teacher_forced')")
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
+    if va is not None:
+        va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed
     if spec.rollout_segment % m.free_running_stride:
         raise VariantError(f"train.rollout_segment ({spec.rollout_segment}) must be a multiple of "
                            f"model.free_running_stride ({m.free_running_stride})")
@@ -240,12 +254,13 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         tr, va, nv = _home_starts(tr, va, nv, data, m.rollout_home_fraction)
     batch_size = spec.batch_size
     if m.stage4_objective == "teacher_forced":
-        return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs, spec)
+        return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs, spec,
+                                 perturb=lambda b: _perturbed(b, 0.0))
 
     tf_size = None
     if m.stage4_objective == "both" and spec.chunk_frames:   # the teacher-forced half on chunks
-        tr = dict(tr, _tf=chunk_sequences({k: tr[k] for k in ("xr", "u", "qr_loc", "qr_scale", "mask")},
-                                          spec.chunk_frames, spec.burn_in))
+        keys = ("xr", "u", "qr_loc", "qr_scale", "mask") + (("u_scale",) if "u_scale" in tr else ())
+        tr = dict(tr, _tf=chunk_sequences({k: tr[k] for k in keys}, spec.chunk_frames, spec.burn_in))
         tf_size = tr["_tf"]["mask"].shape[0]
 
     def inputs(b, idx):
@@ -278,7 +293,27 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         def guide(b, *, pass_=None, size=None, idx=None, tf=None):
             emb.guide(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
             emb.free_running_guide(b, idx=idx, size=size, **fr)
-    return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs, spec, chunk=False)
+    def perturb(b):
+        out = _perturbed(b, m.rollout_feedback_noise)
+        if "_tf" in out:
+            out["_tf"] = _perturbed(out["_tf"], 0.0)
+        return out
+    return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs, spec, chunk=False,
+                             perturb=perturb)
+
+
+def _perturbed(b: dict, feedback_noise: float) -> dict:
+    """A copy of a stage-4 batch with this step's training-time perturbations drawn: ``u`` around
+    its mean where the batch carries ``u_scale`` (``model.stage4_input_noise``), and the noise
+    ``feedback_noise (B, T, R)`` that the free-running rollouts add to the frames they feed back
+    (``model.rollout_feedback_noise``). Validation batches carry neither."""
+    b = dict(b)
+    scale = b.pop("u_scale", None)
+    if scale is not None:
+        b["u"] = b["u"] + scale * torch.randn_like(b["u"])
+    if feedback_noise and "target" in b:
+        b["feedback_noise"] = feedback_noise * torch.randn_like(b["xr"])
+    return b
 
 
 def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: float):
@@ -298,15 +333,18 @@ def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: f
 
 
 @torch.no_grad()
-def human_input(v: Variant, models: Models, xh: torch.Tensor) -> torch.Tensor:
-    """Stage 4's input stream ``u (B, T, U)`` from the normalised human frames ``xh (B, T, Dh)``."""
+def human_input(v: Variant, models: Models, xh: torch.Tensor, *, scale: bool = False):
+    """Stage 4's input stream ``u (B, T, U)`` from the normalised human frames ``xh (B, T, Dh)``;
+    with ``scale``, also ``(u, u_scale)``: p(d_t | h_t)'s scale for ``dynamics``, ones for
+    ``human_raw`` (the units of ``model.stage4_input_noise``)."""
     kind = v.model.stage4_input
     if kind == "dynamics":
-        loc, _ = models.dynamics.dynamics(xh)
-        return loc
-    if kind == "human_raw":
-        return xh
-    return xh.new_zeros(xh.shape[:2] + (0,))
+        loc, sd = models.dynamics.dynamics(xh)
+    elif kind == "human_raw":
+        loc, sd = xh, torch.ones_like(xh)
+    else:
+        loc = sd = xh.new_zeros(xh.shape[:2] + (0,))
+    return (loc, sd) if scale else loc
 
 
 # ---------------------------------------------------------------- the run

@@ -12,7 +12,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``
+  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -131,6 +131,16 @@ class ModelSpec:
     #: Gaussian smoothing (std, frames) of the predicted robot futures along the horizon, mean and
     #: samples (0: none): removes the jumps between decoded windows (inference.predictor)
     predictive_smoothing: float = bounded(0.0, lo=0.0)
+    #: stage 4 in training only (a regulariser; 0: off): the input stream u is drawn around what
+    #: the frozen stage 2 gives. For "dynamics" u_t ~ N(loc, (k * scale)^2) with p(d_t | h_t)'s own
+    #: scale (k = 1: d sampled from the model instead of its mean); for "human_raw" N(x^h_t, k^2)
+    #: in normalised units. Validation and prediction always use the mean
+    stage4_input_noise: float = bounded(0.0, lo=0.0)
+    #: free-running stage 4 in training only (0: off): Gaussian noise of this std (normalised
+    #: units) added to every robot frame the rollout feeds back, so that the chain learns to
+    #: return to the demonstration from states its own errors lead to (as DART perturbs a
+    #: demonstrator); the scored windows are the recorded ones
+    rollout_feedback_noise: float = bounded(0.0, lo=0.0)
 
 
 @dataclass(frozen=True)

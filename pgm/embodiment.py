@@ -98,9 +98,10 @@ class EmbodimentSteps:
         return win + last[:, None] if relative else win
 
     def roll(self, state, last, u_next, decoder, n: int, *, relative: bool, eps=None, stride: int = 1,
-             keep_every: int = 0):
+             keep_every: int = 0, noise=None):
         """``n`` windows from ``state`` and the last consumed frame ``last (B, R)``;
-        ``u_next (B, >= (n - 1) * stride, U)`` the inputs consumed with the fed-back frames.
+        ``u_next (B, >= (n - 1) * stride, U)`` the inputs consumed with the fed-back frames;
+        ``noise`` (like ``u_next``, ``R`` channels) added to the fed-back frames (training).
         Returns the windows ``(B, n, w, R)`` and, with ``keep_every = k``, the ``(state, last)``
         before every ``k``-th window."""
         wins, marks = [], []
@@ -111,7 +112,7 @@ class EmbodimentSteps:
             wins.append(win)
             if i < n - 1:                        # the last window's frames are never consumed
                 for j in range(stride):
-                    last = win[:, j]
+                    last = win[:, j] if noise is None else win[:, j] + noise[:, i * stride + j]
                     state = self.step(state, last, u_next[:, i * stride + j])
         return self.ops.stack(wins, 1), marks
 
@@ -169,7 +170,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
     # ------------------------------------------------------------ free running
     def free_run(self, xr0: torch.Tensor, u: torch.Tensor, decoder, *, relative: bool,
-                 eps: torch.Tensor | None = None, stride: int = 1, segment: int = 0) -> torch.Tensor:
+                 eps: torch.Tensor | None = None, stride: int = 1, segment: int = 0,
+                 noise: torch.Tensor | None = None) -> torch.Tensor:
         """The robot chain on its own, exactly as in the closed loop.
 
         ``xr0 (B, R)`` the first recorded frame (the start pose), ``u (B, T, U)``. The state
@@ -187,6 +189,9 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         windows are the same as the whole rollout's (the forward pass is unchanged); the
         gradient stops at segment boundaries, and the sequential path with gradients is ``K``
         frames instead of ``T``. ``K`` is a multiple of ``stride``; 0: the whole trial.
+
+        ``noise (B, T, R)``: added to the fed-back frames (``[:, t]`` to frame ``t``; frame 0, the
+        start pose, is never perturbed) -- ``model.rollout_feedback_noise`` in training.
         """
         B, T = u.shape[:2]
         if not 1 <= stride <= decoder.window:
@@ -196,10 +201,12 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         n = decoded_windows(T, stride)
         state = self.step(self.initial_state(B, like=xr0), xr0, u[:, 0])
         per = segment // stride
+        nz = None if noise is None else noise[:, 1:]
         if not per or per >= n or not torch.is_grad_enabled():
-            return self.roll(state, xr0, u[:, 1:], decoder, n, relative=relative, eps=eps, stride=stride)[0]
+            return self.roll(state, xr0, u[:, 1:], decoder, n, relative=relative, eps=eps, stride=stride,
+                             noise=nz)[0]
         marks = self._segment_starts(state, xr0, u, decoder, n, relative=relative, eps=eps, stride=stride,
-                                     every=per)
+                                     every=per, noise=nz)
         marks[0] = (state, xr0)                 # the first segment keeps its gradient to the start
         k = len(marks)
         states = _cat_states([m[0] for m in marks])                  # (k * B, H), segment-major
@@ -211,17 +218,21 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         if eps is not None:
             e = torch.cat([eps, eps.new_zeros(B, k * per - n, eps.shape[-1])], 1) if k * per > n else eps
             e_seg = e.reshape(B, k, per, -1).transpose(0, 1).reshape(k * B, per, -1)
-        wins, _ = self.roll(states, lasts, u_seg, decoder, per, relative=relative, eps=e_seg, stride=stride)
+        n_seg = None
+        if nz is not None:
+            n_seg = _edge_pad(nz, k * span).reshape(B, k, span, -1).transpose(0, 1).reshape(k * B, span, -1)
+        wins, _ = self.roll(states, lasts, u_seg, decoder, per, relative=relative, eps=e_seg, stride=stride,
+                            noise=n_seg)
         wins = wins.reshape(k, B, *wins.shape[1:]).transpose(0, 1).reshape(B, k * per, *wins.shape[2:])
         return wins[:, :n]
 
-    def _segment_starts(self, state, xr0, u, decoder, n, *, relative, eps, stride, every):
+    def _segment_starts(self, state, xr0, u, decoder, n, *, relative, eps, stride, every, noise=None):
         """``(state, last)`` before every ``every``-th window of the whole rollout, computed
         without gradients (in inference mode, then copied out as plain tensors)."""
         with torch.inference_mode():
             marks = self.roll(_map_state(torch.Tensor.detach, state), xr0.detach(), u[:, 1:].detach(), decoder, n,
                               relative=relative, eps=None if eps is None else eps.detach(), stride=stride,
-                              keep_every=every)[1]
+                              keep_every=every, noise=None if noise is None else noise.detach())[1]
         return [(_map_state(torch.Tensor.clone, st), last.clone()) for st, last in marks]
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
@@ -233,7 +244,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         of each rollout (default the recorded first frame), ``target (B, T, w, R)`` the recorded
         windows (absolute, normalised; ``[:, t]`` holds frames ``t .. t+w-1``) and
         ``target_mask (B, T, w)``; the window decoded after frame ``t`` is scored against
-        ``target[:, t + 1]`` (:meth:`free_run`, every ``stride`` frames; each scored window then
+        ``target[:, t + 1]`` (:meth:`free_run`, every ``stride`` frames; optional ``feedback_noise
+        (B, T, R)`` perturbs the frames fed back, :meth:`free_run`'s ``noise``; each scored window then
         counts ``stride`` times, so that the objective weighs the same frames whatever the
         stride); ``decoder`` the frozen stage-3 embedding; ``segment`` truncates the
         back-propagation through the rollout (:meth:`free_run`). Its plates are ``rollouts`` and
@@ -251,7 +263,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
                 xr0 = sub["xr0"] if "xr0" in sub else sub["xr"][:, 0]
                 wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps, stride=stride,
-                                     segment=segment)
+                                     segment=segment, noise=sub.get("feedback_noise"))
                 fm = sub["target_mask"][:, at]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
                 pyro.sample("x_r", obs, obs=sub["target"][:, at])

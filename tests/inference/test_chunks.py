@@ -176,3 +176,46 @@ def test_a_rollout_segment_that_is_no_multiple_of_the_stride_is_refused_naming_b
     data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1))
     with pytest.raises(VariantError, match=r"train.rollout_segment \(3\).*model.free_running_stride \(2\)"):
         stage_problem(4, v, data, build_models(v, *data_channels(data)))
+
+
+def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validation():
+    """``model.stage4_input_noise`` draws u around stage 2's mean with p(d|h)'s scale and
+    ``rollout_feedback_noise`` gives the rollouts noise to feed back -- in training steps only."""
+    import dataclasses
+
+    import pytest
+
+    from inference.data import prepare
+    from inference.staged import build_models, data_channels, stage_problem
+    from inference.variant import Variant, VariantError
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    base = Variant()
+    model = dataclasses.replace(base.model, stage4_objective="free_running", stage4_input_noise=1.0,
+                                rollout_feedback_noise=0.05)
+    v = dataclasses.replace(base, model=model, data=dataclasses.replace(base.data, val_fraction=0.5))
+    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.25))
+    models = build_models(v, *data_channels(data))
+    prob = stage_problem(4, v, data, models)
+    (b1,), _ = prob.train_args(0)
+    (b2,), _ = prob.train_args(1)
+    assert "u_scale" not in b1 and b1["feedback_noise"].shape == b1["xr"].shape
+    assert abs(float(b1["feedback_noise"].std()) - 0.05) < 0.01
+    assert not torch.allclose(b1["u"], b2["u"])                      # a new draw every step
+    (vb,), _ = prob.val_args()
+    assert "feedback_noise" not in vb and "u_scale" not in vb
+    clean = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input_noise=0.0,
+                                                             rollout_feedback_noise=0.0))
+    cp = stage_problem(4, clean, data, models)
+    (c1,), _ = cp.train_args(0)
+    (c2,), _ = cp.train_args(1)
+    assert "feedback_noise" not in c1 and torch.equal(c1["u"], c2["u"])     # off: the mean, every step
+    # d drawn from p(d_t | h_t): the spread of u around the mean is stage 2's own scale
+    spread = (b1["u"] - c1["u"]).std()
+    assert 0.01 < float(spread) < 10.0
+    bad = dataclasses.replace(v, model=dataclasses.replace(model, stage4_objective="teacher_forced"))
+    with pytest.raises(VariantError, match="rollout_feedback_noise"):
+        stage_problem(4, bad, data, models)
+    bad = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input="none"))
+    with pytest.raises(VariantError, match="stage4_input_noise"):
+        stage_problem(4, bad, data, models)

@@ -260,3 +260,29 @@ def test_segmented_free_run_has_the_whole_rollouts_windows_and_a_truncated_gradi
         assert torch.allclose(m.free_run(xr0, u, emb, relative=False, eps=eps, stride=stride, segment=K), whole, atol=1e-5)
     with pytest.raises(ValueError, match="segment"):
         m.free_run(xr0, u, emb, relative=False, stride=2, segment=3)
+
+
+def test_feedback_noise_perturbs_only_the_fed_back_frames_and_segments_see_the_same_noise():
+    """``noise``: the frames the rollout consumes are perturbed (so later windows change, the
+    first one does not); the segmented rollout draws nothing itself and sees the same noise."""
+    torch.manual_seed(1)
+    T_ = 19
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    emb.requires_grad_(False)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8)
+    xr0, u = torch.randn(B, 7), torch.randn(B, T_, D_)
+    noise = 0.5 * torch.randn(B, T_, 7)
+    clean = m.free_run(xr0, u, emb, relative=False)
+    noisy = m.free_run(xr0, u, emb, relative=False, noise=noise)
+    assert torch.allclose(noisy[:, 0], clean[:, 0])               # decoded before any frame is fed back
+    assert not torch.allclose(noisy[:, 1:], clean[:, 1:], atol=1e-4)
+    # by hand: frame t fed back as the window's first frame plus noise[:, t]
+    state, last, wins = m.step(m.initial_state(B), xr0, u[:, 0]), xr0, []
+    for i in range(T_ - 1):
+        w = m.next_window(state, emb, last)
+        wins.append(w)
+        last = w[:, 0] + noise[:, i + 1]
+        state = m.step(state, last, u[:, i + 1])
+    assert torch.allclose(noisy, torch.stack(wins, 1), atol=1e-5)
+    seg = m.free_run(xr0, u, emb, relative=False, noise=noise, segment=6)
+    assert torch.allclose(seg, noisy, atol=1e-5)
