@@ -71,7 +71,7 @@ class Prepared:
     hri_val: InteractionDataset
     human_norm: Normaliser
     robot_norm: Normaliser
-    hri_augmented: InteractionDataset | None = None   #: training trials and their speed-augmented copies
+    hri_augmented: InteractionDataset | None = None   #: training trials and their augmented copies (augmented_hri)
     #: ``dynamics_data = "both"`` / ``"hhi_then_hri"``: the HRI humans that stages 1-2 (stage 2) are
     #: fitted (fine-tuned) on besides the pairs
     dynamics_hri_train: InteractionDataset | None = None
@@ -108,7 +108,7 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
     share = {"partner": "human"} if "partner" in streams else None
     human_norm = h_train.fit_normaliser(list(streams), share=share)
     robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
-    augmented = speed_augmented(hri_split.train, v) if v.data.speed_augment > 0 else None
+    augmented = augmented_hri(hri_split.train, v)
     extra = (hri_split.train, hri_split.val) if v.data.dynamics_data in ("both", "hhi_then_hri") else (None, None)
     h_aug = dynamics_augmented(h_train, streams, v) if v.data.dynamics_augment_copies else None
     return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented,
@@ -122,27 +122,67 @@ def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Vari
     ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``; seeded by the
     variant's seed). The copies' ids end in ``~k``; the
     normalisation stays the one fitted on the trials themselves."""
+    d = v.data
+    return people_augmented(ds, streams, copies=d.dynamics_augment_copies, yaw_deg=d.dynamics_yaw_deg,
+                            pitch_deg=d.dynamics_pitch_deg, speed=d.dynamics_speed,
+                            segment_ratio=d.dynamics_segment_ratio, rng=np.random.default_rng([v.seed, 14]))
+
+
+def hri_human_augmented(ds: InteractionDataset, v: Variant) -> InteractionDataset:
+    """The human-robot training trials and ``data.hri_augment_copies`` copies of each in which
+    only the person is changed -- turned about their shoulder (``data.hri_yaw_deg``,
+    ``hri_pitch_deg``) and re-proportioned (``hri_segment_ratio``) -- while the robot's answer
+    stays the recorded one: stages 3-4 learn that the same answer belongs to the same gesture
+    by a person who stands or is built a little differently. Ids end in ``~k``."""
+    d = v.data
+    return people_augmented(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
+                            pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
+                            rng=np.random.default_rng([v.seed, 13]))
+
+
+def people_augmented(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,
+                     pitch_deg: float, speed: float, segment_ratio: float, rng) -> InteractionDataset:
+    """``ds`` and ``copies`` copies of each trial: every person (stream) of a copy turned about
+    their shoulder by a heading uniform in ``+- yaw_deg`` and an elevation in ``+- pitch_deg``,
+    the upper arm scaled by ``1 + a`` and the forearm by ``1 - a`` (``a`` uniform in
+    ``+- segment_ratio``), the copy played at a speed uniform in ``1 +- speed`` (every stream,
+    the robot's too). Copies' ids end in ``~k``."""
     import dataclasses
 
     from recordings.transforms import reproportion_arm, turn_about_origin
 
-    d = v.data
-    rng = np.random.default_rng([v.seed, 14])
     out = list(ds)
-    for k in range(1, d.dynamics_augment_copies + 1):
+    for k in range(1, copies + 1):
         for r in ds:
             c = r
             for s in streams:
-                yaw, pitch = np.deg2rad(rng.uniform(-1, 1, 2) * [d.dynamics_yaw_deg, d.dynamics_pitch_deg])
+                yaw, pitch = np.deg2rad(rng.uniform(-1, 1, 2) * [yaw_deg, pitch_deg])
                 c = turn_about_origin(c, s, yaw=float(yaw), pitch=float(pitch))
-                if d.dynamics_segment_ratio:
-                    a = float(rng.uniform(-1, 1) * d.dynamics_segment_ratio)
+                if segment_ratio:
+                    a = float(rng.uniform(-1, 1) * segment_ratio)
                     c = reproportion_arm(c, s, upper=1.0 + a, fore=1.0 - a)
-            speed = 1.0 + rng.uniform(-1, 1) * d.dynamics_speed
-            if d.dynamics_speed > 0:
-                c = played_at(c, speed)
+            factor = 1.0 + rng.uniform(-1, 1) * speed
+            if speed > 0:
+                c = played_at(c, factor)
             out.append(dataclasses.replace(c, trial=f"{r.trial}~{k}"))
     return InteractionDataset(out, name=ds.name)
+
+
+def augmented_hri(train: InteractionDataset, v: Variant) -> InteractionDataset | None:
+    """What stages 3-4 are fitted on beyond the training trials: the speed-augmented copies
+    (``data.speed_augment``) and the copies with a changed person (``data.hri_augment_copies``),
+    both of the recorded trials; ``None`` where neither is declared."""
+    parts = []
+    if v.data.speed_augment > 0:
+        parts.append(speed_augmented(train, v))
+    if v.data.hri_augment_copies:
+        parts.append(hri_human_augmented(train, v))
+    if not parts:
+        return None
+    if len(parts) == 1:
+        return parts[0]
+    copies = [r for r in parts[1] if "~" in str(r.trial)]
+    return InteractionDataset(list(parts[0]) + copies, name=f"{train.name} (augmented)")
 
 
 def speeds(v: Variant) -> list[float]:

@@ -144,8 +144,8 @@ def stored_prepared(run: Path, v: Variant | None = None) -> Prepared:
     empty = InteractionDataset([], name="(not stored)")
     v = v or ckpt.read_config(run)
     train = load_run_trials(run, "train")
-    from .data import speed_augmented
-    aug = speed_augmented(train, v) if v.data.speed_augment > 0 else None
+    from .data import augmented_hri
+    aug = augmented_hri(train, v)
     return Prepared(empty, empty, tuple(payload["human_streams"]), train, load_run_trials(run, "val"),
                     norms["human"], norms["robot"], aug)
 

@@ -9,7 +9,8 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
-  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
+  ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
@@ -81,6 +82,14 @@ class DataSpec:
     #: ... and its proportions changed: the upper arm scaled by 1 + a, the forearm by 1 - a,
     #: a uniform in +- dynamics_segment_ratio per person (the sets' segments differ: docs/evaluation.md)
     dynamics_segment_ratio: float = bounded(0.0, lo=0.0, hi=0.5)
+    #: training-time augmentation of the person in the human-robot training trials (stages 3-4):
+    #: this many copies of each, the person turned about their shoulder (heading +- hri_yaw_deg,
+    #: elevation +- hri_pitch_deg) and re-proportioned (+- hri_segment_ratio, as above), the
+    #: robot's recorded answer unchanged (0: none). Validation trials are never augmented
+    hri_augment_copies: int = bounded(0, lo=0)
+    hri_yaw_deg: float = bounded(0.0, lo=0.0, hi=180.0)
+    hri_pitch_deg: float = bounded(0.0, lo=0.0, hi=90.0)
+    hri_segment_ratio: float = bounded(0.0, lo=0.0, hi=0.5)
     synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
 
 

@@ -219,3 +219,37 @@ def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validatio
     bad = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input="none"))
     with pytest.raises(VariantError, match="stage4_input_noise"):
         stage_problem(4, bad, data, models)
+
+
+def test_hri_augmentation_changes_the_person_and_keeps_the_robots_answer():
+    """``data.hri_augment_copies``: copies of the HRI training trials with the person turned and
+    re-proportioned, the robot stream the recorded one; validation trials untouched; with speed
+    augmentation beside it, both sets of copies (and the trials once)."""
+    import dataclasses
+
+    import numpy as np
+
+    from inference.data import prepare
+    from inference.variant import Variant
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    v = Variant()
+    v = dataclasses.replace(v, data=dataclasses.replace(v.data, hri_augment_copies=2, hri_yaw_deg=20.0,
+                                                        hri_pitch_deg=20.0, hri_segment_ratio=0.1))
+    hhi, hri = synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.25)
+    data = prepare(v, hhi, hri)
+    plain = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, hri_augment_copies=0)), hhi, hri)
+    assert plain.hri_augmented is None and len(data.hri_fit) == 3 * len(data.hri_train)
+    assert [str(r.trial) for r in data.hri_val] == [str(r.trial) for r in plain.hri_val]
+    assert np.allclose(data.robot_norm.mean["robot"], plain.robot_norm.mean["robot"])
+    by_id = {str(r.trial): r for r in data.hri_train}
+    copies = [r for r in data.hri_fit if "~" in str(r.trial)]
+    assert len(copies) == 2 * len(data.hri_train)
+    for c in copies:
+        r = by_id[str(c.trial).split("~")[0]]
+        assert np.array_equal(c.streams["robot"], r.streams["robot"]) and c.n_frames == r.n_frames
+        assert not np.allclose(c.streams["human"], r.streams["human"], atol=1e-3)
+    both = dataclasses.replace(v, data=dataclasses.replace(v.data, speed_augment=0.2, speed_copies=2))
+    fit = prepare(both, hhi, hri).hri_fit
+    ids = [str(r.trial) for r in fit]
+    assert len(ids) == len(set(ids)) == 5 * len(data.hri_train)
