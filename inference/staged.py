@@ -237,11 +237,6 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
             out["target"], out["target_mask"] = target_windows(ds, "robot", data.robot_norm, w)
         return out, int(mask.sum())
 
-    if m.stage4_input_noise and m.stage4_input == "none":
-        raise VariantError("model.stage4_input_noise needs an input stream (model.stage4_input is 'none')")
-    if m.rollout_feedback_noise and m.stage4_objective == "teacher_forced":
-        raise VariantError("model.rollout_feedback_noise needs free-running rollouts "
-                           "(model.stage4_objective is 'teacher_forced')")
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
     if va is not None:
         va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed

@@ -143,12 +143,12 @@ class ModelSpec:
     #: stage 4 in training only (a regulariser; 0: off): the input stream u is drawn around what
     #: the frozen stage 2 gives. For "dynamics" u_t ~ N(loc, (k * scale)^2) with p(d_t | h_t)'s own
     #: scale (k = 1: d sampled from the model instead of its mean); for "human_raw" N(x^h_t, k^2)
-    #: in normalised units. Validation and prediction always use the mean
+    #: in normalised units (no effect with "none"). Validation and prediction always use the mean
     stage4_input_noise: float = bounded(0.0, lo=0.0)
     #: free-running stage 4 in training only (0: off): Gaussian noise of this std (normalised
     #: units) added to every robot frame the rollout feeds back, so that the chain learns to
     #: return to the demonstration from states its own errors lead to (as DART perturbs a
-    #: demonstrator); the scored windows are the recorded ones
+    #: demonstrator); the scored windows are the recorded ones. No effect when teacher forced
     rollout_feedback_noise: float = bounded(0.0, lo=0.0)
 
 

@@ -183,11 +183,9 @@ def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validatio
     ``rollout_feedback_noise`` gives the rollouts noise to feed back -- in training steps only."""
     import dataclasses
 
-    import pytest
-
     from inference.data import prepare
     from inference.staged import build_models, data_channels, stage_problem
-    from inference.variant import Variant, VariantError
+    from inference.variant import Variant
     from recordings.synthetic import synth_human_human, synth_human_robot
 
     base = Variant()
@@ -213,12 +211,14 @@ def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validatio
     # d drawn from p(d_t | h_t): the spread of u around the mean is stage 2's own scale
     spread = (b1["u"] - c1["u"]).std()
     assert 0.01 < float(spread) < 10.0
-    bad = dataclasses.replace(v, model=dataclasses.replace(model, stage4_objective="teacher_forced"))
-    with pytest.raises(VariantError, match="rollout_feedback_noise"):
-        stage_problem(4, bad, data, models)
-    bad = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input="none"))
-    with pytest.raises(VariantError, match="stage4_input_noise"):
-        stage_problem(4, bad, data, models)
+    # inherited where they cannot apply, they do nothing: teacher forced, no rollouts to perturb;
+    # no input stream, nothing to draw
+    tf = dataclasses.replace(v, model=dataclasses.replace(model, stage4_objective="teacher_forced"))
+    (t1,), _ = stage_problem(4, tf, data, models).train_args(0)
+    assert "feedback_noise" not in t1 and "u_scale" not in t1
+    none = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input="none"))
+    (n1,), _ = stage_problem(4, none, data, build_models(none, *data_channels(data))).train_args(0)
+    assert n1["u"].shape[-1] == 0 and "feedback_noise" in n1
 
 
 def test_hri_augmentation_changes_the_person_and_keeps_the_robots_answer():
