@@ -4,7 +4,8 @@ Stages 1-2 on NuiSI (``../shared/data/nuisi/hhi.npz``), stages 3-4 on the YuMi t
 trials (``../shared/data/buetepage_hri/train.npz``), with ``configs/paper.toml`` (or
 ``--config``). ``--compare FILE`` fits a second variant on the same data in the same run
 and prints the ratios, since these machines are noisy: ``benchmarks/whole_trials.toml`` is
-the previous code path (stages 2 and 4 back-propagating through whole trials). Peak memory
+the previous code path (stages 2 and 4 back-propagating through whole trials),
+``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers. Peak memory
 is the process's maximum resident set size.
 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
