@@ -123,35 +123,36 @@ def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Vari
     variant's seed). The copies' ids end in ``~k``; the
     normalisation stays the one fitted on the trials themselves."""
     d = v.data
-    return people_augmented(ds, streams, copies=d.dynamics_augment_copies, yaw_deg=d.dynamics_yaw_deg,
-                            pitch_deg=d.dynamics_pitch_deg, speed=d.dynamics_speed,
-                            segment_ratio=d.dynamics_segment_ratio, rng=np.random.default_rng([v.seed, 14]))
+    copies = people_copies(ds, streams, copies=d.dynamics_augment_copies, yaw_deg=d.dynamics_yaw_deg,
+                           pitch_deg=d.dynamics_pitch_deg, speed=d.dynamics_speed,
+                           segment_ratio=d.dynamics_segment_ratio, rng=np.random.default_rng([v.seed, 14]))
+    return InteractionDataset(list(ds) + copies, name=ds.name)
 
 
-def hri_human_augmented(ds: InteractionDataset, v: Variant) -> InteractionDataset:
-    """The human-robot training trials and ``data.hri_augment_copies`` copies of each in which
-    only the person is changed -- turned about their shoulder (``data.hri_yaw_deg``,
-    ``hri_pitch_deg``) and re-proportioned (``hri_segment_ratio``) -- while the robot's answer
-    stays the recorded one: stages 3-4 learn that the same answer belongs to the same gesture
-    by a person who stands or is built a little differently. Ids end in ``~k``."""
+def hri_person_copies(ds: InteractionDataset, v: Variant) -> list:
+    """``data.hri_augment_copies`` copies of each human-robot training trial in which only the
+    person is changed -- turned about their shoulder (``data.hri_yaw_deg``, ``hri_pitch_deg``)
+    and re-proportioned (``hri_segment_ratio``) -- while the robot's answer stays the recorded
+    one: stages 3-4 learn that the same answer belongs to the same gesture by a person who
+    stands or is built a little differently. Ids end in ``~k``."""
     d = v.data
-    return people_augmented(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
-                            pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
-                            rng=np.random.default_rng([v.seed, 13]))
+    return people_copies(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
+                         pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
+                         rng=np.random.default_rng([v.seed, 13]))
 
 
-def people_augmented(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,
-                     pitch_deg: float, speed: float, segment_ratio: float, rng) -> InteractionDataset:
-    """``ds`` and ``copies`` copies of each trial: every person (stream) of a copy turned about
-    their shoulder by a heading uniform in ``+- yaw_deg`` and an elevation in ``+- pitch_deg``,
-    the upper arm scaled by ``1 + a`` and the forearm by ``1 - a`` (``a`` uniform in
-    ``+- segment_ratio``), the copy played at a speed uniform in ``1 +- speed`` (every stream,
-    the robot's too). Copies' ids end in ``~k``."""
+def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,
+                  pitch_deg: float, speed: float, segment_ratio: float, rng) -> list:
+    """``copies`` copies of each trial of ``ds`` (the trials themselves not included): every
+    person (stream) of a copy turned about their shoulder by a heading uniform in
+    ``+- yaw_deg`` and an elevation in ``+- pitch_deg``, the upper arm scaled by ``1 + a`` and
+    the forearm by ``1 - a`` (``a`` uniform in ``+- segment_ratio``), the copy played at a speed
+    uniform in ``1 +- speed`` (every stream, the robot's too). Copies' ids end in ``~k``."""
     import dataclasses
 
     from recordings.transforms import reproportion_arm, turn_about_origin
 
-    out = list(ds)
+    out = []
     for k in range(1, copies + 1):
         for r in ds:
             c = r
@@ -165,24 +166,21 @@ def people_augmented(ds: InteractionDataset, streams: tuple[str, ...], *, copies
             if speed > 0:
                 c = played_at(c, factor)
             out.append(dataclasses.replace(c, trial=f"{r.trial}~{k}"))
-    return InteractionDataset(out, name=ds.name)
+    return out
 
 
 def augmented_hri(train: InteractionDataset, v: Variant) -> InteractionDataset | None:
     """What stages 3-4 are fitted on beyond the training trials: the speed-augmented copies
     (``data.speed_augment``) and the copies with a changed person (``data.hri_augment_copies``),
     both of the recorded trials; ``None`` where neither is declared."""
-    parts = []
-    if v.data.speed_augment > 0:
-        parts.append(speed_augmented(train, v))
-    if v.data.hri_augment_copies:
-        parts.append(hri_human_augmented(train, v))
-    if not parts:
+    speed, people = v.data.speed_augment > 0, bool(v.data.hri_augment_copies)
+    if not (speed or people):
         return None
-    if len(parts) == 1:
-        return parts[0]
-    copies = [r for r in parts[1] if "~" in str(r.trial)]
-    return InteractionDataset(list(parts[0]) + copies, name=f"{train.name} (augmented)")
+    base = speed_augmented(train, v) if speed else train
+    if not people:
+        return base
+    name = f"{train.name} (augmented)" if speed else train.name
+    return InteractionDataset(list(base) + hri_person_copies(train, v), name=name)
 
 
 def speeds(v: Variant) -> list[float]:

@@ -212,17 +212,17 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         states = _cat_states([m[0] for m in marks])                  # (k * B, H), segment-major
         lasts = torch.cat([m[1] for m in marks], 0)
         span = per * stride                      # frames fed back per segment
-        u_next = _edge_pad(u[:, 1:], k * span)   # (B, k * span, U)
-        u_seg = u_next.reshape(B, k, span, -1).transpose(0, 1).reshape(k * B, span, -1)
+
+        def by_segment(x):                       # (B, >= 1, C) per fed-back frame -> (k * B, span, C)
+            return _edge_pad(x, k * span).reshape(B, k, span, -1).transpose(0, 1).reshape(k * B, span, -1)
+
+        u_seg = by_segment(u[:, 1:])
         e_seg = None
         if eps is not None:
             e = torch.cat([eps, eps.new_zeros(B, k * per - n, eps.shape[-1])], 1) if k * per > n else eps
             e_seg = e.reshape(B, k, per, -1).transpose(0, 1).reshape(k * B, per, -1)
-        n_seg = None
-        if nz is not None:
-            n_seg = _edge_pad(nz, k * span).reshape(B, k, span, -1).transpose(0, 1).reshape(k * B, span, -1)
         wins, _ = self.roll(states, lasts, u_seg, decoder, per, relative=relative, eps=e_seg, stride=stride,
-                            noise=n_seg)
+                            noise=None if nz is None else by_segment(nz))
         wins = wins.reshape(k, B, *wins.shape[1:]).transpose(0, 1).reshape(B, k * per, *wins.shape[2:])
         return wins[:, :n]
 

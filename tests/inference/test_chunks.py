@@ -129,21 +129,28 @@ def test_chunks_keep_per_trial_values():
     assert c["x1"].shape == (6, 15, 3)
 
 
-def test_dynamics_augmentation_turns_and_retimes_copies_of_the_training_trials_only():
+def _prepared_with_and_without(copies_field: str, hri_scale: float, **data):
+    """``prepare`` on the synthetic data with the ``[data]`` fields ``data``, and the same with
+    ``copies_field = 0`` (no augmentation): ``(variant, hhi, hri, augmented, plain)``."""
     import dataclasses
-
-    import numpy as np
 
     from inference.data import prepare
     from inference.variant import Variant
     from recordings.synthetic import synth_human_human, synth_human_robot
 
     v = Variant()
-    v = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_augment_copies=2, dynamics_yaw_deg=30.0,
-                                                        dynamics_pitch_deg=40.0, dynamics_speed=0.2))
-    hhi, hri = synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1)
-    data = prepare(v, hhi, hri)
-    plain = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_augment_copies=0)), hhi, hri)
+    v = dataclasses.replace(v, data=dataclasses.replace(v.data, **data))
+    hhi, hri = synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=hri_scale)
+    plain = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, **{copies_field: 0})), hhi, hri)
+    return v, hhi, hri, prepare(v, hhi, hri), plain
+
+
+def test_dynamics_augmentation_turns_and_retimes_copies_of_the_training_trials_only():
+    import numpy as np
+
+    _, _, _, data, plain = _prepared_with_and_without("dynamics_augment_copies", 0.1, dynamics_augment_copies=2,
+                                                      dynamics_yaw_deg=30.0, dynamics_pitch_deg=40.0,
+                                                      dynamics_speed=0.2)
     assert data.human_augmented is not None and plain.human_augmented is None
     assert len(data.human_fit) == 3 * len(data.human_train) and data.human_fit is not data.human_train
     assert [str(r.trial) for r in data.human_val] == [str(r.trial) for r in plain.human_val]   # never augmented
@@ -230,15 +237,10 @@ def test_hri_augmentation_changes_the_person_and_keeps_the_robots_answer():
     import numpy as np
 
     from inference.data import prepare
-    from inference.variant import Variant
-    from recordings.synthetic import synth_human_human, synth_human_robot
 
-    v = Variant()
-    v = dataclasses.replace(v, data=dataclasses.replace(v.data, hri_augment_copies=2, hri_yaw_deg=20.0,
-                                                        hri_pitch_deg=20.0, hri_segment_ratio=0.1))
-    hhi, hri = synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.25)
-    data = prepare(v, hhi, hri)
-    plain = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, hri_augment_copies=0)), hhi, hri)
+    v, hhi, hri, data, plain = _prepared_with_and_without("hri_augment_copies", 0.25, hri_augment_copies=2,
+                                                          hri_yaw_deg=20.0, hri_pitch_deg=20.0,
+                                                          hri_segment_ratio=0.1)
     assert plain.hri_augmented is None and len(data.hri_fit) == 3 * len(data.hri_train)
     assert [str(r.trial) for r in data.hri_val] == [str(r.trial) for r in plain.hri_val]
     assert np.allclose(data.robot_norm.mean["robot"], plain.robot_norm.mean["robot"])
