@@ -6,7 +6,9 @@ trials' humans) and ``both`` (pairs plus HRI humans), and each seed, stages 1-2 
 MSPE does not depend on them). Then the human MSPE over the 1 s horizon (m^2, the run's
 representation) of the HRI test humans and of both partners of the HHI test pairs
 (NuiSI's published test split) is printed per source and seed, with the ratio to the
-dynamics fitted on the HRI humans themselves (issue 14's first goal: HHI-only within
+dynamics fitted on the HRI humans themselves, stage 1's reconstruction error of both test
+sets (:func:`evaluation.evaluate.embedding_error`: what the embedding cannot represent, no
+dynamics can predict) and the floor of holding the last frame (issue 14's first goal: HHI-only within
 1.3x). ``--hri-train`` / ``--hri-test`` name the YuMi split (e.g. the files a sweep wrote
 in DIR/data); choose settings on a validation split, report on the test split.
 
@@ -32,7 +34,7 @@ def one(config: str, source: str, seed: int, hhi: str, hri_train: str, hri_test:
     import torch
 
     torch.set_num_threads(1)
-    from evaluation.evaluate import human_mspe, load_test_trials
+    from evaluation.evaluate import embedding_error, human_mspe, load_test_trials
     from evaluation.protocol import ProtocolSpec
     from inference.run import train_run
     from inference.trained import load_run
@@ -56,7 +58,29 @@ def one(config: str, source: str, seed: int, hhi: str, hri_train: str, hri_test:
     a = human_mspe(run, hri_t, spec)
     b = human_mspe(run, hhi_t, spec, ("human", "partner"))
     return {"source": source, "seed": seed, "fit_s": round(fit_s, 1), "hri_test_mspe": a.get("mspe_mean"),
-            "hhi_test_mspe": b.get("mspe_mean"), "run": str(out / "run")}
+            "hhi_test_mspe": b.get("mspe_mean"),
+            "hri_test_embedding_mse": embedding_error(run, hri_t).get("mse_mean"),
+            "hhi_test_embedding_mse": embedding_error(run, hhi_t, ("human", "partner")).get("mse_mean"),
+            "hri_test_hold_mspe": hold_mspe(hri_t, spec, ("human",)),
+            "hhi_test_hold_mspe": hold_mspe(hhi_t, spec, ("human", "partner")), "run": str(out / "run")}
+
+
+def hold_mspe(trials, spec, streams) -> float:
+    """The floor: the human's MSPE (m^2) when the last observed frame is held over the horizon,
+    at the same anchors as :func:`evaluation.evaluate.human_mspe`."""
+    import numpy as np
+
+    from evaluation.metrics import mspe
+    from evaluation.protocol import anchors_for
+
+    preds, truths = [], []
+    for rec in trials:
+        for s in streams:
+            x = rec.streams[s].astype(float)
+            for a in anchors_for(len(x), int(rec.active.sum()), spec):
+                truths.append(x[a:a + spec.horizon])
+                preds.append(np.repeat(x[a - 1][None], spec.horizon, 0))
+    return mspe(np.stack(preds), np.stack(truths))["mean"]
 
 
 def main(argv=None) -> int:
@@ -82,7 +106,9 @@ def main(argv=None) -> int:
         for r in ex.map(one, *zip(*jobs)):
             rows.append(r)
             print(f"{r['source']:5s} seed {r['seed']}: HRI test humans {r['hri_test_mspe']:.5f} m^2, "
-                  f"HHI test pairs {r['hhi_test_mspe']:.5f} m^2 (fit {r['fit_s']:.0f} s)", flush=True)
+                  f"HHI test pairs {r['hhi_test_mspe']:.5f} m^2; stage-1 reconstruction "
+                  f"{r['hri_test_embedding_mse']:.5f} / {r['hhi_test_embedding_mse']:.5f} m^2 (fit {r['fit_s']:.0f} s)",
+                  flush=True)
     by = {}
     for r in rows:
         by.setdefault(r["source"], []).append(r)
@@ -93,6 +119,9 @@ def main(argv=None) -> int:
         ratios = [r["hri_test_mspe"] / ref[r["seed"]] for r in rs if r["seed"] in ref]
         print(f"{s:6s}  {np.mean([r['hri_test_mspe'] for r in rs]):.5f}                         "
               f"{' '.join(f'{x:.2f}' for x in ratios):28s}  {np.mean([r['hhi_test_mspe'] for r in rs]):.5f}")
+    if rows:
+        print(f"floor (hold the last frame): HRI test humans {rows[0]['hri_test_hold_mspe']:.5f}, "
+              f"HHI test pairs {rows[0]['hhi_test_hold_mspe']:.5f} m^2")
     if a.json:
         from recordings.atomic import write_text
         write_text(a.json, json.dumps(rows, indent=1))

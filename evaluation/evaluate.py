@@ -136,6 +136,28 @@ def human_mspe(run: TrainedRun, trials, spec: ProtocolSpec, streams: tuple[str, 
     return {"mspe_mean": ms["mean"], "mspe_per_step": ms["per_step"], "predictions": int(sum(len(p) for p in preds))}
 
 
+def embedding_error(run: TrainedRun, trials, streams: tuple[str, ...] = ("human",)) -> dict:
+    """Stage 1 alone: every complete window of the given human streams of ``trials`` encoded
+    (q(z | x)'s mean) and decoded (p(x | z)'s mean); the squared Euclidean error of each
+    joint point (m^2, the units of :func:`human_mspe`), averaged over points, frames and
+    windows. ``{}`` when the trials have no complete window. How well the human embedding
+    represents a data set bounds how well any dynamics on top of it can predict that set."""
+    import torch
+
+    from inference.data import window_tensor
+
+    v, norm = run.variant, run.norms["human"]
+    recs = [r.with_streams({"human": r.streams[s]}) for r in trials for s in streams]
+    x = window_tensor(InteractionDataset(recs, name="embedding_error"), ("human",), norm, v.window,
+                      v.model.window_origin)
+    if len(x) == 0 or x.shape[-1] != len(norm.std["human"]):
+        return {}
+    with torch.no_grad():
+        err = (run.models.human.decode(run.models.human.encode(x)[0]) - x).numpy()
+    d2 = (err * np.asarray(norm.std["human"], float)) ** 2
+    return {"mse_mean": float(d2.reshape(*d2.shape[:2], -1, 3).sum(-1).mean()), "windows": int(len(x))}
+
+
 @dataclass
 class Setup:
     """The runs, methods and data every evaluation of a paper run shares."""

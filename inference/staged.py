@@ -402,8 +402,11 @@ def train_stages(v: Variant, data: Prepared, run: Path, *, stages: Iterable[int]
                                 log=log, progress=progress)
             finally:
                 _models_to(models, torch.device("cpu"))
-            if stage == 2 and v.data.dynamics_data == "hhi_then_hri":
-                fit = _finetune_dynamics(v, data, models, module, log, progress)
+            if v.data.dynamics_data == "hhi_then_hri":
+                if stage == 1 and v.data.embedding_finetune_steps:
+                    fit = _finetune_on_hri_humans(1, v, data, models, module, log, progress)
+                elif stage == 2:
+                    fit = _finetune_on_hri_humans(2, v, data, models, module, log, progress)
             freeze(module)
             ckpt.save_stage(run, stage, _payload(stage, v, models, data, fit))
             results[stage] = fit
@@ -417,19 +420,22 @@ def _models_to(models: Models, device: torch.device) -> None:
         models.module(stage).to(device)
 
 
-def _finetune_dynamics(v: Variant, data: Prepared, models: Models, module, log, progress: bool) -> FitResult:
-    """``dynamics_data = "hhi_then_hri"``: stage 2, fitted on the pairs, continues on the HRI
-    humans alone (single-person sequences, no JSD) for ``dynamics_finetune_steps`` steps."""
+def _finetune_on_hri_humans(stage: int, v: Variant, data: Prepared, models: Models, module, log,
+                            progress: bool) -> FitResult:
+    """``dynamics_data = "hhi_then_hri"``: stage 1 (``data.embedding_finetune_steps`` > 0) or
+    stage 2 (``data.dynamics_finetune_steps``), fitted on the pairs, continues on the HRI humans
+    alone (single-person sequences, no JSD; the pairs' normalisation kept)."""
     humans = dataclasses.replace(data, human_train=data.dynamics_hri_train, human_val=data.dynamics_hri_val,
                                  human_augmented=None, human_streams=("human",))
     fv = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="hri"))
-    problem = stage_problem(2, fv, humans, models)
-    spec = dataclasses.replace(v.stage_train(2), steps=v.data.dynamics_finetune_steps)
+    problem = stage_problem(stage, fv, humans, models)
+    steps = v.data.embedding_finetune_steps if stage == 1 else v.data.dynamics_finetune_steps
+    spec = dataclasses.replace(v.stage_train(stage), steps=steps)
     _models_to(models, resolve_device(spec.device))
     try:
-        return fit_stage(2, module, problem.model, problem.guide, train_args=problem.train_args,
+        return fit_stage(stage, module, problem.model, problem.guide, train_args=problem.train_args,
                          val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
-                         spec=spec, seed=v.seed * 1000 + 20, log=log, progress=progress)
+                         spec=spec, seed=v.seed * 1000 + 10 * stage, log=log, progress=progress)
     finally:
         _models_to(models, torch.device("cpu"))
 

@@ -63,6 +63,11 @@ class DataSpec:
     dynamics_data: str = choice("hhi", "hri", "both", "hhi_then_hri", default="hhi")
     #: "hhi_then_hri": SVI steps of the stage-2 fine-tuning on the HRI humans (stage 2's other settings)
     dynamics_finetune_steps: int = bounded(200, lo=1)
+    #: "hhi_then_hri": SVI steps of fine-tuning stage 1 (the human embedding, fitted on the pairs)
+    #: on the HRI humans' windows before stage 2 is fitted (stage 1's other settings; 0: stage 1
+    #: stays as fitted on the pairs). The pairs' embedding reconstructs the HRI humans' windows
+    #: ~5x worse than its own (docs/evaluation.md), which stage-2 fine-tuning alone cannot mend
+    embedding_finetune_steps: int = bounded(0, lo=0)
     #: "both": the weight of the HRI humans' terms in stages 1-2 relative to the pairs' (1: equal per frame)
     hri_dynamics_weight: float = bounded(1.0, lo=0.0)
     #: training-time speed augmentation of the human-robot training trials (stages 3-4): copies

@@ -104,3 +104,29 @@ def test_a_run_without_human_dynamics_evaluates_as_the_main_run(report):
     assert m["hhi_vs_hri"]["hhi_dynamics"]["hri_test"] == {}
     assert "mspe_per_step" not in m["methods"]["raw_r"]
     assert m["methods"]["raw_r"]["nrmsd_mean"] > 0
+
+
+def test_embedding_error_matches_a_direct_computation_and_grows_off_the_training_data(smoke_run):
+    """``embedding_error``: stage 1's reconstruction error (m^2 per joint point) of every
+    complete window, computed here by hand from one trial; a person moved 0.5 m away from
+    where the training people stood is represented worse."""
+    import numpy as np
+    import torch
+
+    from evaluation.evaluate import embedding_error
+    from inference.trained import load_run
+
+    run = load_run(smoke_run)
+    rec = next(iter(run.training_trials()))
+    out = embedding_error(run, [rec])
+    x, w, norm = rec.streams["human"].astype(float), run.variant.window, run.norms["human"]
+    xn = (x - norm.mean["human"]) / norm.std["human"]
+    wins = np.stack([xn[t:t + w] for t in range(len(x) - w + 1)]).astype(np.float32)
+    with torch.no_grad():
+        m = run.models.human
+        rec_w = m.decode(m.encode(torch.as_tensor(wins))[0]).numpy()
+    d2 = (((rec_w - wins) * norm.std["human"]) ** 2).reshape(len(wins), w, 3, 3).sum(-1)
+    assert out["windows"] == len(wins)
+    assert out["mse_mean"] == pytest.approx(float(d2.mean()), rel=1e-4)
+    moved = rec.with_streams({**rec.streams, "human": (x + 0.5).astype(np.float32)})
+    assert embedding_error(run, [moved])["mse_mean"] > 2 * out["mse_mean"]

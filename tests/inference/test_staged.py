@@ -173,8 +173,8 @@ def test_stage4_objectives_train(tmp_path, run_dir, objective, home):
 @pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hhi_ft")])
 def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; "hhi_then_hri":
-    stage 2 is fine-tuned on the HRI humans after the pairs. The run trains, loads and
-    predicts the human."""
+    stage 1 (embedding_finetune_steps) and stage 2 (dynamics_finetune_steps) are fine-tuned on
+    the HRI humans after the pairs. The run trains, loads and predicts the human."""
     import dataclasses
 
     import numpy as np
@@ -188,17 +188,19 @@ def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
 
     v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
     v = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data=source, hri_dynamics_weight=0.5,
-                                                                 dynamics_finetune_steps=7))
+                                                                 dynamics_finetune_steps=7,
+                                                                 embedding_finetune_steps=5))
     data = prepare(v, load_source("synthetic", "hhi", seed=0, scale=0.1), load_source("synthetic", "hri", seed=0, scale=0.1))
     assert data.dynamics_hri_train is not None and len(data.dynamics_hri_train) == len(data.hri_train)
     train_run(v, tmp_path / "run", hhi="synthetic", hri="synthetic", progress=False)
     run = load_run(tmp_path / "run")
     assert run.variant.data.dynamics_data == source and run.role == role
     import json
-    stage2 = [json.loads(l) for l in (tmp_path / "run" / "log.jsonl").read_text().splitlines()
-              if json.loads(l).get("stage") == 2]
-    first = v.stage_train(2).steps
-    assert len(stage2) == (first + 7 if source == "hhi_then_hri" else first)
+    lines = [json.loads(l) for l in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    stage1, stage2 = ([e for e in lines if e.get("stage") == k and "loss" in e] for k in (1, 2))
+    ft = source == "hhi_then_hri"
+    assert len(stage1) == v.stage_train(1).steps + (5 if ft else 0)     # "both" does not fine-tune
+    assert len(stage2) == v.stage_train(2).steps + (7 if ft else 0)
     p = run.predictor()
     rec = next(iter(run.training_trials()))
     p.observe_many(rec.streams["human"][:20], rec.streams["robot"][:20])
