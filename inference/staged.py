@@ -173,15 +173,15 @@ def mixed_sources(pairs: dict | None, singles: dict | None, weight: float) -> di
 def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> StageProblem:
     """Model, guide and per-step arguments of one stage on the prepared data."""
     spec = v.stage_train(stage)
-    w, origin = v.window, v.model.window_origin
+    w, origin, h_origin = v.window, v.model.window_origin, v.human_origin
     if stage in (1, 3):
         emb = models.module(stage)
         if stage == 1:
-            tr = window_tensor(data.human_fit, data.human_streams, data.human_norm, w, origin)
-            va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, origin)
+            tr = window_tensor(data.human_fit, data.human_streams, data.human_norm, w, h_origin)
+            va = window_tensor(data.human_val, data.human_streams, data.human_norm, w, h_origin)
             if v.data.dynamics_data == "both":                # the HRI humans too
-                tr = _cat_windows(tr, window_tensor(data.dynamics_hri_train, ("human",), data.human_norm, w, origin))
-                va = _cat_windows(va, window_tensor(data.dynamics_hri_val, ("human",), data.human_norm, w, origin))
+                tr = _cat_windows(tr, window_tensor(data.dynamics_hri_train, ("human",), data.human_norm, w, h_origin))
+                va = _cat_windows(va, window_tensor(data.dynamics_hri_val, ("human",), data.human_norm, w, h_origin))
         else:
             tr = window_tensor(data.hri_fit, ("robot",), data.robot_norm, w, origin)
             va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w, origin)
@@ -202,7 +202,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
                 return None, 1
             out = {}
             for s, stream in enumerate(streams, start=1):
-                x, win, mask = sequence_tensors(ds, stream, data.human_norm, "human", w, origin)
+                x, win, mask = sequence_tensors(ds, stream, data.human_norm, "human", w, h_origin)
                 out[f"x{s}"] = x
                 out[f"q{s}_loc"], out[f"q{s}_scale"] = encode_sequence_windows(models.human, win)
                 out["mask"] = mask
@@ -228,7 +228,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
             return None, 1
         xr, win, mask = sequence_tensors(ds, "robot", data.robot_norm, "robot", w, origin)
         qloc, qscale = encode_sequence_windows(models.robot, win)
-        xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w, origin)
+        xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w, v.human_origin)  # frames only
         u, u_scale = human_input(v, models, xh, scale=True)
         out = {"xr": xr, "u": u, "qr_loc": qloc, "qr_scale": qscale, "mask": mask}
         if m.stage4_input_noise:

@@ -100,6 +100,7 @@ class TrainedRun:
                 stages = tuple(lean(s) for s in stages)
             self._chains[backend] = Chain(*stages, stage4_input=self.variant.model.stage4_input,
                                           relative=self.variant.model.window_origin == "previous_frame",
+                                          human_relative=self.variant.human_origin == "previous_frame",
                                           ops=NUMPY if backend == "numpy" else TORCH)
         return self._chains[backend]
 

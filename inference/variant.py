@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
+  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -118,6 +118,11 @@ class ModelSpec:
     #: what a window x_{t:t+w} is measured from: "absolute" (the normalised frames) or
     #: "previous_frame" (displacements from x_{t-1}, the last frame before the window)
     window_origin: str = choice(*WINDOW_ORIGINS, default="absolute")
+    #: the same for the human's windows (stages 1-2 and the human's rollouts) alone: "same" (as
+    #: window_origin), "absolute" or "previous_frame" (issue 14: displacements look alike whichever
+    #: data set a person comes from -- the pairs' embedding reconstructs the HRI humans' windows
+    #: ~9x better -- while the robot's windows can stay absolute for the closed loop)
+    human_window_origin: str = choice("same", *WINDOW_ORIGINS, default="same")
     #: stage 4's objective: "teacher_forced" (the paper's KL on the recorded robot past),
     #: "free_running" (the chain generates its own past; recorded windows scored), or "both"
     stage4_objective: str = choice(*STAGE4_OBJECTIVES, default="teacher_forced")
@@ -217,6 +222,12 @@ class Variant:
     def stage_train(self, stage: int) -> TrainSpec:
         """The training options of ``stage`` (1..4): ``[train]`` merged with ``[train.stageN]``."""
         return self.stages.get(stage, self.train)
+
+    @property
+    def human_origin(self) -> str:
+        """What the human's windows are measured from (``model.human_window_origin``, resolved)."""
+        m = self.model
+        return m.window_origin if m.human_window_origin == "same" else m.human_window_origin
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

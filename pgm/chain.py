@@ -102,12 +102,15 @@ class Chain:
         human, dynamics, robot, embodiment: the stages (torch modules or numpy mirrors).
         stage4_input: ``dynamics``, ``human_raw`` or ``none``.
         relative: windows measured from the previous frame (``window_origin``).
+        human_relative: the same for the human's windows alone (default: ``relative``).
         ops: the array operations of the stages' library (:mod:`pgm.ops`).
     """
 
-    def __init__(self, human, dynamics, robot, embodiment, *, stage4_input: str, relative: bool, ops):
+    def __init__(self, human, dynamics, robot, embodiment, *, stage4_input: str, relative: bool, ops,
+                 human_relative: bool | None = None):
         self.human, self.dynamics, self.robot, self.embodiment = human, dynamics, robot, embodiment
         self.input, self.relative, self.ops = stage4_input, relative, ops
+        self.human_relative = relative if human_relative is None else human_relative
         self.window = robot.window
         self.Dh, self.Dr = dynamics.channels, embodiment.robot_channels
 
@@ -163,7 +166,7 @@ class Chain:
         d = draws("d", d_loc, d_scale)
         z_loc, z_scale = self.dynamics.z_given_d(d)
         win = self.human.decode(draws("z", z_loc, z_scale))
-        return win + state.last_human[:, None] if self.relative else win
+        return win + state.last_human[:, None] if self.human_relative else win
 
     def robot_window(self, state: ChainState, draws: Draws):
         """The robot's next window ``(B, w, Dr)`` from ``z^r``."""

@@ -259,3 +259,25 @@ def test_lr_final_decays_the_learning_rate_to_its_fraction_at_the_last_step():
     assert abs(o.param_groups[0]["lr"] - 0.001) < 1e-9
     with pytest.raises(ValueError, match="lr_final"):
         make_optimizer(dataclasses.replace(spec, optimizer="adam"))
+
+
+def test_human_window_origin_reaches_stages_1_and_2_and_leaves_the_robots_windows():
+    """``model.human_window_origin = "previous_frame"`` with absolute robot windows: stage 1
+    is fitted on the humans' displacement windows, stage 3 on the robot's absolute ones."""
+    import dataclasses
+    from pathlib import Path
+
+    from inference.data import load_source, prepare, window_tensor
+    from inference.staged import build_models, data_channels, stage_problem
+    from inference.variant import load_variant
+
+    v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
+    v = dataclasses.replace(v, model=dataclasses.replace(v.model, human_window_origin="previous_frame"))
+    data = prepare(v, load_source("synthetic", "hhi", seed=0, scale=0.1), load_source("synthetic", "hri", seed=0, scale=0.1))
+    models = build_models(v, *data_channels(data))
+    x1 = stage_problem(1, v, data, models).train_args(0)[0][0]
+    x3 = stage_problem(3, v, data, models).train_args(0)[0][0]
+    rel = window_tensor(data.human_fit, data.human_streams, data.human_norm, v.window, "previous_frame")
+    torch.testing.assert_close(x1, rel)
+    torch.testing.assert_close(x3, window_tensor(data.hri_fit, ("robot",), data.robot_norm, v.window, "absolute"))
+    assert not torch.allclose(x1, window_tensor(data.human_fit, data.human_streams, data.human_norm, v.window))

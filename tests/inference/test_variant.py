@@ -86,3 +86,16 @@ def test_new_fields_are_checked():
                      ({"data": {"speed_augment": 0.9}}, "data.speed_augment")):
         with pytest.raises(VariantError, match=msg.replace(".", r"\.")):
             variant_from_dict(raw)
+
+
+def test_human_window_origin_defaults_to_the_robots_and_can_differ():
+    import dataclasses
+
+    from inference.variant import Variant
+
+    v = Variant()
+    for origin in ("absolute", "previous_frame"):
+        w = dataclasses.replace(v, model=dataclasses.replace(v.model, window_origin=origin))
+        assert w.human_origin == origin
+    w = dataclasses.replace(v, model=dataclasses.replace(v.model, human_window_origin="previous_frame"))
+    assert w.human_origin == "previous_frame" and w.model.window_origin == "absolute"

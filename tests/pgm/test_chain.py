@@ -165,3 +165,21 @@ def test_bad_options_and_anchor_order():
     torch.testing.assert_close(kept[2].robot, ref8.robot)
     with pytest.raises(ValueError, match="keep"):
         tc.observe(st, xh, xr, keep=[13])
+
+
+def test_human_windows_can_be_relative_while_the_robots_stay_absolute():
+    """``human_relative`` (``model.human_window_origin``): the human's decoded window is a
+    displacement from their last frame, the robot's window is unchanged."""
+    v, m, _, _ = make("gru", "dynamics", "absolute")
+    xh, xr = frames()
+    both_abs = Chain(m.human, m.dynamics, m.robot, m.embodiment, stage4_input="dynamics", relative=False, ops=TORCH)
+    human_rel = Chain(m.human, m.dynamics, m.robot, m.embodiment, stage4_input="dynamics", relative=False,
+                      human_relative=True, ops=TORCH)
+    state = both_abs.initial_state(1)
+    for t in range(12):
+        state = both_abs.consume(state, xh[:, t], xr[:, t])
+    mean = Draws(TORCH, "mean")
+    a, b = both_abs.human_window(state, mean), human_rel.human_window(state, mean)
+    torch.testing.assert_close(b - a, state.last_human[:, None].expand_as(a))
+    assert torch.allclose(state.last_human, xh[:, 11])
+    torch.testing.assert_close(both_abs.robot_window(state, mean), human_rel.robot_window(state, mean))
