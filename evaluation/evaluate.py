@@ -148,8 +148,7 @@ def embedding_error(run: TrainedRun, trials, streams: tuple[str, ...] = ("human"
 
     v, norm = run.variant, run.norms["human"]
     recs = [r.with_streams({"human": r.streams[s]}) for r in trials for s in streams]
-    x = window_tensor(InteractionDataset(recs, name="embedding_error"), ("human",), norm, v.window,
-                      v.model.window_origin)
+    x = window_tensor(InteractionDataset(recs, name="embedding_error"), ("human",), norm, v.window, v.human_origin)
     if len(x) == 0 or x.shape[-1] != len(norm.std["human"]):
         return {}
     with torch.no_grad():
