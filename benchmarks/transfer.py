@@ -34,7 +34,7 @@ def one(config: str, source: str, seed: int, hhi: str, hri_train: str, hri_test:
     import torch
 
     torch.set_num_threads(1)
-    from evaluation.evaluate import embedding_error, human_mspe, load_test_trials
+    from evaluation.evaluate import embedding_error, hold_mspe, human_mspe, load_test_trials
     from evaluation.protocol import ProtocolSpec
     from inference.run import train_run
     from inference.trained import load_run
@@ -61,26 +61,9 @@ def one(config: str, source: str, seed: int, hhi: str, hri_train: str, hri_test:
             "hhi_test_mspe": b.get("mspe_mean"),
             "hri_test_embedding_mse": embedding_error(run, hri_t).get("mse_mean"),
             "hhi_test_embedding_mse": embedding_error(run, hhi_t, ("human", "partner")).get("mse_mean"),
-            "hri_test_hold_mspe": hold_mspe(hri_t, spec, ("human",)),
-            "hhi_test_hold_mspe": hold_mspe(hhi_t, spec, ("human", "partner")), "run": str(out / "run")}
-
-
-def hold_mspe(trials, spec, streams) -> float:
-    """The floor: the human's MSPE (m^2) when the last observed frame is held over the horizon,
-    at the same anchors as :func:`evaluation.evaluate.human_mspe`."""
-    import numpy as np
-
-    from evaluation.metrics import mspe
-    from evaluation.protocol import anchors_for
-
-    preds, truths = [], []
-    for rec in trials:
-        for s in streams:
-            x = rec.streams[s].astype(float)
-            for a in anchors_for(len(x), int(rec.active.sum()), spec):
-                truths.append(x[a:a + spec.horizon])
-                preds.append(np.repeat(x[a - 1][None], spec.horizon, 0))
-    return mspe(np.stack(preds), np.stack(truths))["mean"]
+            "hri_test_hold_mspe": hold_mspe(hri_t, spec)["mspe_mean"],
+            "hhi_test_hold_mspe": hold_mspe(hhi_t, spec, ("human", "partner"))["mspe_mean"],
+            "hri_test_per_gesture": a.get("per_gesture"), "run": str(out / "run")}
 
 
 def main(argv=None) -> int:

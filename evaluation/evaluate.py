@@ -120,7 +120,7 @@ def human_mspe(run: TrainedRun, trials, spec: ProtocolSpec, streams: tuple[str, 
     has no human dynamics (Raw HR, Raw R)."""
     if not run.chain("numpy").predicts_human:
         return {}
-    preds, truths = [], []
+    preds, truths, gestures = [], [], []
     for rec in trials:
         for stream in streams:
             x = rec.streams[stream].astype(float)
@@ -130,10 +130,32 @@ def human_mspe(run: TrainedRun, trials, spec: ProtocolSpec, streams: tuple[str, 
             view = SimpleNamespace(streams={"human": x, "robot": np.zeros((len(x), 1))}, action=rec.action)
             preds.append(predict_at_anchors(HumanOnly(run, stream), view, anchors, spec.horizon)["robot"])
             truths.append(np.stack([x[a:a + spec.horizon] for a in anchors]))
+            gestures += [rec.action] * len(anchors)
     if not preds:
         return {}
-    ms = M.mspe(np.concatenate(preds), np.concatenate(truths))
-    return {"mspe_mean": ms["mean"], "mspe_per_step": ms["per_step"], "predictions": int(sum(len(p) for p in preds))}
+    return _mspe_entry(np.concatenate(preds), np.concatenate(truths), gestures)
+
+
+def _mspe_entry(pred: np.ndarray, truth: np.ndarray, gestures: list) -> dict:
+    """``mspe_mean``, ``mspe_per_step`` and ``per_gesture {gesture: mspe_mean}`` of ``(N, H, Dh)`` predictions."""
+    ms = M.mspe(pred, truth)
+    g = np.asarray(gestures, dtype=object)
+    per = {str(a): M.mspe(pred[g == a], truth[g == a])["mean"] for a in dict.fromkeys(gestures)}
+    return {"mspe_mean": ms["mean"], "mspe_per_step": ms["per_step"], "per_gesture": per, "predictions": int(len(pred))}
+
+
+def hold_mspe(trials, spec: ProtocolSpec, streams: tuple[str, ...] = ("human",)) -> dict:
+    """The floor of :func:`human_mspe`: the last observed frame held over the horizon, at the
+    same anchors; the same entry (m^2)."""
+    preds, truths, gestures = [], [], []
+    for rec in trials:
+        for stream in streams:
+            x = rec.streams[stream].astype(float)
+            for a in anchors_for(len(x), int(rec.active.sum()), spec):
+                truths.append(x[a:a + spec.horizon])
+                preds.append(np.repeat(x[a - 1][None], spec.horizon, 0))
+                gestures.append(rec.action)
+    return _mspe_entry(np.stack(preds), np.stack(truths), gestures) if preds else {}
 
 
 def embedding_error(run: TrainedRun, trials, streams: tuple[str, ...] = ("human",)) -> dict:
@@ -259,16 +281,24 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
     keys = {"hri_only": "hri_dynamics", "hhi_hri": "both_dynamics", "hhi_ft": "finetuned_dynamics"}
     main_key = keys.get(main.role, "hhi_dynamics")
     comparison = {"hhi_dynamics": None, "hri_dynamics": None}
-    comparison[main_key] = {"hri_test": human_mspe(main, tests, spec)}
+
+    def transfer_entry(run) -> dict:
+        e = {"hri_test": human_mspe(run, tests, spec)}
+        if hh:
+            e["hhi_test"] = human_mspe(run, hh, spec, pair)
+        for test, trials, streams in (("hri_test", tests, ("human",)), ("hhi_test", hh, pair)):
+            if e.get(test):                  # a run with human dynamics (not Raw HR / Raw R)
+                e[test]["embedding_mse"] = embedding_error(run, trials, streams).get("mse_mean")
+        return e
+
+    comparison[main_key] = transfer_entry(main)
     if hh:
-        comparison[main_key]["hhi_test"] = human_mspe(main, hh, spec, pair)
         result["methods"][main.role]["mspe_hhi_per_step"] = comparison[main_key]["hhi_test"].get("mspe_per_step")
     for role, key in keys.items():           # configs/hri_only.toml, configs/hhi_hri_dynamics.toml runs given
         if role in by_role and role != main.role:
-            other = by_role[role]
-            comparison[key] = {"hri_test": human_mspe(other, tests, spec)}
-            if hh:
-                comparison[key]["hhi_test"] = human_mspe(other, hh, spec, pair)
+            comparison[key] = transfer_entry(by_role[role])
+    comparison["hold_last_frame"] = {"hri_test": hold_mspe(tests, spec), **({"hhi_test": hold_mspe(hh, spec, pair)}
+                                                                           if hh else {})}
     if comparison["hri_dynamics"] is None:
         comparison["note"] = "pass a run of configs/hri_only.toml to compare with dynamics fitted on HRI humans"
     result["hhi_vs_hri"] = comparison

@@ -44,14 +44,22 @@ def write_table(result: dict) -> str:
     sources = (("hhi_dynamics", "human-human data"), ("hri_dynamics", "human-robot data's human"),
                ("both_dynamics", "both"), ("finetuned_dynamics", "human-human, fine-tuned on HRI humans"))
     if sum(1 for k, _ in sources if c.get(k)) >= 2:
+        gestures = list((c.get("hold_last_frame") or {}).get("hri_test", {}).get("per_gesture", {}))
         lines += ["## Human prediction: dynamics fitted on HHI vs on HRI humans (MSPE, m^2, mean over 1 s)", "",
-                  "| dynamics fitted on | HRI test humans | HHI test humans |", "|---|---|---|"]
-        for k, label in sources:
+                  "Stage-1 reconstruction: the human embedding's own error on the test windows (what it cannot "
+                  "represent, no dynamics on top of it can predict). Per gesture: the HRI test humans.", "",
+                  "| dynamics fitted on | HRI test humans | HHI test humans | stage-1 reconstruction, HRI / HHI | "
+                  + " | ".join(gestures) + (" |" if gestures else ""),
+                  "|---|---|---|---|" + "---|" * len(gestures)]
+        for k, label in sources + (("hold_last_frame", "floor: hold the last frame"),):
             d = c.get(k)
             if not d:
                 continue
-            lines.append(f"| {label} | {_f(d.get('hri_test', {}).get('mspe_mean'), 5)} | "
-                         f"{_f(d.get('hhi_test', {}).get('mspe_mean'), 5)} |")
+            hri, hhi = d.get("hri_test", {}), d.get("hhi_test", {})
+            per = hri.get("per_gesture", {})
+            lines.append(f"| {label} | {_f(hri.get('mspe_mean'), 5)} | {_f(hhi.get('mspe_mean'), 5)} | "
+                         f"{_f(hri.get('embedding_mse'), 5)} / {_f(hhi.get('embedding_mse'), 5)} | "
+                         + " | ".join(_f(per.get(g), 5) for g in gestures) + (" |" if gestures else ""))
         lines.append("")
     ent = (result.get("entrainment") or {}).get("per_gesture", {})
     if ent:

@@ -36,6 +36,12 @@ def test_metrics_schema(report):
     for name in ("hme", "raw_hr", "raw_r", "gaussian", "promp"):
         assert 0 <= m["methods"][name]["coverage_50"] <= m["methods"][name]["coverage_90"] <= 1
     assert set(m["entrainment"]["per_gesture"]) == {"hand_wave", "hand_shake", "rocket", "parachute"}
+    c = m["hhi_vs_hri"]
+    for test in ("hri_test", "hhi_test"):
+        own, floor = c["hhi_dynamics"][test], c["hold_last_frame"][test]
+        assert set(own["per_gesture"]) == set(floor["per_gesture"]) == {"hand_wave", "hand_shake", "rocket", "parachute"}
+        assert own["embedding_mse"] > 0 and "embedding_mse" not in floor
+        assert min(floor["per_gesture"].values()) <= floor["mspe_mean"] <= max(floor["per_gesture"].values())
     assert m["test_trials"]["count"] == len(m["test_trials"]["trials"]) > 0
     assert {"hri_test", "training_hri", "joint_ranges_rad"} <= set(m["data"])
     assert set(m["runs"]) >= {"hme", "raw_hr", "raw_r"} and set(m["runs_fitted_here"]) == {"raw_hr", "raw_r"}
@@ -72,6 +78,13 @@ def test_numbers_agree_with_an_independent_computation(report):
     ranges = np.asarray(m["data"]["joint_ranges_rad"])
     expect = float((np.sqrt(err2.mean((0, 1))) / ranges).mean())
     assert abs(m["methods"]["hold"]["nrmsd_mean"] - expect) < 1e-6
+    # the human floor (hold the last frame) recomputed the same way, m^2 per joint point
+    d2 = []
+    for rec in tests:
+        X = rec.streams["human"].astype(float)
+        for a in anchors_for(len(X), int(rec.active.sum()), spec):
+            d2.append(((X[a:a + 40] - X[a - 1]) ** 2).reshape(40, 3, 3).sum(-1).mean())
+    assert abs(m["hhi_vs_hri"]["hold_last_frame"]["hri_test"]["mspe_mean"] - float(np.mean(d2))) < 1e-9
     assert m["methods"]["gaussian"]["told_gesture"] and not m["methods"]["hme"]["told_gesture"]
     assert not m["methods"]["promp"]["told_gesture"]
     assert "told the gesture" in (report / "report" / "table.md").read_text()
