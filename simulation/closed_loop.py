@@ -71,8 +71,13 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 ensemble_m: float | None = None, samples: int = 0, sample_index: int = 0, videos: bool = True,
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
                 progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
-                predictive_every: int = 10, chunk_frames: int | None = None) -> dict:
+                predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
+
+    ``average_runs``: every run given in the paper's method's part (its role) acts as one
+    method, ``hme``, the mean of their predictions (:class:`~inference.ensemble.EnsemblePredictor`;
+    e.g. the seeds of one configuration); the test trials are refused if any is a training
+    trial of any of them.
 
     ``execution``/``ensemble_m``/``chunk_frames`` (``None``: each run's ``[loop]`` declaration) apply to the
     trained runs; baselines command the first frame of their newest prediction.
@@ -104,14 +109,21 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
         by_role.setdefault(r.role, r)
     if main.role not in MODEL_ROLES:          # a variant under study plays the paper's method's part
         by_role["hme"] = main
+    members = [r for r in loaded if r.role == main.role] if average_runs else [main]
+    if average_runs and len(members) < 2:
+        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
+                        field="--average-runs")
     wanted = [m for m in ("raw_hr", "raw_r") if m in methods]
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing and wanted else {}
+    for r in members[1:]:                     # refuses test trials that are any member's training trials
+        load_test_trials(hri, r.variant, run=r)
     _, raw = load_test_trials(hri, main.variant, run=main)
     tests = raw.resample(main.rate_hz)
     picks = select_trials(tests, trials)
     train = main.training_trials()
     ranges = main.joint_ranges
-    policies = build_policies(by_role, main, train, rate_hz=main.rate_hz, execution=execution,
+    policies = build_policies({**by_role, "hme": members} if len(members) > 1 else by_role, main, train,
+                              rate_hz=main.rate_hz, execution=execution,
                               ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
                               chunk_frames=chunk_frames)
     env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
@@ -155,6 +167,10 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     result["test_trials"] = {"source": hri, "trials": [str(tests[k].trial) for k in picks],
                              "actions": [tests[k].action for k in picks], "count": len(picks)}
     result["runs"] = {role: str(r.path) for role, r in by_role.items()}
+    if len(members) > 1:
+        result["runs"]["hme"] = [str(r.path) for r in members]
+        result["ensemble"] = {"hme": len(members), "note": "hme is the mean of these runs' predictions "
+                              "(inference.ensemble.EnsemblePredictor)"}
     result["runs_fitted_here"] = fitted
     result["options"] = {"starts": list(starts),
                          "execution": {n: p.execution for n, p in policies.items()},
@@ -241,6 +257,9 @@ def table(result: dict) -> str:
              "commands beyond limits (clipped by the policy) | contact | contact time error (median, s) | jerk ratio |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = result["reference"]["recorded"]
+    labels = dict(LABELS)
+    if (k := (result.get("ensemble") or {}).get("hme")):
+        labels["hme"] = f"paper's method (hme), mean of {k} runs"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
                  f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
     for name, by_start in result["methods"].items():
@@ -249,7 +268,7 @@ def table(result: dict) -> str:
             if not a:
                 continue
             told = "yes" if result["told_gesture"].get(name) else "no"
-            lines.append(f"| {LABELS.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
+            lines.append(f"| {labels.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
                          f"{a['position_clamps']} | {a['safety_interventions']} | {a['commands_beyond_limits']} | "
                          f"{_f(a['contact_rate'], 2)} | "
                          f"{_f(a['contact_time_error_median_s'], 2)} | {_f(a['jerk_ratio'], 2)} |")

@@ -141,11 +141,23 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     """A trained run (:class:`~inference.trained.TrainedRun`) as a closed-loop policy: its numpy
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
-    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` are not given."""
+    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` are not given. A list of runs
+    acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
+    the first run's representation and ``[loop]``)."""
     kw = {} if seed is None else {"seed": seed}
+    runs = list(run) if isinstance(run, (list, tuple)) else [run]
+    members = [r.predictor(backend="numpy", calibration=loop_calibration(r)[0] if calibrated else None, **kw)
+               for r in runs]
+    if len(runs) > 1:
+        from inference.ensemble import EnsemblePredictor, check_compatible
+
+        check_compatible(runs)
+        method = EnsemblePredictor(members, name=members[0].name)
+    else:
+        method = members[0]
+    run = runs[0]
     loop = run.variant.loop
-    return MethodPolicy(run.predictor(backend="numpy", calibration=loop_calibration(run)[0] if calibrated else None,
-                                      **kw),
+    return MethodPolicy(method,
                         representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
                         execution=execution or loop.execution,
                         ensemble_m=loop.ensemble_m if ensemble_m is None else ensemble_m,

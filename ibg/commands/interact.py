@@ -71,6 +71,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "robot (0: off; default 50)")
     c.add_argument("--predictive-every", type=int, default=10, metavar="N",
                    help="probe the predictive every N frames (default 10)")
+    c.add_argument("--average-runs", action="store_true",
+                   help="the runs of the paper's method's role (e.g. seeds of one configuration) act as one method, "
+                        "hme: the mean of their predictions (a deep ensemble; its predictive the mixture of theirs)")
     c.add_argument("--quiet", action="store_true")
     _loop_options(c)
     c.set_defaults(func=cmd_closed_loop)
@@ -136,7 +139,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
                       ensemble_m=args.ensemble_m, samples=args.samples, sample_index=args.sample,
                       videos=not args.no_videos, fit_missing=not args.no_fit, methods=methods,
                       progress=not args.quiet, predictive_samples=args.predictive_samples, chunk_frames=args.chunk_frames,
-                      predictive_every=args.predictive_every)
+                      predictive_every=args.predictive_every, average_runs=args.average_runs)
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'closed_loop.json'} ({res['seconds']} s)")
     return 0

@@ -295,3 +295,22 @@ def test_probing_does_not_change_the_episode(run, trials):
     probed = run_episode(env, pol, 1, "home", seed=3, probe=probe)
     np.testing.assert_array_equal(plain.executed, probed.executed)
     assert probe.collected.robot_samples and probe.entry()["samples"] == 8
+
+
+def test_average_runs_acts_as_one_method(smoke_run, tmp_path):
+    """``average_runs``: the runs of the paper's method's role act as one ``hme``, the mean of
+    their predictions; one run twice drives the robot exactly as that run alone."""
+    from recordings.errors import DataError
+    from simulation.closed_loop import closed_loop
+
+    test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]), tmp_path / "test.npz")
+    kw = dict(methods=("hme",), fit_missing=False, progress=False, videos=False, figures=False, predictive_samples=0,
+              starts=("home",))
+    one = closed_loop([smoke_run], str(test), tmp_path / "one", **kw)
+    two = closed_loop([smoke_run, smoke_run], str(test), tmp_path / "two", average_runs=True, **kw)
+    assert two["ensemble"]["hme"] == 2 and two["runs"]["hme"] == [str(smoke_run)] * 2
+    assert "mean of 2 runs" in (tmp_path / "two" / "table.md").read_text()
+    a, b = one["methods"]["hme"]["home"], two["methods"]["hme"]["home"]
+    assert [t["nrmsd"] for t in a["per_trial"]] == pytest.approx([t["nrmsd"] for t in b["per_trial"]], abs=1e-9)
+    with pytest.raises(DataError, match="at least 2 runs"):
+        closed_loop([smoke_run], str(test), tmp_path / "bad", average_runs=True, **kw)

@@ -1,0 +1,94 @@
+"""inference.ensemble: several runs acting as one method (the members' mean, the mixture predictive)."""
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from inference.ensemble import EnsemblePredictor, check_compatible, ensemble_of_runs
+from inference.trained import load_run
+
+
+class Constant:
+    """A method whose every prediction is one constant (to check the averaging by hand)."""
+
+    samples = True
+
+    def __init__(self, value, window=10):
+        self.value, self.window, self.seen = float(value), window, 0
+
+    def reset(self, *, action=None, seed=None):
+        self.seen, self.seed = 0, seed
+
+    def observe(self, human, robot):
+        self.seen += 1
+        return True
+
+    def predict(self, horizon, *, samples=0, human=True):
+        out = {"robot": np.full((horizon, 7), self.value), "human": np.full((horizon, 9), -self.value)}
+        if samples:
+            out["robot_samples"] = np.full((samples, horizon, 7), self.value)
+        return out
+
+    def next_window(self, *, samples=0):
+        w = np.full((self.window, 7), self.value)
+        return np.repeat(w[None], samples, 0) if samples else w
+
+
+def test_mean_and_mixture_by_hand():
+    ens = EnsemblePredictor([Constant(1.0), Constant(4.0)])
+    ens.reset(seed=3)
+    assert [m.seed for m in ens.members] == [3, 1012]
+    assert ens.observe(np.zeros(9), np.zeros(7)) and all(m.seen == 1 for m in ens.members)
+    out = ens.predict(5, samples=5)
+    np.testing.assert_allclose(out["robot"], 2.5)
+    np.testing.assert_allclose(out["human"], -2.5)
+    assert ens.shares(5) == [3, 2] and out["robot_samples"].shape == (5, 5, 7)
+    np.testing.assert_allclose(out["robot_samples"][:, 0, 0], [1, 1, 1, 4, 4])
+    np.testing.assert_allclose(ens.next_window(), 2.5)
+    np.testing.assert_allclose(ens.next_window(samples=3)[:, 0, 0], [1, 1, 4])
+    assert ens.predict(4, samples=1)["robot_samples"].shape == (1, 4, 7)    # one member draws nothing
+
+
+def test_members_must_agree():
+    with pytest.raises(ValueError, match="at least 2"):
+        EnsemblePredictor([Constant(1.0)])
+    with pytest.raises(ValueError, match="window"):
+        EnsemblePredictor([Constant(1.0, window=10), Constant(1.0, window=5)])
+    data = SimpleNamespace(human_frame="shoulder", scale_arm=True, arm_scale_frames=20)
+    a = SimpleNamespace(path="a", rate_hz=40.0, variant=SimpleNamespace(window=10, data=data), joint_ranges=np.ones(7))
+    b = SimpleNamespace(**{**vars(a), "path": "b", "rate_hz": 30.0})
+    with pytest.raises(ValueError, match="run b: rate_hz"):
+        check_compatible([a, b])
+    c = SimpleNamespace(**{**vars(a), "path": "c", "joint_ranges": 2 * np.ones(7)})
+    with pytest.raises(ValueError, match="run c: joint ranges"):
+        check_compatible([a, c])
+    check_compatible([a, SimpleNamespace(**{**vars(a), "path": "d"})])
+
+
+def test_one_run_twice_is_that_run_and_its_draws_are_the_members(smoke_run):
+    """Two copies of one run: the mean is the run's own prediction; the mixture's first draws
+    are member 0's (seed s), the rest member 1's (seed s + 1009)."""
+    run = load_run(smoke_run)
+    ens = ensemble_of_runs([run, run])
+    single = run.predictor(backend="numpy")
+    rec = next(iter(run.training_trials()))
+    h, r = rec.streams["human"][:30], rec.streams["robot"][:30]
+    for p, seed in ((ens, 5), (single, 5)):
+        p.reset(seed=seed)
+        for t in range(30):
+            p.observe(h[t], r[t])
+    a, b = ens.predict(20, samples=4), single.predict(20, samples=2)
+    np.testing.assert_allclose(a["robot"], b["robot"], atol=1e-9)
+    np.testing.assert_allclose(a["human"], b["human"], atol=1e-9)
+    np.testing.assert_allclose(a["robot_samples"][:2], b["robot_samples"], atol=1e-9)
+    other = run.predictor(backend="numpy")
+    other.reset(seed=5 + 1009)
+    for t in range(30):
+        other.observe(h[t], r[t])
+    np.testing.assert_allclose(a["robot_samples"][2:], other.predict(20, samples=2)["robot_samples"], atol=1e-9)
+    np.testing.assert_allclose(ens.next_window(), single.next_window(), atol=1e-9)
+    with pytest.raises(ValueError, match="at least 2 runs"):
+        ensemble_of_runs([run])
