@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "predictive path) and sent through the safety filter to the MuJoCo YuMi, whose "
                                    "joints feed back. Writes a video and DIR/interact.json.")
     p.add_argument("run", metavar="RUN", help="run directory")
+    p.add_argument("--average-with", nargs="+", default=[], metavar="RUN",
+                   help="further runs (e.g. other seeds of RUN's configuration): the robot is commanded the mean of "
+                        "every run's prediction")
     p.add_argument("--human", required=True, metavar="PATH|synthetic",
                    help="recording with a human stream, or 'synthetic' (a fresh synthetic human-robot trial)")
     p.add_argument("--trial", default="0", metavar="K", help="trial index or id (default 0)")
@@ -120,8 +123,9 @@ def cmd_interact(args: argparse.Namespace) -> int:
                    ensemble_m=run.variant.loop.ensemble_m if args.ensemble_m is None else args.ensemble_m,
                    sensor_stream=stream, out_dir=args.out, chunk_frames=args.chunk_frames,
                    render=args.render, camera=args.camera, fps=args.fps,
+                   average_with=[load_run(r) for r in args.average_with],
                    meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
-                         "faults": bool(args.faults)})
+                         "faults": bool(args.faults), "average_with": list(args.average_with)})
     print(json.dumps({k: res[k] for k in ("steps", "latency_ms", "safety_interventions", "min_tool_wrist_distance_m",
                                           "contact_time_s", "nrmsd_mean", "imputed", "video")}, indent=1))
     print(f"wrote {Path(args.out) / 'interact.json'}")

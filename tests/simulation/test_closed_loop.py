@@ -104,6 +104,9 @@ def test_the_loop_survives_its_sensor(run, trials, tmp_path):
     # the model was driven from the frames it accepted: without faults the commands differ
     clean = interact(run, rec, render="none")
     assert clean["imputed"]["imputed"] == 0 and clean["nrmsd_mean"] != res["nrmsd_mean"]
+    # averaged with itself (``average_with``: the mean of the runs' predictions) it is the same robot
+    twice = interact(run, rec, render="none", average_with=[run])
+    assert twice["nrmsd_mean"] == pytest.approx(clean["nrmsd_mean"], abs=1e-9)
 
 
 class _Const:
