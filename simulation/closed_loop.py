@@ -74,8 +74,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
-    ``average_runs``: every run given in the paper's method's part (its role) acts as one
-    method, ``hme``, the mean of their predictions (:class:`~inference.ensemble.EnsemblePredictor`;
+    ``average_runs``: every run given in the main run's part (its role: the paper's method,
+    or Raw HR / Raw R when only those are given) acts as one method, the mean of their predictions (:class:`~inference.ensemble.EnsemblePredictor`;
     e.g. the seeds of one configuration); the test trials are refused if any is a training
     trial of any of them.
 
@@ -110,6 +110,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     if main.role not in MODEL_ROLES:          # a variant under study plays the paper's method's part
         by_role["hme"] = main
     members = [r for r in loaded if r.role == main.role] if average_runs else [main]
+    part = main.role if main.role in MODEL_ROLES else "hme"     # the method the averaged runs play
     if average_runs and len(members) < 2:
         raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
                         field="--average-runs")
@@ -122,7 +123,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     picks = select_trials(tests, trials)
     train = main.training_trials()
     ranges = main.joint_ranges
-    policies = build_policies({**by_role, "hme": members} if len(members) > 1 else by_role, main, train,
+    policies = build_policies({**by_role, part: members} if len(members) > 1 else by_role, main, train,
                               rate_hz=main.rate_hz, execution=execution,
                               ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
                               chunk_frames=chunk_frames)
@@ -168,8 +169,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                              "actions": [tests[k].action for k in picks], "count": len(picks)}
     result["runs"] = {role: str(r.path) for role, r in by_role.items()}
     if len(members) > 1:
-        result["runs"]["hme"] = [str(r.path) for r in members]
-        result["ensemble"] = {"hme": len(members), "note": "hme is the mean of these runs' predictions "
+        result["runs"][part] = [str(r.path) for r in members]
+        result["ensemble"] = {part: len(members), "note": f"{part} is the mean of these runs' predictions "
                               "(inference.ensemble.EnsemblePredictor)"}
     result["runs_fitted_here"] = fitted
     result["options"] = {"starts": list(starts),
@@ -258,8 +259,9 @@ def table(result: dict) -> str:
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = result["reference"]["recorded"]
     labels = dict(LABELS)
-    if (k := (result.get("ensemble") or {}).get("hme")):
-        labels["hme"] = f"paper's method (hme), mean of {k} runs"
+    for name, k in (result.get("ensemble") or {}).items():
+        if name in labels:
+            labels[name] = f"{labels[name]}, mean of {k} runs"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
                  f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
     for name, by_start in result["methods"].items():

@@ -163,9 +163,20 @@ def table(result: dict) -> str:
             for t in cl["paired_tests"]:
                 lines.append(f"| {t['other']} | {t['start']} | {t['pairs']} | {t['mean_difference']:+.4f} | "
                              f"{t['p_value']:.3g} | {'yes' if t['beats_beyond_noise'] else 'no'} |")
+    ens = result.get("closed_loop_ensembles")
+    if ens:
+        lines += ["", "## Closed loop, each variant's seeds as one method (the mean of their predictions)", "",
+                  "| variant | seeds | from the recorded start | from home | contact (recorded) |", "|---|---|---|---|---|"]
+        for name, e in ens.items():
+            lines.append(f"| {name} ({e['policy']}) | {len(e['seeds'])} | {_fmt_plain(e.get('recorded'))} | "
+                         f"{_fmt_plain(e.get('home'))} | {(e.get('recorded') or {}).get('contact_rate', '-')} |")
     if result.get("failed"):
         lines += ["", "Failed tasks:"] + [f"- {f['variant']} seed {f['seed']}: {f['error']}" for f in result["failed"]]
     return "\n".join(lines) + "\n"
+
+
+def _fmt_plain(e) -> str:
+    return "-" if not e else f"{e['nrmsd_mean']:.3f}"
 
 
 def write_outputs(out: Path, result: dict) -> None:

@@ -128,6 +128,37 @@ def prepare_data(spec: SweepSpec, out: Path) -> dict:
     return data
 
 
+def closed_loop_ensembles(out: Path, done: list[dict], hri_test: str, trials, say) -> dict:
+    """``[evaluation] closed_loop_ensemble = true``: per variant with >= 2 complete seeds, the
+    closed loop of its seeds' runs acting as one method (the mean of their predictions,
+    ``ibg closed-loop --average-runs``), written to ``OUT/ensembles/<variant>/``:
+    ``{variant: {"seeds": [...], "policy": ..., start: {nrmsd_mean, ..., nrmsd_per_trial}}}``."""
+    from simulation.closed_loop import closed_loop
+
+    by: dict = {}
+    for t in done:
+        by.setdefault(t["variant"], []).append(t)
+    res = {}
+    for name, ts in by.items():
+        ts = sorted(ts, key=lambda t: t["seed"])
+        if len(ts) < 2:
+            continue
+        policy = ts[0]["role"] if ts[0]["role"] in ("raw_hr", "raw_r") else "hme"
+        runs = [task_dir(out, name, t["seed"]) / "run" for t in ts]
+        d = Path(out) / "ensembles" / task_dir(out, name, 0).parent.name
+        r = closed_loop(runs, hri_test, d, methods=(policy,), videos=False, figures=False, fit_missing=False,
+                        progress=False, trials=trials, predictive_samples=0, average_runs=True)
+        entry = {"seeds": [t["seed"] for t in ts], "policy": policy}
+        for start, a in r["methods"][policy].items():
+            entry[start] = {k: a[k] for k in ("nrmsd_mean", "nrmsd_dtw_mean", "position_clamps",
+                                              "safety_interventions", "contact_rate", "jerk_ratio")}
+            entry[start]["nrmsd_per_trial"] = {row["trial"]: row["nrmsd"] for row in a["per_trial"]}
+        res[name] = entry
+        say(f"  ensemble of {len(ts)} seeds of {name}: closed loop "
+            + ", ".join(f"{s} {entry[s]['nrmsd_mean']:.3f}" for s in r["methods"][policy]))
+    return res
+
+
 def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, num_cpus: int | None = None,
               progress: bool = True) -> dict:
     """Run every (variant, seed) task not yet complete; aggregate into ``OUT/sweep.json``."""
@@ -176,6 +207,9 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
             if started:
                 ray.shutdown()
     result = aggregate(spec, done)
+    if spec.evaluation.get("closed_loop") and spec.evaluation.get("closed_loop_ensemble"):
+        result["closed_loop_ensembles"] = closed_loop_ensembles(out, done, data["hri_test"],
+                                                                spec.evaluation.get("closed_loop_trials"), say)
     result["failed"] = failed
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     result["tasks"] = {"total": len(tasks), "run": len(todo), "skipped_complete": len(tasks) - len(todo),

@@ -23,6 +23,8 @@
     samples = 30
     closed_loop = true           # also the closed-loop benchmark (simulation.closed_loop), both starts;
                                  # the paper's-method tasks also run its baselines and floors
+    closed_loop_ensemble = true  # and, per variant, its seeds' runs as one method (the mean of their
+                                 # predictions, ibg closed-loop --average-runs): OUT/ensembles/<variant>/
     [resources]
     cpus = 1                     # per task
     gpus = 0
@@ -42,7 +44,7 @@ from inference.variant import Variant, VariantError, load_raw, variant_from_dict
 
 DATA_KEYS = {"hhi", "hri", "hri_test", "hhi_test", "test_fraction", "split_seed", "select_on", "dev_fraction",
              "dev_seed"}
-EVAL_KEYS = {"every", "samples", "horizon", "closed_loop", "closed_loop_trials"}
+EVAL_KEYS = {"every", "samples", "horizon", "closed_loop", "closed_loop_trials", "closed_loop_ensemble"}
 RES_KEYS = {"cpus", "gpus"}
 TOP_KEYS = {"name", "seeds", "variants", "grid", "data", "evaluation", "resources"}
 

@@ -109,3 +109,29 @@ def test_selection_on_a_validation_split_never_reads_the_test_split(tmp_path):
     test, train, val = digest(data["test_split_not_used"]), digest(data["hri_train"]), digest(data["hri_test"])
     assert test and train and val and not (test & train) and not (test & val) and not (train & val)
     assert len(test) + len(train) + len(val) == len(load(hri))
+
+
+def test_closed_loop_ensemble_of_a_variants_seeds(smoke_run, tmp_path):
+    """``[evaluation] closed_loop_ensemble``: a variant's seeds drive the robot as one method
+    (here one run stored as two seeds: the ensemble is that run); written to OUT/ensembles/."""
+    import shutil
+
+    from recordings import InteractionDataset, save_hri
+    from recordings.synthetic import synth_human_robot
+    from simulation.closed_loop import closed_loop
+    from sweep.runner import closed_loop_ensembles, task_dir
+
+    test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]), tmp_path / "test.npz")
+    for seed in (0, 1):
+        shutil.copytree(smoke_run, task_dir(tmp_path, "smoke", seed) / "run")
+    done = [{"variant": "smoke", "seed": s, "role": "hme"} for s in (1, 0)] + [{"variant": "other", "seed": 0,
+                                                                                  "role": "hme"}]
+    res = closed_loop_ensembles(tmp_path, done, str(test), None, lambda *a: None)
+    assert set(res) == {"smoke"} and res["smoke"]["seeds"] == [0, 1] and res["smoke"]["policy"] == "hme"
+    data = json.loads((tmp_path / "ensembles" / "smoke" / "closed_loop.json").read_text())
+    assert data["ensemble"]["hme"] == 2
+    single = closed_loop([smoke_run], str(test), tmp_path / "single", methods=("hme",), videos=False, figures=False,
+                         fit_missing=False, progress=False, predictive_samples=0)
+    for start in ("recorded", "home"):
+        assert res["smoke"][start]["nrmsd_mean"] == pytest.approx(single["methods"]["hme"][start]["nrmsd_mean"],
+                                                                  abs=1e-9)
