@@ -89,13 +89,7 @@ def closed_loop_summary(d: Path, hri_test: str, role: str, trials, seed: int) ->
     res = closed_loop([d / "run"], hri_test, d / "closed_loop", methods=methods, videos=False, figures=False,
                       fit_missing=False, progress=False, seed=seed, trials=trials,
                       predictive_samples=0)        # the loop's predictive check is `ibg closed-loop`'s, not the sweep's
-    out = {}
-    for name, by_start in res["methods"].items():
-        out[name] = {}
-        for start, a in by_start.items():
-            out[name][start] = {k: a[k] for k in ("nrmsd_mean", "nrmsd_dtw_mean", "position_clamps",
-                                                  "safety_interventions", "contact_rate", "jerk_ratio")}
-            out[name][start]["nrmsd_per_trial"] = {r["trial"]: r["nrmsd"] for r in a["per_trial"]}
+    out = {name: _per_start(by_start) for name, by_start in res["methods"].items()}
     out["_policy"] = policy
     out["_latency_ms_p99"] = res.get("latency_ms", {}).get("p99")
     return out
@@ -128,6 +122,13 @@ def prepare_data(spec: SweepSpec, out: Path) -> dict:
     return data
 
 
+def _per_start(by_start: dict) -> dict:
+    """A method's closed-loop aggregates per start, as the sweep keeps them (with per-trial NRMSD)."""
+    keys = ("nrmsd_mean", "nrmsd_dtw_mean", "position_clamps", "safety_interventions", "contact_rate", "jerk_ratio")
+    return {start: {**{k: a[k] for k in keys}, "nrmsd_per_trial": {r["trial"]: r["nrmsd"] for r in a["per_trial"]}}
+            for start, a in by_start.items()}
+
+
 def closed_loop_ensembles(out: Path, done: list[dict], hri_test: str, trials, say) -> dict:
     """``[evaluation] closed_loop_ensemble = true``: per variant with >= 2 complete seeds, the
     closed loop of its seeds' runs acting as one method (the mean of their predictions,
@@ -148,11 +149,7 @@ def closed_loop_ensembles(out: Path, done: list[dict], hri_test: str, trials, sa
         d = Path(out) / "ensembles" / task_dir(out, name, 0).parent.name
         r = closed_loop(runs, hri_test, d, methods=(policy,), videos=False, figures=False, fit_missing=False,
                         progress=False, trials=trials, predictive_samples=0, average_runs=True)
-        entry = {"seeds": [t["seed"] for t in ts], "policy": policy}
-        for start, a in r["methods"][policy].items():
-            entry[start] = {k: a[k] for k in ("nrmsd_mean", "nrmsd_dtw_mean", "position_clamps",
-                                              "safety_interventions", "contact_rate", "jerk_ratio")}
-            entry[start]["nrmsd_per_trial"] = {row["trial"]: row["nrmsd"] for row in a["per_trial"]}
+        entry = {"seeds": [t["seed"] for t in ts], "policy": policy, **_per_start(r["methods"][policy])}
         res[name] = entry
         say(f"  ensemble of {len(ts)} seeds of {name}: closed loop "
             + ", ".join(f"{s} {entry[s]['nrmsd_mean']:.3f}" for s in r["methods"][policy]))
