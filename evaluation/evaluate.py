@@ -23,6 +23,7 @@ MSPE.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -190,6 +191,7 @@ class Setup:
     ranges: np.ndarray
     tests: InteractionDataset
     fitted: dict
+    members: list = dataclasses.field(default_factory=list)   #: average_runs: the runs acting as the main method
 
 
 def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress: bool = True) -> dict:
@@ -212,8 +214,13 @@ def baselines(train) -> list:
     return [b.fit(train) for b in (DTWGaussian(), InteractionProMP(), HoldLastPose(), ConstantVelocity())]
 
 
-def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = True, progress: bool = True) -> Setup:
-    """Load the runs, fit the missing stage-4 variants and the baselines, load the test trials."""
+def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = True, progress: bool = True,
+          average_runs: bool = False) -> Setup:
+    """Load the runs, fit the missing stage-4 variants and the baselines, load the test trials.
+
+    ``average_runs``: the runs of the main run's role act as one method under its name, the
+    mean of their predictions with the mixture predictive (:class:`~inference.ensemble.EnsemblePredictor`);
+    the human MSPE and the comparison runs stay the main run's."""
     say = print if progress else (lambda *a, **k: None)
     loaded = [load_run(r) for r in runs]
     if not loaded:
@@ -223,15 +230,38 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     for r in loaded:
         by_role.setdefault(r.role, r)
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing else {}
+    members = [r for r in loaded if r.role == main.role] if average_runs else [main]
+    if average_runs and len(members) < 2:
+        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
+                        field="--average-runs")
+    for r in members[1:]:                     # refused if a test trial is any member's training trial
+        load_test_trials(hri, r.variant, run=r)
     tests, _ = load_test_trials(hri, main.variant, run=main)
     train_trials = main.training_trials()
     ranges = main.joint_ranges
-    methods = [by_role[role].predictor() for role in MODEL_ROLES if role in by_role]
+
+    def predictor(run):
+        if run is not main or len(members) == 1:
+            return run.predictor()
+        from inference.ensemble import EnsemblePredictor, check_compatible
+
+        check_compatible(members)
+        p = [r.predictor() for r in members]
+        return EnsemblePredictor(p, name=p[0].name)
+
+    methods = [predictor(by_role[role]) for role in MODEL_ROLES if role in by_role]
     if main.role not in MODEL_ROLES:
-        methods.insert(0, main.predictor())
+        methods.insert(0, predictor(main))
     say(f"fitting baselines on {len(train_trials)} stored training trials ...")
     methods += baselines(train_trials)
-    return Setup(main, by_role, methods, train_trials, ranges, tests, fitted)
+    return Setup(main, by_role, methods, train_trials, ranges, tests, fitted, members if len(members) > 1 else [])
+
+
+def ensemble_entry(st: Setup) -> dict:
+    """``{role: K, "runs": [...], "note"}`` of a setup whose main method averages K runs."""
+    return {st.main.role: len(st.members), "runs": [str(r.path) for r in st.members],
+            "note": f"{st.main.role} is the mean of these runs' predictions, its predictive their mixture "
+                    "(inference.ensemble)"}
 
 
 @dataclass
@@ -322,14 +352,16 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
 
 def evaluate(runs: list[str | Path], hri: str, out: str | Path, *, hhi: str | None = None,
              spec: ProtocolSpec = ProtocolSpec(), fit_missing: bool = True, figures: bool = True,
-             progress: bool = True) -> Evaluation:
+             progress: bool = True, average_runs: bool = False) -> Evaluation:
     """Evaluate and write ``out/metrics.json``, ``out/table.md`` and the figures."""
     from .report import write_figures, write_table
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
+    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress, average_runs=average_runs)
     ev = evaluate_setup(st, spec, hri=hri, hhi=hhi, progress=progress)
+    if st.members:
+        ev.metrics["ensemble"] = ensemble_entry(st)
     write_text(out / "table.md", write_table(ev.metrics))
     if figures:
         ev.metrics["figures"] = write_figures(out, ev)

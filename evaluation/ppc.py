@@ -239,12 +239,18 @@ def ppc_of(ev, out) -> dict:
     result = write_ppc(Path(out), collected, tests, horizon=ev.spec.horizon, rate_hz=ev.setup.main.rate_hz)
     result["test_trials"] = [str(r.trial) for r in tests]
     result["runs"] = {k: str(r.path) for k, r in ev.setup.by_role.items()}
+    if ev.setup.members:
+        from .evaluate import ensemble_entry
+
+        result["ensemble"] = ensemble_entry(ev.setup)
     write_text(Path(out) / "calibration.json", json.dumps(result, indent=1))
     return result
 
 
-def run_ppc(runs: list, hri: str, out, *, spec=None, fit_missing: bool = True, progress: bool = True) -> dict:
-    """``ibg ppc``: posterior-predictive samples of every sampling method on the test trials."""
+def run_ppc(runs: list, hri: str, out, *, spec=None, fit_missing: bool = True, progress: bool = True,
+            average_runs: bool = False) -> dict:
+    """``ibg ppc``: posterior-predictive samples of every sampling method on the test trials
+    (``average_runs``: the main role's runs as one method, :func:`evaluation.evaluate.setup`)."""
     from .evaluate import Evaluation, setup
     from .protocol import ProtocolSpec, run_protocols
 
@@ -252,7 +258,7 @@ def run_ppc(runs: list, hri: str, out, *, spec=None, fit_missing: bool = True, p
     if spec.samples < 2:
         raise ValueError(f"posterior predictive checks need samples >= 2, got {spec.samples}")
     out = Path(out)
-    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress)
+    st = setup(runs, hri, out, fit_missing=fit_missing, progress=progress, average_runs=average_runs)
     methods = [m for m in st.methods if m.samples]
     res = run_protocols(methods, list(st.tests), spec, protocols=("anchors",))
     st.methods = methods

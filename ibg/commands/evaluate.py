@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hhi", default=None, metavar="TEST", help="human-human test trials for the human MSPE")
     p.add_argument("--out", required=True, metavar="REPORT", help="report folder")
     p.add_argument("--no-fit", action="store_true", help="do not fit missing Raw HR / Raw R variants")
+    p.add_argument("--average-runs", action="store_true",
+                   help="the runs of the paper's method's role (e.g. seeds of one configuration) act as one method: "
+                        "the mean of their predictions, their predictive the mixture of theirs")
     _spec_options(p, samples=50)
     p.set_defaults(func=cmd_evaluate)
 
@@ -63,7 +66,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from evaluation.evaluate import evaluate
 
     res = evaluate(args.runs, args.hri, args.out, hhi=args.hhi, spec=_spec(args, _run_horizon(args.runs[0])),
-                   fit_missing=not args.no_fit,
+                   fit_missing=not args.no_fit, average_runs=args.average_runs,
                    progress=not args.quiet).metrics
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'metrics.json'} and {len(res.get('figures', []))} figures ({res['seconds']} s)")

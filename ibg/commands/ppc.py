@@ -17,6 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--samples", type=int, default=100, help="samples per anchor (default 100)")
     p.add_argument("--every", type=int, default=10, help="anchor spacing (default 10)")
     p.add_argument("--no-fit", action="store_true", help="do not fit missing Raw HR / Raw R variants")
+    p.add_argument("--average-runs", action="store_true",
+                   help="the runs of the paper's method's role (e.g. seeds of one configuration) act as one method: "
+                        "the mean of their predictions, their predictive the mixture of theirs")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ppc)
 
@@ -29,7 +32,7 @@ def cmd_ppc(args: argparse.Namespace) -> int:
 
     spec = ProtocolSpec(samples=args.samples, every=args.every, horizon=_run_horizon(args.runs[0]))
     res = run_ppc(args.runs, args.hri, args.out, spec=spec,
-                  fit_missing=not args.no_fit, progress=not args.quiet)
+                  fit_missing=not args.no_fit, progress=not args.quiet, average_runs=args.average_runs)
     print(json.dumps({k: {"coverage_50": round(e["coverage_50"], 3), "coverage_90": round(e["coverage_90"], 3)}
                       for k, e in res["methods"].items()}, indent=1))
     print(f"wrote {args.out}/calibration.json, {len(res['netcdf'])} NetCDF files, {len(res.get('figures', []))} figures")

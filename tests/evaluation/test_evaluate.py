@@ -143,3 +143,20 @@ def test_embedding_error_matches_a_direct_computation_and_grows_off_the_training
     assert out["mse_mean"] == pytest.approx(float(d2.mean()), rel=1e-4)
     moved = rec.with_streams({**rec.streams, "human": (x + 0.5).astype(np.float32)})
     assert embedding_error(run, [moved])["mse_mean"] > 2 * out["mse_mean"]
+
+
+def test_average_runs_evaluates_the_runs_as_one_method(report, tmp_path):
+    """``average_runs``: one run given twice is evaluated as one method with that run's numbers,
+    and the report says it is an ensemble."""
+    from evaluation.evaluate import ProtocolSpec, evaluate
+    from recordings.errors import DataError
+
+    run = report / "run"
+    kw = dict(hhi=None, spec=ProtocolSpec(every=80, samples=4), fit_missing=False, figures=False, progress=False)
+    one = evaluate([run], "synthetic", tmp_path / "one", **kw).metrics
+    two = evaluate([run, run], "synthetic", tmp_path / "two", average_runs=True, **kw).metrics
+    assert two["ensemble"]["hme"] == 2 and two["ensemble"]["runs"] == [str(run)] * 2
+    assert two["methods"]["hme"]["nrmsd_mean"] == pytest.approx(one["methods"]["hme"]["nrmsd_mean"], abs=1e-9)
+    assert "ensemble" not in one
+    with pytest.raises(DataError, match="at least 2 runs"):
+        evaluate([run], "synthetic", tmp_path / "bad", average_runs=True, **kw)
