@@ -230,12 +230,7 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     for r in loaded:
         by_role.setdefault(r.role, r)
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing else {}
-    members = [r for r in loaded if r.role == main.role] if average_runs else [main]
-    if average_runs and len(members) < 2:
-        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
-                        field="--average-runs")
-    for r in members[1:]:                     # refused if a test trial is any member's training trial
-        load_test_trials(hri, r.variant, run=r)
+    members = averaged_members(loaded, main, hri) if average_runs else [main]
     tests, _ = load_test_trials(hri, main.variant, run=main)
     train_trials = main.training_trials()
     ranges = main.joint_ranges
@@ -243,11 +238,9 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     def predictor(run):
         if run is not main or len(members) == 1:
             return run.predictor()
-        from inference.ensemble import EnsemblePredictor, check_compatible
+        from inference.ensemble import ensemble_of_runs
 
-        check_compatible(members)
-        p = [r.predictor() for r in members]
-        return EnsemblePredictor(p, name=p[0].name)
+        return ensemble_of_runs(members, predictor=lambda r: r.predictor())
 
     methods = [predictor(by_role[role]) for role in MODEL_ROLES if role in by_role]
     if main.role not in MODEL_ROLES:
@@ -255,6 +248,18 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     say(f"fitting baselines on {len(train_trials)} stored training trials ...")
     methods += baselines(train_trials)
     return Setup(main, by_role, methods, train_trials, ranges, tests, fitted, members if len(members) > 1 else [])
+
+
+def averaged_members(loaded: list, main: TrainedRun, hri: str) -> list:
+    """``--average-runs``: the runs of ``main``'s role (``main`` first), at least two; the test
+    trials of ``hri`` are refused if any is a training trial of any of them."""
+    members = [r for r in loaded if r.role == main.role]
+    if len(members) < 2:
+        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
+                        field="--average-runs")
+    for r in members[1:]:
+        load_test_trials(hri, r.variant, run=r)
+    return members
 
 
 def ensemble_entry(st: Setup) -> dict:

@@ -117,11 +117,16 @@ def check_compatible(runs) -> None:
                              "other robot data; an ensemble's runs must agree")
 
 
-def ensemble_of_runs(runs, *, name: str = "ensemble", **predictor_kwargs) -> EnsemblePredictor:
-    """An :class:`EnsemblePredictor` of trained runs' numpy predictors (``predictor_kwargs`` go
-    to each :meth:`~inference.trained.TrainedRun.predictor`)."""
+def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, **predictor_kwargs) -> EnsemblePredictor:
+    """An :class:`EnsemblePredictor` of trained runs (checked by :func:`check_compatible`).
+
+    ``predictor(run)`` makes each member (default: the run's numpy predictor with
+    ``predictor_kwargs``, :meth:`~inference.trained.TrainedRun.predictor`); ``name`` defaults
+    to the first member's."""
     runs = list(runs)
     if len(runs) < 2:
         raise ValueError(f"an ensemble needs at least 2 runs, got {len(runs)}")
     check_compatible(runs)
-    return EnsemblePredictor([r.predictor(backend="numpy", **predictor_kwargs) for r in runs], name=name)
+    make = predictor or (lambda r: r.predictor(backend="numpy", **predictor_kwargs))
+    members = [make(r) for r in runs]
+    return EnsemblePredictor(members, name=name or members[0].name)

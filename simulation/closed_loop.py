@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.baselines import DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP
-from evaluation.evaluate import MODEL_ROLES, fit_comparison_runs, load_test_trials
+from evaluation.evaluate import MODEL_ROLES, averaged_members, fit_comparison_runs, load_test_trials
 from inference.trained import load_run
 from recordings import InteractionDataset
 from recordings.atomic import write_text
@@ -109,15 +109,10 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
         by_role.setdefault(r.role, r)
     if main.role not in MODEL_ROLES:          # a variant under study plays the paper's method's part
         by_role["hme"] = main
-    members = [r for r in loaded if r.role == main.role] if average_runs else [main]
+    members = averaged_members(loaded, main, hri) if average_runs else [main]
     part = main.role if main.role in MODEL_ROLES else "hme"     # the method the averaged runs play
-    if average_runs and len(members) < 2:
-        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
-                        field="--average-runs")
     wanted = [m for m in ("raw_hr", "raw_r") if m in methods]
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing and wanted else {}
-    for r in members[1:]:                     # refuses test trials that are any member's training trials
-        load_test_trials(hri, r.variant, run=r)
     _, raw = load_test_trials(hri, main.variant, run=main)
     tests = raw.resample(main.rate_hz)
     picks = select_trials(tests, trials)

@@ -43,8 +43,8 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
     """
     env = HumanRobotEnv([rec], home_pose=run.home_pose, ranges=run.joint_ranges,
                         sensor=None if sensor_stream is None else (lambda k: sensor_stream))
-    policy = run_policy([run, *average_with] if average_with else run, rate_hz=rec.rate_hz, execution=execution, ensemble_m=ensemble_m,
-                        chunk_frames=chunk_frames, samples=samples, sample_index=sample_index)
+    policy = run_policy([run, *average_with] if average_with else run, rate_hz=rec.rate_hz, execution=execution,
+                        ensemble_m=ensemble_m, chunk_frames=chunk_frames, samples=samples, sample_index=sample_index)
     stride = frame_stride(rec.rate_hz, fps) if out_dir is not None and render != "none" else 0
     ep = run_episode(env, policy, 0, start, snapshot_every=stride, warmup=warmup)
     replay = run_episode(env, ReplayPolicy(env), 0, "recorded")

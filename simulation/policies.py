@@ -146,15 +146,16 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     the first run's representation and ``[loop]``)."""
     kw = {} if seed is None else {"seed": seed}
     runs = list(run) if isinstance(run, (list, tuple)) else [run]
-    members = [r.predictor(backend="numpy", calibration=loop_calibration(r)[0] if calibrated else None, **kw)
-               for r in runs]
-    if len(runs) > 1:
-        from inference.ensemble import EnsemblePredictor, check_compatible
 
-        check_compatible(runs)
-        method = EnsemblePredictor(members, name=members[0].name)
+    def predictor(r):
+        return r.predictor(backend="numpy", calibration=loop_calibration(r)[0] if calibrated else None, **kw)
+
+    if len(runs) > 1:
+        from inference.ensemble import ensemble_of_runs
+
+        method = ensemble_of_runs(runs, predictor=predictor)
     else:
-        method = members[0]
+        method = predictor(runs[0])
     run = runs[0]
     loop = run.variant.loop
     return MethodPolicy(method,
