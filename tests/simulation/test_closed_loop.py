@@ -219,7 +219,7 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
     assert "Posterior predictive in the loop" in (tmp_path / "cl" / "table.md").read_text()
 
 
-def test_benchmark_refuses_training_trials(tmp_path):
+def test_benchmark_refuses_training_trials(tmp_path, capsys):
     from ibg.cli import main
     from inference.run import train_run
     from inference.variant import load_variant
@@ -233,6 +233,13 @@ def test_benchmark_refuses_training_trials(tmp_path):
     train_run(load_variant(cfg), tmp_path / "run", hhi="synthetic", hri=str(path), progress=False)
     assert main(["closed-loop", str(tmp_path / "run"), "--hri", str(path), "--out", str(tmp_path / "o"),
                  "--no-fit", "--quiet"]) == 2
+    # averaged with a run that never saw them, they are refused as long as any member trained on them
+    other = save_hri(synth_human_robot(seed=5, scale=0.1), tmp_path / "other.npz")
+    train_run(load_variant(cfg), tmp_path / "run_b", hhi="synthetic", hri=str(other), progress=False)
+    assert main(["closed-loop", str(tmp_path / "run_b"), str(tmp_path / "run"), "--average-runs", "--hri", str(path),
+                 "--out", str(tmp_path / "o2"), "--no-fit", "--quiet"]) == 2
+    assert "also training trials" in capsys.readouterr().err
+    assert not (tmp_path / "o2" / "closed_loop.json").exists()
 
 
 class _Gauss:
