@@ -4,9 +4,11 @@ Times :meth:`simulation.policies.MethodPolicy.select_action` of a trained run pe
 step on one thread (BLAS too), after a warm-up, over a recorded or synthetic human: the
 predictive mean and 1, 10, 100 posterior-predictive paths, each executed ``receding`` and
 ``ensemble``; and, for comparison, the same chain on torch modules instead of their numpy
-mirrors. Bars (issue 13): mean <= 0.2 ms p99, 100 samples <= 0.5 ms p99.
+mirrors. Given several runs, the same for their ensemble (the mean of their predictions,
+``ibg closed-loop --average-runs``), its members stacked into one batch and one by one.
+Bars (issue 13, "including any ensembling"): mean <= 0.2 ms p99, 100 samples <= 0.5 ms p99.
 
-    python benchmarks/online.py RUN [--steps 2000] [--human PATH]
+    python benchmarks/online.py RUN [RUN ...] [--steps 2000] [--human PATH]
 """
 from __future__ import annotations
 
@@ -36,7 +38,7 @@ def time_policy(policy, H, R, steps: int, warmup: int = 50) -> np.ndarray:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("run")
+    ap.add_argument("runs", nargs="+", metavar="RUN")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--human", default="synthetic")
     args = ap.parse_args()
@@ -50,22 +52,31 @@ def main() -> int:
     from recordings.synthetic import synth_human_robot
     from simulation.policies import MethodPolicy
 
-    run = load_run(args.run)
+    from inference.ensemble import ensemble_of_runs
+
+    runs = [load_run(r) for r in args.runs]
+    run = runs[0]
     rec = (synth_human_robot(seed=3, scale=0.1) if args.human == "synthetic" else load(args.human))[0]
     H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)
     rows = {}
-    for backend in ("numpy", "torch"):
+    if len(runs) > 1:
+        engines = [(f"ensemble of {len(runs)}, stacked", lambda: ensemble_of_runs(runs)),
+                   (f"ensemble of {len(runs)}, one by one",
+                    lambda: ensemble_of_runs(runs, predictor=lambda r: r.predictor(backend="numpy"), stacked=False))]
+    else:
+        engines = [("numpy", lambda: run.predictor(backend="numpy")), ("torch", lambda: run.predictor(backend="torch"))]
+    for engine, make in engines:
         for execution in ("receding", "ensemble"):
             for S in (0, 1, 10, 100):
-                if backend == "torch" and S not in (0, 100):
+                if engine == "torch" and S not in (0, 100):
                     continue
-                pol = MethodPolicy(run.predictor(backend=backend), representation=run.online_representation(),
+                pol = MethodPolicy(make(), representation=run.online_representation(),
                                    execution=execution, samples=S, window=run.variant.window)
                 ms = time_policy(pol, H, R, args.steps)
-                key = f"{backend} {execution} {'mean' if S == 0 else f'{S} samples'}"
+                key = f"{engine} {execution} {'mean' if S == 0 else f'{S} samples'}"
                 rows[key] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
                              "max": float(ms.max())}
-                print(f"{key:<32} p50 {rows[key]['p50']:.3f} ms  p99 {rows[key]['p99']:.3f} ms  "
+                print(f"{key:<48} p50 {rows[key]['p50']:.3f} ms  p99 {rows[key]['p99']:.3f} ms  "
                       f"max {rows[key]['max']:.3f} ms", flush=True)
     print(json.dumps(rows))
     return 0

@@ -18,10 +18,21 @@ every member filter the same frames, and predicts
 The members must share the window; :func:`check_compatible` also checks that the runs share
 the rate, the human representation and the robot's joint ranges. Every member is told
 nothing the single runs are not (``told_gesture = False``).
+
+**Stacked members** (the fast path): where the members are numpy
+:class:`~inference.predictor.ChainPredictor` of one architecture and the same loop settings,
+:class:`StackedMembers` runs all ``K`` chains as one batch of ``K`` rows, member ``i``'s
+parameters on row ``i`` (:func:`pgm.lean.stack`): filtering and the mean predictions cost
+one pass instead of ``K``, which is what the 40 Hz loop spends its time on. Draws are still
+each member's own: before a member is asked for samples, its state is set to its row of the
+stacked state, so the predictions and the draws are the same as the members' one by one
+(to rounding).
 """
 from __future__ import annotations
 
 import numpy as np
+
+from pgm.chain import Chain, Draws
 
 
 class EnsemblePredictor:
@@ -34,7 +45,7 @@ class EnsemblePredictor:
 
     told_gesture = False
 
-    def __init__(self, members, *, name: str = "ensemble"):
+    def __init__(self, members, *, name: str = "ensemble", stacked: bool | None = None):
         members = list(members)
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
@@ -43,6 +54,12 @@ class EnsemblePredictor:
             raise ValueError(f"ensemble members must share the window, got windows {windows}")
         self.members, self.name = members, name
         self.samples = all(getattr(m, "samples", False) for m in members)
+        #: the members run as one stacked batch (None: where they can, see StackedMembers.why_not)
+        why = StackedMembers.why_not(members)
+        if stacked and why:
+            raise ValueError(f"the members cannot be stacked: {why}")
+        self.stacked = StackedMembers(members) if (stacked is None or stacked) and not why else None
+        self._synced = True
 
     @property
     def window(self) -> int:
@@ -64,16 +81,37 @@ class EnsemblePredictor:
         """Every member back to its initial state; member ``i``'s draws restart from ``seed + 1009 i``."""
         for i, m in enumerate(self.members):
             m.reset(action=action, seed=None if seed is None else int(seed) + 1009 * i)
+        if self.stacked is not None:
+            self.stacked.reset()
+        self._synced = True
+
+    def _members(self) -> list:
+        """The members, their states set to the stacked state's rows where stacked."""
+        if self.stacked is not None and not self._synced:
+            self.stacked.sync(self.members)
+            self._synced = True
+        return self.members
 
     def observe(self, human, robot) -> bool:
+        if self.stacked is not None:
+            self._synced = False
+            return self.stacked.observe(human, robot)
         oks = [m.observe(human, robot) for m in self.members]
         return all(oks)
 
     def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
+        if self.stacked is not None:
+            self._synced = False
+            self.stacked.observe_many(human, robot)
+            return
         for m in self.members:
             m.observe_many(human, robot)
 
     def advance(self, n: int) -> None:
+        if self.stacked is not None:
+            self._synced = False
+            self.stacked.advance(n)
+            return
         for m in self.members:
             m.advance(n)
 
@@ -83,12 +121,19 @@ class EnsemblePredictor:
         if samples < 0:
             raise ValueError(f"samples must be >= 0, got {samples}")
         shares = self.shares(samples) if samples else [0] * len(self.members)
-        outs = [m.predict(horizon, samples=n, human=human) for m, n in zip(self.members, shares)]
-        out = {"robot": np.mean([o["robot"] for o in outs], axis=0)}
-        if human and all("human" in o for o in outs):
-            out["human"] = np.mean([o["human"] for o in outs], axis=0)
-        if samples:
+        if self.stacked is not None:
+            out = self.stacked.predict(horizon, human=human)
+            if not samples:
+                return out
+            outs = [m.predict(horizon, samples=n, human=human) for m, n in zip(self._members(), shares) if n]
+            drawn = outs
+        else:
+            outs = [m.predict(horizon, samples=n, human=human) for m, n in zip(self.members, shares)]
+            out = {"robot": np.mean([o["robot"] for o in outs], axis=0)}
+            if human and all("human" in o for o in outs):
+                out["human"] = np.mean([o["human"] for o in outs], axis=0)
             drawn = [o for o, n in zip(outs, shares) if n]
+        if samples:
             for key in ("robot_samples", "robot_samples_raw", "human_samples"):
                 if all(key in o for o in drawn):
                     out[key] = np.concatenate([o[key] for o in drawn], axis=0)
@@ -97,9 +142,131 @@ class EnsemblePredictor:
     def next_window(self, *, samples: int = 0) -> np.ndarray:
         """The members' mean next window ``(w, Dr)``, or the mixture's ``(S, w, Dr)`` paths."""
         if not samples:
+            if self.stacked is not None:
+                return self.stacked.next_window()
             return np.mean([m.next_window() for m in self.members], axis=0)
-        parts = [m.next_window(samples=n) for m, n in zip(self.members, self.shares(samples)) if n]
+        parts = [m.next_window(samples=n) for m, n in zip(self._members(), self.shares(samples)) if n]
         return np.concatenate(parts, axis=0)
+
+
+class StackedMembers:
+    """``K`` numpy :class:`~inference.predictor.ChainPredictor` of one architecture run as one
+    chain of batch ``K`` (row ``i``: member ``i``'s parameters and normalisers): filtering,
+    anchoring and the mean predictions as :class:`~inference.predictor.ChainPredictor` computes
+    them, averaged over the members. Shapes: ``observe(human (Dh,), robot (Dr,))``;
+    ``predict`` returns ``robot (H, Dr)`` (and ``human (H, Dh)``), ``next_window`` ``(w, Dr)``."""
+
+    SHARED = ("stride", "robot_stride", "anchor", "smoothing")
+
+    @classmethod
+    def why_not(cls, members) -> str | None:
+        """Why ``members`` cannot be stacked (None: they can)."""
+        from .predictor import ChainPredictor
+
+        if not all(type(m) is ChainPredictor for m in members):
+            return "not every member is a ChainPredictor"
+        if any(m.ops.name != "numpy" for m in members):
+            return "not every member runs on the numpy mirrors"
+        for key in cls.SHARED:
+            if len({getattr(m, key) for m in members}) != 1:
+                return f"the members' {key} differ"
+        c = [m.chain for m in members]
+        for key in ("input", "relative", "human_relative", "window"):
+            if len({getattr(x, key) for x in c}) != 1:
+                return f"the members' chains differ in {key}"
+        from pgm.lean import stack
+        try:
+            for part in ("human", "dynamics", "robot", "embodiment"):
+                stack([getattr(x, part) for x in c])
+        except ValueError as e:
+            return str(e)
+        return None
+
+    def __init__(self, members):
+        from pgm.lean import stack
+
+        first, self.K = members[0], len(members)
+        c = [m.chain for m in members]
+        self.chain = Chain(*(stack([getattr(x, part) for x in c]) for part in ("human", "dynamics", "robot", "embodiment")),
+                           stage4_input=first.chain.input, relative=first.chain.relative, ops=first.ops,
+                           human_relative=first.chain.human_relative)
+        self.ops, self.window = first.ops, first.window
+        self.predicts_human = first.predicts_human
+        self.stride, self.robot_stride, self.anchor, self.smoothing = (getattr(first, k) for k in self.SHARED)
+        self.hm, self.hs = np.stack([m.hm for m in members]), np.stack([m.hs for m in members])     # (K, Dh)
+        self.rm, self.rs = np.stack([m.rm for m in members]), np.stack([m.rs for m in members])     # (K, Dr)
+        self._decay, self._smooth = first._decay, first._smooth
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = self.chain.initial_state(self.K)
+        self.frames = self.missing = 0
+        self.residual = np.zeros_like(self.rm)        # (K, Dr) rad, each member's own
+        self._cache = None
+
+    def _mean_windows(self) -> np.ndarray:
+        """``(K, w, Dr)`` rad: each member's mean window from its row of the state (cached)."""
+        if self._cache is None or self._cache[0] is not self.state:
+            win = self.chain.robot_window(self.state, Draws(self.ops, "mean"))
+            self._cache = (self.state, win * self.rs[:, None] + self.rm[:, None])
+        return self._cache[1]
+
+    def observe(self, human, robot) -> bool:
+        robot = np.asarray(robot, np.float64)
+        if self.anchor:
+            self.residual = robot - self._mean_windows()[:, 0]
+        xr = (robot - self.rm) / self.rs
+        ok = human is not None and bool(np.all(np.isfinite(human)))
+        xh = (np.asarray(human, np.float64) - self.hm) / self.hs if ok else self.state.last_human
+        self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
+        self.frames += 1
+        self.missing += int(not ok)
+        return ok
+
+    def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
+        if self.anchor and len(robot):
+            tau, self.anchor = self.anchor, 0.0
+            try:
+                self.observe_many(human[:-1], robot[:-1])
+            finally:
+                self.anchor = tau
+            self.observe(human[-1], robot[-1])
+            return
+        if not len(robot):
+            return
+        xh = (np.asarray(human, np.float64)[None] - self.hm[:, None]) / self.hs[:, None]     # (K, L, Dh)
+        xr = (np.asarray(robot, np.float64)[None] - self.rm[:, None]) / self.rs[:, None]
+        self.state, _ = self.chain.observe(self.state, xh, xr)
+        self.frames += len(robot)
+
+    def advance(self, n: int) -> None:
+        if n > 0:
+            _, _, self.state = self.chain.rollout(self.state, n, stride=self.stride, robot_stride=self.robot_stride,
+                                                 human=False)
+            self.frames += n
+            self.residual = self.residual * float(np.exp(-n / self.anchor)) if self.anchor else self.residual
+
+    def predict(self, horizon: int, *, human: bool = True) -> dict:
+        want_h = human and self.predicts_human
+        ph, pr, _ = self.chain.rollout(self.state, horizon, stride=self.stride, robot_stride=self.robot_stride,
+                                       human=want_h)
+        robot = pr * self.rs[:, None] + self.rm[:, None] + self.residual[:, None] * self._decay(horizon)[None]
+        out = {"robot": self._smooth(robot).mean(axis=0)}
+        if want_h:
+            out["human"] = (ph * self.hs[:, None] + self.hm[:, None]).mean(axis=0)
+        return out
+
+    def next_window(self) -> np.ndarray:
+        win = self._mean_windows()
+        if self.anchor:
+            win = win + self.residual[:, None] * self._decay(self.window)[None]
+        return win.mean(axis=0)
+
+    def sync(self, members) -> None:
+        """Set every member's state to its row of the stacked state (before it draws)."""
+        for i, m in enumerate(members):
+            m.set_state(self.state.select(self.ops, np.array([i])), residual=self.residual[i].copy(),
+                        frames=self.frames, missing=self.missing)
 
 
 def check_compatible(runs) -> None:
@@ -117,16 +284,17 @@ def check_compatible(runs) -> None:
                              "other robot data; an ensemble's runs must agree")
 
 
-def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, **predictor_kwargs) -> EnsemblePredictor:
+def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, stacked: bool | None = None,
+                     **predictor_kwargs) -> EnsemblePredictor:
     """An :class:`EnsemblePredictor` of trained runs (checked by :func:`check_compatible`).
 
     ``predictor(run)`` makes each member (default: the run's numpy predictor with
     ``predictor_kwargs``, :meth:`~inference.trained.TrainedRun.predictor`); ``name`` defaults
-    to the first member's."""
+    to the first member's; ``stacked`` as :class:`EnsemblePredictor` (default: where it can)."""
     runs = list(runs)
     if len(runs) < 2:
         raise ValueError(f"an ensemble needs at least 2 runs, got {len(runs)}")
     check_compatible(runs)
     make = predictor or (lambda r: r.predictor(backend="numpy", **predictor_kwargs))
     members = [make(r) for r in runs]
-    return EnsemblePredictor(members, name=name or members[0].name)
+    return EnsemblePredictor(members, name=name or members[0].name, stacked=stacked)

@@ -117,6 +117,14 @@ class ChainPredictor:
         self.residual = np.zeros(len(self.rm))      # rad: observed - predicted, last frame
         self._cache = None
 
+    def set_state(self, state: ChainState, *, residual: np.ndarray, frames: int, missing: int) -> None:
+        """Take over a filtered state (batch 1) and the anchoring residual ``(Dr,)`` rad from
+        elsewhere (an ensemble that filtered its members in one stacked pass); the draws go on."""
+        if state.batch != 1:
+            raise ValueError(f"set_state: a state of batch 1 expected, got {state.batch}")
+        self.state, self.residual, self.frames, self.missing = state, np.asarray(residual, np.float64), frames, missing
+        self._cache = None
+
     def _mean_window(self) -> np.ndarray:
         """The mean window ``(w, Dr)`` rad decoded from the current state (cached per state:
         the closed loop asks for it, then observing the next frame needs it again)."""

@@ -4,7 +4,9 @@
 where model and guide sites are both Gaussian) on one stage's model and guide, shows a
 progress bar with the loss, logs every step, evaluates the validation loss every
 ``eval_every`` steps, keeps the best parameters and stops early after ``patience``
-evaluations without improvement. A NaN or exploding loss stops the stage with
+evaluations without improvement. ``ema_decay > 0`` keeps an exponential moving
+average of the parameters (torch's ``swa_utils.AveragedModel``) that validation, early
+stopping and the returned parameters use, while the optimiser steps the raw ones. A NaN or exploding loss stops the stage with
 :class:`TrainingDiverged` and restores the last good parameters.
 """
 from __future__ import annotations
@@ -21,6 +23,7 @@ import torch
 from pyro.infer import SVI, TraceMeanField_ELBO
 from pyro.optim import Adam, ClippedAdam
 from torch import nn
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from tqdm.auto import tqdm
 
 from .variant import TrainSpec
@@ -69,6 +72,9 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
     elbo = TraceMeanField_ELBO()
     svi = SVI(model, guide, make_optimizer(spec), elbo)
     best_val, best_state, bad, stopped = math.inf, copy.deepcopy(module.state_dict()), 0, False
+    # Polyak averaging: the average follows the raw parameters; buffers are averaged too
+    ema = (AveragedModel(module, multi_avg_fn=get_ema_multi_avg_fn(spec.ema_decay), use_buffers=True)
+           if spec.ema_decay > 0 else None)
     history, t0, loss = [], time.perf_counter(), math.nan
     bar = tqdm(range(1, spec.steps + 1), desc=f"stage {stage}", disable=not progress, file=sys.stderr,
                dynamic_ncols=True, leave=True)
@@ -82,8 +88,13 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
             raise TrainingDiverged(f"stage {stage}: loss {loss:.4g} at step {step} is "
                                    f"{'not finite' if not math.isfinite(loss) else f'above max_loss={spec.max_loss:g}'}; "
                                    "stopped, the last good parameters are kept (try a smaller lr)")
+        if ema is not None:
+            ema.update_parameters(module)
         rec = {"stage": stage, "step": step, "loss": loss}
         if val_args is not None and (step % spec.eval_every == 0 or step == spec.steps):
+            raw = copy.deepcopy(module.state_dict()) if ema is not None else None
+            if ema is not None:            # validate (and keep) the averaged parameters
+                module.load_state_dict(ema.module.state_dict())
             with torch.no_grad():
                 vargs, vkwargs = val_args()
                 v = elbo.loss(model, guide, *vargs, **vkwargs) / val_units
@@ -92,6 +103,8 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
                 best_val, best_state, bad = v, copy.deepcopy(module.state_dict()), 0
             else:
                 bad += 1
+            if raw is not None:            # the optimiser goes on from the raw parameters
+                module.load_state_dict(raw)
             bar.set_postfix(loss=f"{loss:.4g}", val=f"{v:.4g}")
             if spec.patience and bad >= spec.patience:
                 stopped = True
@@ -107,5 +120,7 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
         module.load_state_dict(best_state)
     else:
         best_val = None
+        if ema is not None:
+            module.load_state_dict(ema.module.state_dict())
     return FitResult(stage=stage, steps=step, best_val=best_val, final_train=loss, stopped_early=stopped,
                      seconds=time.perf_counter() - t0, history=history)

@@ -17,7 +17,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
-  ``chunk_frames``, ``burn_in``, ``rollout_segment``
+  ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
@@ -192,6 +192,11 @@ class TrainSpec:
     #: where a stage is fitted: "auto" (CUDA where torch sees a GPU, else the CPU), "cpu" or "cuda".
     #: Checkpoints are written from the CPU either way; predictions and the closed loop run on the CPU
     device: str = choice("auto", "cpu", "cuda", default="auto")
+    #: exponential moving average of the parameters (Polyak averaging; 0: off): after every step
+    #: the average moves towards the current parameters by 1 - ema_decay (0.99: over ~100 steps).
+    #: Validation, early stopping and the stored stage use the averaged parameters (torch's
+    #: ``swa_utils.AveragedModel``); the optimiser keeps stepping the raw ones
+    ema_decay: float = bounded(0.0, lo=0.0, hi=0.9999)
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,17 @@ def _sigmoid(a):
     return 1.0 / (1.0 + np.exp(-a))
 
 
+def _affine(x, W, b):
+    """``x @ W + b``; with stacked weights ``W (K, in, out)``, ``b (K, 1, out)`` (:func:`stack`)
+    the leading axis of ``x (B, ..., in)`` is member-major (``B = K * m``): rows ``i*m .. (i+1)*m``
+    go through member ``i``'s weights."""
+    if W.ndim == 2:
+        return x @ W + b
+    K = W.shape[0]
+    y = x.reshape(K, -1, x.shape[-1]) @ W + b
+    return y.reshape(*x.shape[:-1], W.shape[-1])
+
+
 class LeanMLP:
     """``nn.Sequential`` of ``nn.Linear`` with ``nn.ELU`` between them."""
 
@@ -43,7 +54,7 @@ class LeanMLP:
 
     def __call__(self, x):
         for W, b, act in self.layers:
-            x = x @ W + b
+            x = _affine(x, W, b)
             if act:
                 x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
         return x
@@ -76,12 +87,12 @@ class LeanRecurrent:
     def step(self, x, state):
         if self.cell == "lstm":
             h, c = state
-            i, f, g, o = np.split(x @ self.W_ih + self.b_ih + h @ self.W_hh + self.b_hh, 4, axis=-1)
+            i, f, g, o = np.split(_affine(x, self.W_ih, self.b_ih) + _affine(h, self.W_hh, self.b_hh), 4, axis=-1)
             c = _sigmoid(f) * c + _sigmoid(i) * np.tanh(g)
             return _sigmoid(o) * np.tanh(c), c
         H = self.hidden
-        gi = x @ self.W_ih + self.b_ih
-        gh = state @ self.W_hh + self.b_hh
+        gi = _affine(x, self.W_ih, self.b_ih)
+        gh = _affine(state, self.W_hh, self.b_hh)
         r = _sigmoid(gi[..., :H] + gh[..., :H])
         z = _sigmoid(gi[..., H:2 * H] + gh[..., H:2 * H])
         n = np.tanh(gi[..., 2 * H:] + r * gh[..., 2 * H:])
@@ -124,3 +135,70 @@ def lean(module):
         if isinstance(module, cls):
             return mirror(module)
     raise TypeError(f"lean: no numpy mirror for {type(module).__name__}")
+
+
+# ------------------------------------------------------------------ stacked members
+def _stack_arrays(arrays, what: str, bias: bool):
+    shapes = {a.shape for a in arrays}
+    if len(shapes) != 1:
+        raise ValueError(f"stack: {what} differs in shape between the members ({sorted(shapes)}): "
+                         "not one architecture")
+    out = np.stack(arrays)
+    return out[:, None, :] if bias else out
+
+
+def _stack_part(parts, what: str):
+    first = parts[0]
+    if isinstance(first, LeanMLP):
+        if len({len(p.layers) for p in parts}) != 1:
+            raise ValueError(f"stack: {what} has a different number of layers between the members")
+        out = object.__new__(LeanMLP)
+        out.layers = [(_stack_arrays([p.layers[i][0] for p in parts], what, False),
+                       _stack_arrays([p.layers[i][1] for p in parts], what, True), first.layers[i][2])
+                      for i in range(len(first.layers))]
+        return out
+    if isinstance(first, LeanHead):
+        out = object.__new__(LeanHead)
+        out.net, out.out_dim = _stack_part([p.net for p in parts], what), first.out_dim
+        return out
+    if isinstance(first, LeanRecurrent):
+        if len({(p.cell, p.hidden, p.in_dim) for p in parts}) != 1:
+            raise ValueError(f"stack: {what} differs in cell or size between the members")
+        out = object.__new__(LeanRecurrent)
+        out.cell, out.hidden, out.in_dim = first.cell, first.hidden, first.in_dim
+        out.W_ih = _stack_arrays([p.W_ih for p in parts], what, False)
+        out.W_hh = _stack_arrays([p.W_hh for p in parts], what, False)
+        out.b_ih = _stack_arrays([p.b_ih for p in parts], what, True)
+        out.b_hh = _stack_arrays([p.b_hh for p in parts], what, True)
+        return out
+    return None
+
+
+def _no_obs_noise(*args, **kwargs):
+    raise NotImplementedError("a stacked mirror computes the members' means only; draw samples from each member")
+
+
+def stack(mirrors):
+    """``K`` numpy mirrors of one stage (same class and sizes) as one mirror whose batch axis is
+    member-major: a batch of ``B = K * m`` rows runs rows ``i*m .. (i+1)*m`` through member
+    ``i``'s parameters, in one matrix product per layer instead of ``K``. Its observation
+    noise is not defined (the members' means only). Raises ``ValueError`` naming what differs."""
+    mirrors = list(mirrors)
+    kinds = {type(m) for m in mirrors}
+    if len(kinds) != 1 or not mirrors:
+        raise ValueError(f"stack: the members must be mirrors of one stage, got {sorted(k.__name__ for k in kinds)}")
+    first = mirrors[0]
+    out = object.__new__(type(first))
+    for name, val in vars(first).items():
+        stacked = _stack_part([getattr(m, name) for m in mirrors], f"{type(first).__name__}.{name}")
+        if stacked is not None:
+            setattr(out, name, stacked)
+        elif isinstance(val, np.ndarray):
+            setattr(out, name, np.stack([getattr(m, name) for m in mirrors]))
+        else:
+            if any(getattr(m, name) != val for m in mirrors[1:]):
+                raise ValueError(f"stack: {type(first).__name__}.{name} differs between the members")
+            setattr(out, name, val)
+    out.obs_noise = _no_obs_noise
+    out.members = len(mirrors)
+    return out

@@ -92,3 +92,59 @@ def test_one_run_twice_is_that_run_and_its_draws_are_the_members(smoke_run):
     np.testing.assert_allclose(ens.next_window(), single.next_window(), atol=1e-9)
     with pytest.raises(ValueError, match="at least 2 runs"):
         ensemble_of_runs([run])
+
+
+def _two_members(smoke_run, **kwargs):
+    """Two different members of one architecture: the smoke run, and a copy with perturbed
+    parameters and its own normalisers (so that a wrong row would show)."""
+    import torch
+
+    from inference.predictor import ChainPredictor
+
+    a, b = load_run(smoke_run), load_run(smoke_run)
+    g = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for s in ("stage1", "stage2", "stage3", "stage4"):
+            for p in b.models.module(int(s[-1])).parameters():
+                p.add_(0.1 * torch.randn(p.shape, generator=g))
+    pa = a.predictor(backend="numpy", **kwargs)
+    pb = b.predictor(backend="numpy", **kwargs)
+    pb = ChainPredictor(pb.chain, (pb.hm + 0.05, pb.hs * 1.1), (pb.rm - 0.1, pb.rs * 0.9), stride=pb.stride,
+                        robot_stride=pb.robot_stride, obs_noise=pb.obs_noise, draws=pb.draw_mode, seed=pb.seed,
+                        anchor_frames=pb.anchor, smoothing=pb.smoothing, calibration=pb.calibration)
+    return a, [pa, pb]
+
+
+@pytest.mark.parametrize("anchor", [0.0, 20.0])
+def test_stacked_members_predict_as_the_members_one_by_one(smoke_run, anchor):
+    run, members = _two_members(smoke_run, anchor_frames=anchor, smoothing=3.0)
+    _, copies = _two_members(smoke_run, anchor_frames=anchor, smoothing=3.0)
+    fast, slow = EnsemblePredictor(members, stacked=True), EnsemblePredictor(copies, stacked=False)
+    assert fast.stacked is not None and slow.stacked is None
+    rec = next(iter(run.training_trials()))
+    h, r = rec.streams["human"], rec.streams["robot"]
+    for p in (fast, slow):
+        p.reset(seed=2)
+        p.observe_many(h[:15], r[:15])
+        for t in range(15, 40):
+            p.observe(None if t in (20, 21) else h[t], r[t])      # two missing human frames
+    np.testing.assert_allclose(fast.next_window(), slow.next_window(), atol=1e-9)
+    a, b = fast.predict(25, samples=5), slow.predict(25, samples=5)
+    assert set(a) == set(b)
+    for key in a:
+        np.testing.assert_allclose(a[key], b[key], atol=1e-9, err_msg=key)
+    assert not np.allclose(members[0].predict(25)["robot"], members[1].predict(25)["robot"])  # they differ
+    for p in (fast, slow):
+        p.advance(7)
+        p.observe(h[40], r[40])
+    np.testing.assert_allclose(fast.predict(10)["robot"], slow.predict(10)["robot"], atol=1e-9)
+    np.testing.assert_allclose(fast.next_window(samples=3), slow.next_window(samples=3), atol=1e-9)
+
+
+def test_stacking_is_refused_with_the_reason(smoke_run):
+    run = load_run(smoke_run)
+    members = [run.predictor(backend="numpy", anchor_frames=0.0), run.predictor(backend="numpy", anchor_frames=5.0)]
+    assert EnsemblePredictor(members).stacked is None
+    with pytest.raises(ValueError, match="anchor"):
+        EnsemblePredictor(members, stacked=True)
+    assert EnsemblePredictor([run.predictor(backend="numpy"), run.predictor(backend="torch")]).stacked is None

@@ -1,0 +1,78 @@
+"""inference.svi.fit_stage: Polyak averaging of the parameters (``train.ema_decay``)."""
+from __future__ import annotations
+
+import pyro
+import pyro.distributions as dist
+import pytest
+import torch
+from torch import nn
+
+from inference.svi import fit_stage
+from inference.variant import TrainSpec
+
+
+class Regression(nn.Module):
+    """y ~ N(x w + b, 0.5): a point estimate of (w, b), the guide empty. x: (N, 3), y: (N,)."""
+
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(0)
+        self.lin = nn.Linear(3, 1)
+
+    def model(self, x, y):
+        pyro.module("reg", self)
+        with pyro.plate("n", x.shape[0]):
+            pyro.sample("y", dist.Normal(self.lin(x).squeeze(-1), 0.5), obs=y)
+
+    def guide(self, x, y):
+        pass
+
+
+def _data():
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(64, 3, generator=g)
+    y = x @ torch.tensor([1.0, -2.0, 0.5]) + 0.3 + 0.5 * torch.randn(64, generator=g)
+    return x, y
+
+
+def _fit(ema_decay, validate):
+    x, y = _data()
+    m = Regression()
+    raw = []
+    spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=10, patience=0, ema_decay=ema_decay)
+    fit_stage(9, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
+              val_args=(lambda: ((x, y), {})) if validate else None, train_units=64, val_units=64, spec=spec,
+              seed=0, log=lambda rec: raw.append({k: v.detach().clone() for k, v in m.state_dict().items()}),
+              progress=False)
+    return m, raw
+
+
+def test_ema_is_the_moving_average_of_the_raw_parameters():
+    decay = 0.8
+    plain, raw = _fit(0.0, validate=False)
+    averaged, raw_ema = _fit(decay, validate=False)
+    for a, b in zip(raw, raw_ema):                      # the optimiser's path is the same
+        for k in a:
+            torch.testing.assert_close(a[k], b[k])
+    expected = {k: v.clone() for k, v in raw[0].items()}   # the first update copies
+    for snap in raw[1:]:
+        for k in expected:
+            expected[k] = decay * expected[k] + (1 - decay) * snap[k]
+    for k, v in averaged.state_dict().items():
+        torch.testing.assert_close(v, expected[k])
+        assert not torch.allclose(v, plain.state_dict()[k])   # and it is not the raw end point
+
+
+def test_validation_sees_the_average_but_the_optimiser_goes_on_from_the_raw_parameters():
+    _, raw_plain = _fit(0.0, validate=True)
+    _, raw_ema = _fit(0.9, validate=True)
+    assert len(raw_plain) == len(raw_ema) == 30
+    for a, b in zip(raw_plain, raw_ema):
+        for k in a:
+            torch.testing.assert_close(a[k], b[k])
+
+
+def test_ema_decay_is_bounded():
+    from inference.variant import VariantError, variant_from_dict
+    with pytest.raises(VariantError, match="ema_decay"):
+        variant_from_dict({"train": {"ema_decay": 1.0}})
