@@ -41,14 +41,29 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     scored against the recorded robot. The
     stored validation trials are kept in the run's human representation, which the loop's
     online representation leaves as it is (shoulder frame and arm scale are already applied);
-    ``hri`` trials enter the loop as recorded."""
+    ``hri`` trials enter the loop as recorded. An ensemble run (``members = K``): every member
+    is calibrated on its own validation trials (member 0's calibration is returned)."""
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
     if method not in CALIBRATIONS:
         raise ValueError(f"method must be one of {sorted(CALIBRATIONS)}, got {method!r}")
     say = print if progress else (lambda *a, **k: None)
-    loop = collect is not None
     tr = load_run(run)
+    kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
+              collect=collect, say=say)
+    if tr.is_ensemble:       # each member on its own validation trials; the run's predictive is their mixture
+        cals = []
+        for i, m in enumerate(tr.member_runs):
+            say(f"member {i + 1} of {len(tr.member_runs)}: {m.path}")
+            cals.append(_calibrate(m, **kw))
+        return cals[0]
+    return _calibrate(tr, **kw)
+
+
+def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, collect, say):
+    """One single fit's calibration (see :func:`calibrate_run`), written into its directory."""
+    run = tr.path
+    loop = collect is not None
     from inference.run import load_run_trials
     if hri is not None:
         from .evaluate import load_test_trials

@@ -230,7 +230,7 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     for r in loaded:
         by_role.setdefault(r.role, r)
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing else {}
-    members = averaged_members(loaded, main, hri) if average_runs else [main]
+    members = averaged_members(loaded, main, hri) if average_runs else main.member_runs   # an ensemble run: its fits
     tests, _ = load_test_trials(hri, main.variant, run=main)
     train_trials = main.training_trials()
     ranges = main.joint_ranges
@@ -253,7 +253,7 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
 def averaged_members(loaded: list, main: TrainedRun, hri: str) -> list:
     """``--average-runs``: the runs of ``main``'s role (``main`` first), at least two; the test
     trials of ``hri`` are refused if any is a training trial of any of them."""
-    members = [r for r in loaded if r.role == main.role]
+    members = [m for r in loaded if r.role == main.role for m in r.member_runs]   # ensemble runs: their fits
     if len(members) < 2:
         raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
                         field="--average-runs")

@@ -42,14 +42,47 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
 
     ``hhi``/``hri``: paths, ``"synthetic"`` or :class:`~recordings.InteractionDataset` objects
     (default: the variant's sources).
+
+    With ``members = K > 1`` the run is an ensemble: member 0 is fitted into ``out`` itself,
+    member ``i`` (the same variant with seed ``seed + i``) into ``out/members/<i>/``, every
+    member on the same loaded data; the returned results are member 0's.
     """
     out = Path(out)
     v_res = resolve_sources(v, hhi, hri)
+    _check_resume(out, v_res, resume)
+    if v_res.members > 1:      # load the sources once: synthetic data stays the run's, not a member's seed
+        hhi = hhi if isinstance(hhi, InteractionDataset) or v_res.data.dynamics_data == "hri" else \
+            load_source(v_res.data.hhi, "hhi", seed=v_res.seed, scale=v_res.data.synthetic_scale, allow_pickle=allow_pickle)
+        hri = hri if isinstance(hri, InteractionDataset) else \
+            load_source(v_res.data.hri, "hri", seed=v_res.seed, scale=v_res.data.synthetic_scale, allow_pickle=allow_pickle)
+    say = print if progress else (lambda *a, **k: None)
+    if v_res.members > 1:
+        say(f"member 1 of {v_res.members} (seed {v_res.seed}) -> {out}", flush=True)
+    results = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=progress, allow_pickle=allow_pickle)
+    for i in range(1, v_res.members):
+        mv = dataclasses.replace(v_res, seed=v_res.seed + i, members=1)
+        mdir = member_dir(out, i)
+        say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
+        _check_resume(mdir, mv, resume)
+        _train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress, allow_pickle=allow_pickle)
+    return results
+
+
+def member_dir(run: str | Path, i: int) -> Path:
+    """Where member ``i`` (>= 1) of an ensemble run lives."""
+    return Path(run) / "members" / str(i)
+
+
+def _check_resume(out: Path, v_res: Variant, resume: bool) -> None:
     cfg = out / "config.toml"
     if resume and cfg.exists():
         if ckpt.read_config(out) != v_res:
             raise VariantError(f"file {cfg}: --resume with a different variant or data than the run was started "
                                "with; use a new --out directory")
+
+
+def _train_one(v_res: Variant, out: Path, hhi, hri, *, stages, resume: bool, progress: bool,
+               allow_pickle: bool) -> dict[int, FitResult | None]:
     out.mkdir(parents=True, exist_ok=True)
     ckpt.write_config(out, dump_variant(v_res))
     data, hri_raw = load_run_data(v_res, hhi=hhi, hri=hri, allow_pickle=allow_pickle)
@@ -157,14 +190,16 @@ def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *
     The stage-1..3 checkpoints, the manifest and the stored trials are copied (frozen,
     bit-identical); stage 4 is fitted on the run's stored training trials with
     ``stage4_input`` (``human_raw`` for "Raw HR", ``none`` for "Raw R") and any other
-    ``changes`` to ``[model]`` (e.g. the objective). A complete ``out`` is reused.
+    ``changes`` to ``[model]`` (e.g. the objective). A complete ``out`` is reused. For an
+    ensemble run every member is derived from its own stages (``out/members/<i>/``).
     """
     run, out = Path(run), Path(out)
     base = ckpt.read_config(run)
     v = dataclasses.replace(base, name=name or stage4_input,
                             model=dataclasses.replace(base.model, stage4_input=stage4_input, **(changes or {})))
     if (out / "config.toml").exists() and ckpt.stage_path(out, 4).exists():
-        if ckpt.read_config(out) == v:
+        if ckpt.read_config(out) == v and all(ckpt.stage_path(member_dir(out, i), 4).exists()
+                                               for i in range(1, v.members)):
             return out
     out.mkdir(parents=True, exist_ok=True)
     for f in ["stage1.pt", "stage2.pt", "stage3.pt", "run.json", "hri_train.npz", "hri_val.npz"]:
@@ -172,4 +207,7 @@ def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *
             shutil.copyfile(run / f, out / f)
     ckpt.write_config(out, dump_variant(v))
     train_stages(v, stored_prepared(run, v), out, stages=[4], progress=progress)
+    for i in range(1, v.members):      # an ensemble run: every member's stage 4 on its own stages 1-3
+        derive_stage4_variant(member_dir(run, i), stage4_input, member_dir(out, i), name=name, progress=progress,
+                              changes=changes)
     return out

@@ -7,6 +7,7 @@ predicts the robot's future at an anchor (:meth:`TrainedRun.predict`).
 """
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -104,10 +105,52 @@ class TrainedRun:
                                           ops=NUMPY if backend == "numpy" else TORCH)
         return self._chains[backend]
 
-    def predictor(self, *, backend: str = "numpy", **kwargs) -> ChainPredictor:
+    # ------------------------------------------------------------ members
+    @property
+    def is_ensemble(self) -> bool:
+        return self.variant.members > 1
+
+    def single(self) -> "TrainedRun":
+        """Member 0 alone: this run's own four stages, as a single fit (``members = 1``)."""
+        if not self.is_ensemble:
+            return self
+        return TrainedRun(self.path, dataclasses.replace(self.variant, members=1), self.models, self.norms,
+                          self.manifest)
+
+    @property
+    def member_runs(self) -> list["TrainedRun"]:
+        """The fits of an ensemble run (``members = K``), each a single run: member 0 (this
+        directory's stages, :meth:`single`) and ``RUN/members/<i>/``; ``[self]`` for a single fit."""
+        if not self.is_ensemble:
+            return [self]
+        if not hasattr(self, "_members"):
+            from .run import member_dir
+
+            runs = [self.single()]
+            for i in range(1, self.variant.members):
+                m = load_run(member_dir(self.path, i))
+                want = dataclasses.replace(self.variant, seed=self.variant.seed + i, members=1)
+                if m.variant != want:
+                    raise ckpt.RunError(f"member {i} of the ensemble run was not fitted with the run's variant "
+                                        f"(seed {self.variant.seed} + {i}, members = 1)", source=str(m.path))
+                runs.append(m)
+            self._members = runs
+        return self._members
+
+    def predictor(self, *, backend: str = "numpy", **kwargs):
         """An online predictor (:class:`~inference.predictor.ChainPredictor`) of this run;
         the rollout stride, anchoring and predictive default to the variant's, and the
-        run's calibration (if any) is applied (``calibration=None``: the model's own)."""
+        run's calibration (if any) is applied (``calibration=None``: the model's own).
+        An ensemble run (``members = K``) gives the :class:`~inference.ensemble.EnsemblePredictor`
+        of its members' predictors, each with its own calibration (or none, ``calibration=None``)."""
+        if self.is_ensemble:
+            if kwargs.get("calibration", False) not in (False, None):
+                raise ValueError("an ensemble run's members carry their own calibrations: pass calibration=None "
+                                 "or none; or build the members' predictors from run.member_runs")
+            from .ensemble import ensemble_of_runs
+
+            return ensemble_of_runs(self.member_runs, predictor=lambda r: r.predictor(backend=backend, **kwargs),
+                                    name=self.role)
         hn, rn = self.norms["human"], self.norms["robot"]
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
         kwargs.setdefault("robot_stride", self.variant.model.robot_rollout_stride or None)
@@ -162,4 +205,11 @@ def load_run(path: str | Path, stages=STAGES) -> TrainedRun:
     if not (path / "config.toml").exists():
         raise ckpt.RunError("not a run directory (no config.toml); make one with `ibg train`", source=str(path))
     v, models, norms = load_models(path, stages)
+    if v.members > 1:          # an ensemble run: its members must be there (they are loaded on first use)
+        from .run import member_dir
+
+        for i in range(1, v.members):
+            if not (member_dir(path, i) / "config.toml").exists():
+                raise ckpt.RunError(f"member {i} of this ensemble run (members = {v.members}) is missing; "
+                                    "finish it with `ibg train ... --resume`", source=str(member_dir(path, i)))
     return TrainedRun(path, v, models, norms, ckpt.read_manifest(path))

@@ -6,7 +6,7 @@ is typed and has a default; a bad field gets an error naming it and the allowed 
 
 Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
-* top level: ``name``, ``seed``, ``rate_hz``, ``window``, ``horizon``
+* top level: ``name``, ``seed``, ``members``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
@@ -215,6 +215,11 @@ class LoopSpec:
 class Variant:
     name: str = "paper"
     seed: int = 0
+    #: the run is an ensemble of this many complete four-stage fits on the same data (seeds
+    #: ``seed``, ``seed + 1``, ...; member 0 is the run directory itself, member i in
+    #: ``RUN/members/<i>/``): every use of the run commands the mean of the members'
+    #: predictions and draws from the mixture of their predictives (inference.ensemble)
+    members: int = bounded(1, lo=1)
     rate_hz: float = bounded(40.0, lo=0.0, lo_open=True)
     window: int = bounded(10, lo=1)
     horizon: int = bounded(40, lo=1)

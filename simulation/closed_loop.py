@@ -109,7 +109,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
         by_role.setdefault(r.role, r)
     if main.role not in MODEL_ROLES:          # a variant under study plays the paper's method's part
         by_role["hme"] = main
-    members = averaged_members(loaded, main, hri) if average_runs else [main]
+    members = averaged_members(loaded, main, hri) if average_runs else main.member_runs   # an ensemble run: its fits
     part = main.role if main.role in MODEL_ROLES else "hme"     # the method the averaged runs play
     wanted = [m for m in ("raw_hr", "raw_r") if m in methods]
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing and wanted else {}

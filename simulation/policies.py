@@ -143,9 +143,10 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` are not given. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
-    the first run's representation and ``[loop]``)."""
+    the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
     kw = {} if seed is None else {"seed": seed}
     runs = list(run) if isinstance(run, (list, tuple)) else [run]
+    runs = [m for r in runs for m in r.member_runs]      # an ensemble run acts through its members
 
     def predictor(r):
         return r.predictor(backend="numpy", calibration=loop_calibration(r)[0] if calibrated else None, **kw)

@@ -1,0 +1,100 @@
+"""An ensemble run (``members = K``): K complete fits in one run directory, acting as one method."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from inference.checkpoint import RunError, read_config, read_manifest
+from inference.ensemble import EnsemblePredictor
+from inference.run import derive_stage4_variant, member_dir, train_run
+from inference.trained import load_run
+from inference.variant import load_variant
+from recordings import InteractionDataset, save_hri
+from recordings.synthetic import synth_human_robot
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def ensemble_run(tmp_path_factory):
+    """configs/smoke.toml with ``members = 2`` and a few steps per stage (synthetic data)."""
+    d = tmp_path_factory.mktemp("members")
+    cfg = d / "two.toml"
+    cfg.write_text(f'base = "{ROOT / "configs" / "smoke.toml"}"\nmembers = 2\n[train]\nsteps = 6\neval_every = 3\n'
+                   "[train.stage2]\nsteps = 6\neval_every = 3\n[train.stage4]\nsteps = 6\neval_every = 3\n")
+    run = d / "run"
+    train_run(load_variant(cfg), run, hhi="synthetic", hri="synthetic", progress=False)
+    return run
+
+
+def test_members_are_fitted_with_the_next_seeds_on_the_same_data(ensemble_run):
+    v, m1 = read_config(ensemble_run), read_config(member_dir(ensemble_run, 1))
+    assert v.members == 2 and m1.members == 1 and m1.seed == v.seed + 1
+    assert m1.data == v.data and m1.model == v.model
+    a, b = read_manifest(ensemble_run), read_manifest(member_dir(ensemble_run, 1))
+    assert a["training_digests"] == b["training_digests"]     # the same trials, split by each seed
+    run = load_run(ensemble_run)
+    assert run.is_ensemble and [r.variant.seed for r in run.member_runs] == [v.seed, v.seed + 1]
+    assert all(not r.is_ensemble for r in run.member_runs) and run.single().variant.members == 1
+
+
+def test_the_run_predicts_the_mean_of_its_members(ensemble_run):
+    run = load_run(ensemble_run)
+    ens = run.predictor()
+    assert isinstance(ens, EnsemblePredictor) and ens.stacked is not None and ens.name == "hme"
+    singles = [m.predictor() for m in run.member_runs]
+    rec = next(iter(run.training_trials()))
+    h, r = rec.streams["human"][:25], rec.streams["robot"][:25]
+    for p in [ens, *singles]:
+        p.reset(seed=1)
+        p.observe_many(h, r)
+    outs = [p.predict(15) for p in singles]
+    assert not np.allclose(outs[0]["robot"], outs[1]["robot"])        # two different fits
+    np.testing.assert_allclose(ens.predict(15)["robot"], np.mean([o["robot"] for o in outs], 0), atol=1e-9)
+    np.testing.assert_allclose(run.predict(h, r, anchor=25, horizon=15, represented=True, backend="numpy"),
+                               np.mean([o["robot"] for o in outs], 0), atol=1e-9)
+    with pytest.raises(ValueError, match="own calibrations"):
+        run.predictor(calibration=object())
+
+
+def test_a_missing_or_foreign_member_is_named(ensemble_run, tmp_path):
+    broken = tmp_path / "run"
+    shutil.copytree(ensemble_run, broken)
+    shutil.rmtree(member_dir(broken, 1))
+    with pytest.raises(RunError, match="member 1 of this ensemble run"):
+        load_run(broken)
+    shutil.copytree(ensemble_run, tmp_path / "run2")
+    cfg = member_dir(tmp_path / "run2", 1) / "config.toml"
+    cfg.write_text(cfg.read_text().replace("seed = 1", "seed = 5"))
+    with pytest.raises(RunError, match="not fitted with the run's variant"):
+        _ = load_run(tmp_path / "run2").member_runs
+
+
+def test_raw_variants_are_derived_member_by_member(ensemble_run, tmp_path):
+    out = derive_stage4_variant(ensemble_run, "none", tmp_path / "raw_r", name="raw_r", progress=False)
+    raw = load_run(out)
+    assert raw.is_ensemble and raw.role == "raw_r" and len(raw.member_runs) == 2
+    run = load_run(ensemble_run)
+    for a, b in zip(run.member_runs, raw.member_runs):       # each member on its own stages 1-3
+        pa = dict(a.models.module(2).named_parameters())
+        for n, p in b.models.module(2).named_parameters():
+            assert (p == pa[n]).all()
+
+
+def test_closed_loop_and_calibration_act_through_the_members(ensemble_run, tmp_path):
+    from evaluation.calibrate import calibrate_run
+    from simulation.closed_loop import closed_loop
+
+    run = tmp_path / "run"
+    shutil.copytree(ensemble_run, run)
+    cal = save_hri(InteractionDataset(list(synth_human_robot(seed=41, scale=0.1))[:2]), tmp_path / "cal.npz")
+    calibrate_run(run, hri=str(cal), samples=4, every=20, progress=False)      # smoke data hold no validation trials
+    assert (run / "calibration.json").exists() and (member_dir(run, 1) / "calibration.json").exists()
+    test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:1]), tmp_path / "test.npz")
+    res = closed_loop([run], str(test), tmp_path / "cl", methods=("hme",), fit_missing=False, progress=False,
+                      videos=False, figures=False, predictive_samples=0, starts=("home",))
+    assert res["ensemble"]["hme"] == 2 and res["runs"]["hme"] == [str(run), str(member_dir(run, 1))]
+    assert "mean of 2 runs" in (tmp_path / "cl" / "table.md").read_text()
