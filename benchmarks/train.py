@@ -6,7 +6,8 @@ trials (``../shared/data/buetepage_hri/train.npz``), with ``configs/paper.toml``
 and prints the ratios, since these machines are noisy: ``benchmarks/whole_trials.toml`` is
 the previous code path (stages 2 and 4 back-propagating through whole trials),
 ``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers. Peak memory
-is the process's maximum resident set size.
+is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
+(paper.toml: 3) fits K of them one after another, which the output states.
 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
 """
@@ -56,7 +57,11 @@ def fit(config: str, hhi: str, hri: str, stages: list[int], label: str) -> dict:
               f"best val {res.best_val:.4g}, peak RSS {peak_rss_mb():.0f} MB", flush=True)
     rows["total_s"] = round(sum(r["seconds"] for r in rows.values() if isinstance(r, dict)), 1)
     rows["run"] = str(out)
+    rows["members"] = v.members
     print(f"[{label}] total {rows['total_s']} s -> {out}")
+    if v.members > 1:      # one fit is timed; an ensemble run (members = K) fits K of them, one after another
+        print(f"[{label}] the variant is an ensemble of {v.members} such fits (members = {v.members}): "
+              f"`ibg train` takes about {v.members} x {rows['total_s']} s = {v.members * rows['total_s']:.0f} s")
     return rows
 
 

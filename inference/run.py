@@ -44,7 +44,8 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
     (default: the variant's sources).
 
     With ``members = K > 1`` the run is an ensemble: member 0 is fitted into ``out`` itself,
-    member ``i`` (the same variant with seed ``seed + i``) into ``out/members/<i>/``, every
+    member ``i`` (the same variant with seed :func:`member_seed`, ``seed + 1000 i``) into
+    ``out/members/<i>/``, every
     member on the same loaded data; the returned results are member 0's.
     """
     out = Path(out)
@@ -60,12 +61,22 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
         say(f"member 1 of {v_res.members} (seed {v_res.seed}) -> {out}", flush=True)
     results = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=progress, allow_pickle=allow_pickle)
     for i in range(1, v_res.members):
-        mv = dataclasses.replace(v_res, seed=v_res.seed + i, members=1)
+        mv = dataclasses.replace(v_res, seed=member_seed(v_res.seed, i), members=1)
         mdir = member_dir(out, i)
         say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
         _check_resume(mdir, mv, resume)
         _train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress, allow_pickle=allow_pickle)
     return results
+
+
+#: member ``i`` of an ensemble run with seed ``s`` is fitted with seed ``s + MEMBER_SEED_STRIDE * i``: the
+#: members of runs with different seeds (0, 1, 2, ... as a sweep gives them) never share a fit
+MEMBER_SEED_STRIDE = 1000
+
+
+def member_seed(seed: int, i: int) -> int:
+    """The seed of member ``i`` of an ensemble run with seed ``seed`` (member 0: ``seed``)."""
+    return int(seed) + MEMBER_SEED_STRIDE * int(i)
 
 
 def member_dir(run: str | Path, i: int) -> Path:

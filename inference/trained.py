@@ -124,15 +124,15 @@ class TrainedRun:
         if not self.is_ensemble:
             return [self]
         if not hasattr(self, "_members"):
-            from .run import member_dir
+            from .run import member_dir, member_seed
 
             runs = [self.single()]
             for i in range(1, self.variant.members):
                 m = load_run(member_dir(self.path, i))
-                want = dataclasses.replace(self.variant, seed=self.variant.seed + i, members=1)
+                want = dataclasses.replace(self.variant, seed=member_seed(self.variant.seed, i), members=1)
                 if m.variant != want:
                     raise ckpt.RunError(f"member {i} of the ensemble run was not fitted with the run's variant "
-                                        f"(seed {self.variant.seed} + {i}, members = 1)", source=str(m.path))
+                                        f"(seed {want.seed}, members = 1)", source=str(m.path))
                 runs.append(m)
             self._members = runs
         return self._members

@@ -216,7 +216,7 @@ class Variant:
     name: str = "paper"
     seed: int = 0
     #: the run is an ensemble of this many complete four-stage fits on the same data (seeds
-    #: ``seed``, ``seed + 1``, ...; member 0 is the run directory itself, member i in
+    #: ``seed``, ``seed + 1000``, ``seed + 2000``, ...; member 0 is the run directory itself, member i in
     #: ``RUN/members/<i>/``): every use of the run commands the mean of the members'
     #: predictions and draws from the mixture of their predictives (inference.ensemble)
     members: int = bounded(1, lo=1)

@@ -30,14 +30,14 @@ def ensemble_run(tmp_path_factory):
     return run
 
 
-def test_members_are_fitted_with_the_next_seeds_on_the_same_data(ensemble_run):
+def test_members_are_fitted_with_their_own_seeds_on_the_same_data(ensemble_run):
     v, m1 = read_config(ensemble_run), read_config(member_dir(ensemble_run, 1))
-    assert v.members == 2 and m1.members == 1 and m1.seed == v.seed + 1
+    assert v.members == 2 and m1.members == 1 and m1.seed == v.seed + 1000     # runs of seeds 0, 1, ... share no fit
     assert m1.data == v.data and m1.model == v.model
     a, b = read_manifest(ensemble_run), read_manifest(member_dir(ensemble_run, 1))
     assert a["training_digests"] == b["training_digests"]     # the same trials, split by each seed
     run = load_run(ensemble_run)
-    assert run.is_ensemble and [r.variant.seed for r in run.member_runs] == [v.seed, v.seed + 1]
+    assert run.is_ensemble and [r.variant.seed for r in run.member_runs] == [v.seed, v.seed + 1000]
     assert all(not r.is_ensemble for r in run.member_runs) and run.single().variant.members == 1
 
 
@@ -68,7 +68,8 @@ def test_a_missing_or_foreign_member_is_named(ensemble_run, tmp_path):
         load_run(broken)
     shutil.copytree(ensemble_run, tmp_path / "run2")
     cfg = member_dir(tmp_path / "run2", 1) / "config.toml"
-    cfg.write_text(cfg.read_text().replace("seed = 1", "seed = 5"))
+    assert "seed = 1000" in cfg.read_text()
+    cfg.write_text(cfg.read_text().replace("seed = 1000", "seed = 5"))
     with pytest.raises(RunError, match="not fitted with the run's variant"):
         _ = load_run(tmp_path / "run2").member_runs
 
