@@ -43,8 +43,9 @@ def oscillation_coupling(human: np.ndarray, robot_pred: np.ndarray, active: np.n
 def filtered_streams(run, rec) -> dict:
     """Along a whole trial (true frames): the human's ``d`` means ``(T, d)``, the robot's
     ``z^r`` prior means ``(T, Z)`` and the one-step robot prediction ``(T, Dr)`` (first
-    frame of each predicted window)."""
-    p = run.predictor(backend="numpy")
+    frame of each predicted window). An ensemble run (``members = K``): its member 0, whose
+    latent streams these are (the members' latent spaces are not one space to average)."""
+    p = run.single().predictor(backend="numpy")
     p.reset()
     chain = p.chain
     H, R = rec.streams["human"].astype(float), rec.streams["robot"].astype(float)

@@ -99,3 +99,14 @@ def test_closed_loop_and_calibration_act_through_the_members(ensemble_run, tmp_p
                       videos=False, figures=False, predictive_samples=0, starts=("home",))
     assert res["ensemble"]["hme"] == 2 and res["runs"]["hme"] == [str(run), str(member_dir(run, 1))]
     assert "mean of 2 runs" in (tmp_path / "cl" / "table.md").read_text()
+
+
+def test_the_latent_diagnostics_read_member_0(ensemble_run):
+    """``ibg evaluate``'s entrainment analysis reads one fit's latent streams (member 0's)."""
+    from evaluation.entrainment import filtered_streams
+
+    run = load_run(ensemble_run)
+    rec = next(iter(run.training_trials()))
+    a, b = filtered_streams(run, rec), filtered_streams(run.single(), rec)
+    assert a["d"].shape == (len(rec.streams["robot"]), run.variant.model.d_dim)
+    np.testing.assert_allclose(a["d"], b["d"])
