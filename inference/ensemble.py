@@ -34,6 +34,8 @@ import numpy as np
 
 from pgm.chain import Chain, Draws
 
+from .predictor import ChainPredictor
+
 
 class EnsemblePredictor:
     """The mean (and the mixture predictive) of ``members`` (>= 2 methods of one window).
@@ -161,8 +163,6 @@ class StackedMembers:
     @classmethod
     def why_not(cls, members) -> str | None:
         """Why ``members`` cannot be stacked (None: they can)."""
-        from .predictor import ChainPredictor
-
         if not all(type(m) is ChainPredictor for m in members):
             return "not every member is a ChainPredictor"
         if any(m.ops.name != "numpy" for m in members):
@@ -223,17 +223,10 @@ class StackedMembers:
         self.missing += int(not ok)
         return ok
 
-    def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
-        if self.anchor and len(robot):
-            tau, self.anchor = self.anchor, 0.0
-            try:
-                self.observe_many(human[:-1], robot[:-1])
-            finally:
-                self.anchor = tau
-            self.observe(human[-1], robot[-1])
-            return
-        if not len(robot):
-            return
+    #: the anchoring split of ChainPredictor (the last frame observed alone), around _observe_block
+    observe_many = ChainPredictor.observe_many
+
+    def _observe_block(self, human: np.ndarray, robot: np.ndarray) -> None:
         xh = (np.asarray(human, np.float64)[None] - self.hm[:, None]) / self.hs[:, None]     # (K, L, Dh)
         xr = (np.asarray(robot, np.float64)[None] - self.rm[:, None]) / self.rs[:, None]
         self.state, _ = self.chain.observe(self.state, xh, xr)

@@ -166,8 +166,11 @@ class ChainPredictor:
                 self.anchor = tau
             self.observe(human[-1], robot[-1])
             return
-        if not len(robot):
-            return
+        if len(robot):
+            self._observe_block(human, robot)
+
+    def _observe_block(self, human: np.ndarray, robot: np.ndarray) -> None:
+        """``observe_many`` without anchoring: ``L >= 1`` present frames through the chain at once."""
         xh = self.ops.asarray((np.asarray(human, np.float64) - self.hm) / self.hs, like=self._like)[None]
         xr = self.ops.asarray((np.asarray(robot, np.float64) - self.rm) / self.rs, like=self._like)[None]
         self.state, _ = self.chain.observe(self.state, xh, xr)
