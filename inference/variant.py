@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -209,6 +209,9 @@ class LoopSpec:
     execution: str = choice("receding", "ensemble", "chunk", default="receding")
     ensemble_m: float = bounded(0.1, lo=0.0)
     chunk_frames: int = bounded(0, lo=0)
+    #: before its first command the model consumes the first frame (person and robot) this many extra
+    #: times, as if both had stood still that long: its recurrent states start settled, not from zeros
+    prime_frames: int = bounded(0, lo=0)
 
 
 @dataclass(frozen=True)

@@ -50,14 +50,16 @@ def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
 
 
 def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | None, ensemble_m: float | None,
-                   samples: int, sample_index: int, methods=METHODS, chunk_frames: int | None = None) -> dict:
+                   samples: int, sample_index: int, methods=METHODS, chunk_frames: int | None = None,
+                   prime_frames: int | None = None) -> dict:
     """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
     out = {}
     rep = main.online_representation
     for role in MODEL_ROLES:
         if role in runs and role in methods:
             out[role] = run_policy(runs[role], rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m,
-                                   chunk_frames=chunk_frames, samples=samples, sample_index=sample_index)
+                                   chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
+                                   prime_frames=prime_frames)
     baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
     for name, make in baselines.items():
@@ -71,7 +73,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 ensemble_m: float | None = None, samples: int = 0, sample_index: int = 0, videos: bool = True,
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
                 progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
-                predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False) -> dict:
+                predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False,
+                prime_frames: int | None = None) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
     ``average_runs``: every run given in the main run's part (its role: the paper's method,
@@ -79,7 +82,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     e.g. the seeds of one configuration); the test trials are refused if any is a training
     trial of any of them.
 
-    ``execution``/``ensemble_m``/``chunk_frames`` (``None``: each run's ``[loop]`` declaration) apply to the
+    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames`` (``None``: each run's ``[loop]`` declaration) apply to the
     trained runs; baselines command the first frame of their newest prediction.
     ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
     (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
@@ -121,7 +124,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     policies = build_policies({**by_role, part: members} if len(members) > 1 else by_role, main, train,
                               rate_hz=main.rate_hz, execution=execution,
                               ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
-                              chunk_frames=chunk_frames)
+                              chunk_frames=chunk_frames, prime_frames=prime_frames)
     env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
     say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
     replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
@@ -172,6 +175,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "execution": {n: p.execution for n, p in policies.items()},
                          "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
+                         "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
                          "calibration": {role: loop_calibration(r)[1] for role, r in by_role.items()

@@ -20,6 +20,11 @@
      method still observes every frame), then decode a new window: the window is what the
      model predicts in one piece, not the first frame of a new guess at every step.
 
+**Priming** (``prime_frames = P > 0``): before its first command the method consumes the
+first present frame (person and robot) ``P`` extra times, as if both had stood still that
+long before the episode: a recurrent model starts from a settled state instead of its zero
+state, whose first windows otherwise swing away from the start pose.
+
 Like an agent of any RL framework, the policy keeps its actions inside the action space:
 a command beyond the robot's declared position limits is clipped to them before it is sent
 (and counted, ``beyond_limits``: how often the method itself asked for too much). The
@@ -46,12 +51,13 @@ class MethodPolicy:
         representation: the method's online human representation (``None``: identity).
         guard: the human-stream screen (default :class:`HumanGuard` at ``rate_hz``).
         execution, ensemble_m, chunk_frames: see the module doc (``chunk_frames`` default: the window).
+        prime_frames: extra observations of the first present frame before the first command (module doc).
         samples, sample_index: command posterior-predictive path ``sample_index`` of ``samples``.
     """
 
     def __init__(self, method, *, representation=None, guard: HumanGuard | None = None, rate_hz: float = 40.0,
                  execution: str = "receding", ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0,
-                 window: int | None = None, limits=None, chunk_frames: int | None = None):
+                 window: int | None = None, limits=None, chunk_frames: int | None = None, prime_frames: int = 0):
         if execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
         if samples < 0 or (samples and not 0 <= sample_index < samples):
@@ -62,6 +68,9 @@ class MethodPolicy:
         self.rep = representation
         self.guard = guard or HumanGuard(rate_hz=rate_hz)
         self.execution, self.m = execution, float(ensemble_m)
+        if prime_frames < 0:
+            raise ValueError(f"prime_frames must be >= 0, got {prime_frames}")
+        self.prime = int(prime_frames)
         self.samples, self.k = samples, sample_index
         self.window = window or getattr(method, "window", 10)
         self.chunk = int(chunk_frames or self.window)
@@ -84,6 +93,7 @@ class MethodPolicy:
         self._current, self._next = None, 0                  # chunk: the window being executed, its next frame
         self.t = 0
         self.beyond_limits = 0
+        self._primed = not self.prime
 
     def _window(self, horizon: int) -> np.ndarray:
         if self._fast:
@@ -103,6 +113,12 @@ class MethodPolicy:
         frame = self.guard(obs["human"])
         if frame is not None and self.rep is not None:
             frame = self.rep(frame)
+        if not self._primed and frame is not None:     # the first present frame, held as if standing still
+            h = np.broadcast_to(np.asarray(frame, float), (self.prime, len(frame)))
+            r = np.broadcast_to(np.asarray(obs["robot"], float), (self.prime, len(obs["robot"])))
+            self.method.observe_many(h, r) if hasattr(self.method, "observe_many") else \
+                [self.method.observe(a, b) for a, b in zip(h, r)]
+            self._primed = True
         self.method.observe(frame, obs["robot"])
         self.t += 1
         if self.execution == "chunk":
@@ -137,11 +153,11 @@ def loop_calibration(run) -> tuple[object, str | None]:
 
 def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, execution: str | None = None,
                ensemble_m: float | None = None, chunk_frames: int | None = None, samples: int = 0,
-               sample_index: int = 0, seed: int | None = None) -> MethodPolicy:
+               sample_index: int = 0, seed: int | None = None, prime_frames: int | None = None) -> MethodPolicy:
     """A trained run (:class:`~inference.trained.TrainedRun`) as a closed-loop policy: its numpy
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
-    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` are not given. A list of runs
+    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` are not given. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
     the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
     kw = {} if seed is None else {"seed": seed}
@@ -164,4 +180,5 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
                         execution=execution or loop.execution,
                         ensemble_m=loop.ensemble_m if ensemble_m is None else ensemble_m,
                         samples=samples, sample_index=sample_index, window=run.variant.window,
-                        chunk_frames=chunk_frames or loop.chunk_frames or None)
+                        chunk_frames=chunk_frames or loop.chunk_frames or None,
+                        prime_frames=loop.prime_frames if prime_frames is None else prime_frames)

@@ -164,6 +164,60 @@ def test_ensemble_execution_by_hand():
         MethodPolicy(_Const(), samples=3)
 
 
+class _Recorder(_Const):
+    """A fake method that keeps what it observed."""
+
+    def reset(self, *, action=None, seed=0):
+        super().reset(action=action, seed=seed)
+        self.seen = []
+
+    def observe(self, human, robot):
+        super().observe(human, robot)
+        self.seen.append((None if human is None else np.array(human), np.array(robot)))
+
+
+def test_priming_observes_the_first_present_frame_again(run, trials):
+    """``prime_frames = P``: before the first command the method consumes the first present frame
+    P extra times (a missing first frame is not primed with); later steps observe once; and a
+    trained run's policy primed equals its predictor fed the first frame P + 1 times by hand."""
+    pol = MethodPolicy(_Recorder(), prime_frames=4, window=3)
+    pol.reset()
+    miss = {"human": np.full(9, np.nan), "robot": np.zeros(7)}
+    first = {"human": np.arange(9.0) * 0.01, "robot": np.full(7, 0.2)}
+    pol._command(miss)          # no present frame yet: observed once (as missing), nothing primed
+    assert len(pol.method.seen) == 1 and pol.method.seen[0][0] is None
+    pol._command(first)
+    assert len(pol.method.seen) == 1 + 4 + 1
+    assert all(np.array_equal(h, pol.method.seen[-1][0]) and np.array_equal(r, first["robot"])
+               for h, r in pol.method.seen[1:])
+    pol._command(first)
+    assert len(pol.method.seen) == 7
+    pol.reset()                 # a new episode primes again
+    pol._command(first)
+    assert len(pol.method.seen) == 5
+    with pytest.raises(ValueError, match="prime_frames"):
+        MethodPolicy(_Const(), prime_frames=-1)
+    # a trained run: the [loop] declaration (or the override) reaches the policy; the command after
+    # priming equals the predictor's window after observing the first frame P + 1 times
+    from simulation.policies import run_policy
+
+    assert run_policy(run).prime == run.variant.loop.prime_frames
+    primed = run_policy(run, prime_frames=6)
+    rec = InteractionDataset([trials[0]]).resample(run.rate_hz)[0]
+    obs = {"human": rec.streams["human"][0].astype(float), "robot": rec.streams["robot"][0].astype(float)}
+    primed.reset()
+    cmd = primed._command(obs)
+    by_hand, rep = run.predictor(backend="numpy"), run.online_representation()
+    by_hand.reset()
+    h = rep(obs["human"])
+    for _ in range(7):
+        by_hand.observe(h, obs["robot"])
+    np.testing.assert_allclose(cmd, by_hand.next_window()[0], atol=1e-9)
+    plain = run_policy(run, prime_frames=0)
+    plain.reset()
+    assert not np.allclose(plain._command(obs), cmd)
+
+
 def test_metrics_by_hand():
     t = np.linspace(0, 4 * np.pi, 200)
     rec = np.stack([np.sin(t + k) for k in range(7)], 1)
