@@ -52,10 +52,7 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
     v_res = resolve_sources(v, hhi, hri)
     _check_resume(out, v_res, resume)
     if v_res.members > 1:      # load the sources once: synthetic data stays the run's, not a member's seed
-        hhi = hhi if isinstance(hhi, InteractionDataset) or v_res.data.dynamics_data == "hri" else \
-            load_source(v_res.data.hhi, "hhi", seed=v_res.seed, scale=v_res.data.synthetic_scale, allow_pickle=allow_pickle)
-        hri = hri if isinstance(hri, InteractionDataset) else \
-            load_source(v_res.data.hri, "hri", seed=v_res.seed, scale=v_res.data.synthetic_scale, allow_pickle=allow_pickle)
+        hhi, hri = load_sources(v_res, hhi=hhi, hri=hri, allow_pickle=allow_pickle)
     say = print if progress else (lambda *a, **k: None)
     if v_res.members > 1:
         say(f"member 1 of {v_res.members} (seed {v_res.seed}) -> {out}", flush=True)
@@ -101,17 +98,21 @@ def _train_one(v_res: Variant, out: Path, hhi, hri, *, stages, resume: bool, pro
     return train_stages(v_res, data, out, stages=stages, resume=resume, progress=progress)
 
 
-def load_run_data(v: Variant, *, hhi=None, hri=None, allow_pickle: bool = False):
-    """Load and prepare a variant's training data (given datasets take precedence over the
-    sources its config records)."""
-    scale = v.data.synthetic_scale
-
+def load_sources(v: Variant, *, hhi=None, hri=None, allow_pickle: bool = False):
+    """``(hhi, hri)`` datasets of a variant: given datasets as they are, else the sources its
+    config records (synthetic data seeded by ``v.seed``); ``hhi`` is None when stages 1-2 read
+    the HRI humans (``data.dynamics_data = "hri"``)."""
     def source(given, spec, kind):
         if isinstance(given, InteractionDataset):
             return given
-        return load_source(spec, kind, seed=v.seed, scale=scale, allow_pickle=allow_pickle)
-    hhi_ds = source(hhi, v.data.hhi, "hhi") if v.data.dynamics_data != "hri" else None
-    hri_ds = source(hri, v.data.hri, "hri")
+        return load_source(spec, kind, seed=v.seed, scale=v.data.synthetic_scale, allow_pickle=allow_pickle)
+    return (source(hhi, v.data.hhi, "hhi") if v.data.dynamics_data != "hri" else None), source(hri, v.data.hri, "hri")
+
+
+def load_run_data(v: Variant, *, hhi=None, hri=None, allow_pickle: bool = False):
+    """Load and prepare a variant's training data (given datasets take precedence over the
+    sources its config records)."""
+    hhi_ds, hri_ds = load_sources(v, hhi=hhi, hri=hri, allow_pickle=allow_pickle)
     return prepare(v, hhi_ds, hri_ds), hri_ds
 
 
