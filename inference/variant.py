@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_budget_s`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -212,6 +212,12 @@ class LoopSpec:
     #: before its first command the model consumes the first frame (person and robot) this many extra
     #: times, as if both had stood still that long: its recurrent states start settled, not from zeros
     prime_frames: int = bounded(0, lo=0)
+    #: reach assist (simulation.assist, ours; not the paper's method): within this distance (m) of the
+    #: person's wrist the commanded tool point is pulled onto it, reach_gain of the offset per step (0: off)
+    reach_radius_m: float = bounded(0.0, lo=0.0)
+    reach_gain: float = bounded(0.5, lo=0.0, hi=1.0, lo_open=True)
+    #: seconds of an episode the reach assist may act on at most (one touch per greeting; 0: no limit)
+    reach_budget_s: float = bounded(1.0, lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -51,7 +51,7 @@ def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
 
 def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | None, ensemble_m: float | None,
                    samples: int, sample_index: int, methods=METHODS, chunk_frames: int | None = None,
-                   prime_frames: int | None = None) -> dict:
+                   prime_frames: int | None = None, reach_radius_m: float | None = None, placement=None) -> dict:
     """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
     out = {}
     rep = main.online_representation
@@ -59,7 +59,7 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
         if role in runs and role in methods:
             out[role] = run_policy(runs[role], rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m,
                                    chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
-                                   prime_frames=prime_frames)
+                                   prime_frames=prime_frames, reach_radius_m=reach_radius_m, placement=placement)
     baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
     for name, make in baselines.items():
@@ -74,7 +74,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
                 progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
                 predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False,
-                prime_frames: int | None = None) -> dict:
+                prime_frames: int | None = None, reach_radius_m: float | None = None) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
     ``average_runs``: every run given in the main run's part (its role: the paper's method,
@@ -82,7 +82,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     e.g. the seeds of one configuration); the test trials are refused if any is a training
     trial of any of them.
 
-    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames`` (``None``: each run's ``[loop]`` declaration) apply to the
+    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames``/``reach_radius_m`` (``None``: each run's ``[loop]`` declaration) apply to the
     trained runs; baselines command the first frame of their newest prediction.
     ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
     (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
@@ -121,11 +121,12 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     picks = select_trials(tests, trials)
     train = main.training_trials()
     ranges = main.joint_ranges
+    env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
     policies = build_policies({**by_role, part: members} if len(members) > 1 else by_role, main, train,
                               rate_hz=main.rate_hz, execution=execution,
                               ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
-                              chunk_frames=chunk_frames, prime_frames=prime_frames)
-    env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
+                              chunk_frames=chunk_frames, prime_frames=prime_frames, reach_radius_m=reach_radius_m,
+                              placement=env.placement)
     say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
     replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
     result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}, "predictive": {}}
@@ -176,6 +177,9 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
+                         "reach_assist": {n: {"radius_m": p.assist.radius, "gain": p.assist.gain,
+                                              "budget_steps": p.assist.budget}
+                                          for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
                          "calibration": {role: loop_calibration(r)[1] for role, r in by_role.items()
@@ -261,6 +265,9 @@ def table(result: dict) -> str:
     for name, k in (result.get("ensemble") or {}).items():
         if name in labels:
             labels[name] = f"{labels[name]}, mean of {k} runs"
+    for name, a in (result.get("options", {}).get("reach_assist") or {}).items():
+        if name in labels:      # an engineering layer, not the method itself: say so in the row
+            labels[name] = f"{labels[name]} + reach assist ({a['radius_m']:.2f} m)"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
                  f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
     for name, by_start in result["methods"].items():

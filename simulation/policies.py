@@ -52,12 +52,15 @@ class MethodPolicy:
         guard: the human-stream screen (default :class:`HumanGuard` at ``rate_hz``).
         execution, ensemble_m, chunk_frames: see the module doc (``chunk_frames`` default: the window).
         prime_frames: extra observations of the first present frame before the first command (module doc).
+        assist: a :class:`~simulation.assist.ReachAssist` correcting each command near the person's hand
+            (before the limits; ``None``: off).
         samples, sample_index: command posterior-predictive path ``sample_index`` of ``samples``.
     """
 
     def __init__(self, method, *, representation=None, guard: HumanGuard | None = None, rate_hz: float = 40.0,
                  execution: str = "receding", ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0,
-                 window: int | None = None, limits=None, chunk_frames: int | None = None, prime_frames: int = 0):
+                 window: int | None = None, limits=None, chunk_frames: int | None = None, prime_frames: int = 0,
+                 assist=None):
         if execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
         if samples < 0 or (samples and not 0 <= sample_index < samples):
@@ -71,6 +74,7 @@ class MethodPolicy:
         if prime_frames < 0:
             raise ValueError(f"prime_frames must be >= 0, got {prime_frames}")
         self.prime = int(prime_frames)
+        self.assist = assist
         self.samples, self.k = samples, sample_index
         self.window = window or getattr(method, "window", 10)
         self.chunk = int(chunk_frames or self.window)
@@ -94,6 +98,8 @@ class MethodPolicy:
         self.t = 0
         self.beyond_limits = 0
         self._primed = not self.prime
+        if self.assist is not None:
+            self.assist.reset()
 
     def _window(self, horizon: int) -> np.ndarray:
         if self._fast:
@@ -105,6 +111,8 @@ class MethodPolicy:
     def select_action(self, obs: dict) -> np.ndarray:
         """The command for the next frame (rad) from the tracker's frame and the joint readings."""
         cmd = self._command(obs)
+        if self.assist is not None:
+            cmd = self.assist(obs["human"], cmd)
         out = np.clip(cmd, self.lower, self.upper)
         self.beyond_limits += int(np.any(out != cmd))
         return out
@@ -153,11 +161,14 @@ def loop_calibration(run) -> tuple[object, str | None]:
 
 def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, execution: str | None = None,
                ensemble_m: float | None = None, chunk_frames: int | None = None, samples: int = 0,
-               sample_index: int = 0, seed: int | None = None, prime_frames: int | None = None) -> MethodPolicy:
+               sample_index: int = 0, seed: int | None = None, prime_frames: int | None = None,
+               reach_radius_m: float | None = None, placement=None) -> MethodPolicy:
     """A trained run (:class:`~inference.trained.TrainedRun`) as a closed-loop policy: its numpy
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
-    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` are not given. A list of runs
+    wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
+    not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``, ``reach_budget_s``,
+    the tracker-to-robot ``placement``, default the scene's) corrects the commands near the hand. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
     the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
     kw = {} if seed is None else {"seed": seed}
@@ -175,7 +186,14 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
         method = predictor(runs[0])
     run = runs[0]
     loop = run.variant.loop
-    return MethodPolicy(method,
+    radius = loop.reach_radius_m if reach_radius_m is None else reach_radius_m
+    assist = None
+    if radius > 0:
+        from .assist import ReachAssist
+
+        budget = int(round(loop.reach_budget_s * (rate_hz or run.rate_hz))) if loop.reach_budget_s > 0 else None
+        assist = ReachAssist(radius_m=radius, gain=loop.reach_gain, placement=placement, budget_steps=budget or None)
+    return MethodPolicy(method, assist=assist,
                         representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
                         execution=execution or loop.execution,
                         ensemble_m=loop.ensemble_m if ensemble_m is None else ensemble_m,

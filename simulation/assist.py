@@ -1,0 +1,108 @@
+"""A reach assist for the closed loop: near the person's hand, pull the tool onto it.
+
+A learned policy tracks the demonstrator's joints to a few hundredths of their range, but a
+few hundredths of rad at the shoulder are centimetres at the tool: on the held-out trials
+the paper's method passes 0.14-0.16 m from the person's hand where the recorded robot
+touched it. :class:`ReachAssist` corrects the policy's command in task space when, and only
+when, the commanded tool point is already near the person's wrist:
+
+    d = wrist - tool(q_cmd),   w = clip((R - |d|) / (R - r0), 0, 1)
+    q_cmd' = q_cmd + J^+ (g w d)          (damped least squares, J the tool's (3, 7) Jacobian)
+
+with ``R`` the capture radius (``radius_m``: no correction beyond it), ``r0`` the distance
+at which the pull is full (``full_m``), ``g`` the gain: a smooth ramp, so that entering the
+radius does not jerk the arm. Left unlimited the pull holds on: the model observes the
+corrected joints and continues from them, and the tool follows the retreating hand. A
+budget (``budget_steps``) ends it: the assist acts on at most that many steps of an episode
+(one touch per greeting), then the method's own motion takes the arm away. The joint change per step is capped
+(``max_step_rad``); the policy clips the result to the position limits and the safety
+filter stays the guarantee.
+
+What it knows: the person's wrist in the robot's base frame, i.e. the tracker's frame put
+there by the tracker-to-robot calibration (:class:`robot.placement.HumanPlacement`, the
+same placement the scene uses), as a real robot knows its camera's extrinsics; the
+position is relative to the shoulder of the first frame received (causal). It is not told
+the gesture and never sees the recorded robot. It is an engineering layer on top of any
+trained method (declared in ``[loop]``: ``reach_radius_m``, ``reach_gain``), not part of
+the paper's method, and the benchmark's tables say so when it is on.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class ReachAssist:
+    """Task-space pull of the commanded tool point onto the person's wrist (see the module doc).
+
+    Args:
+        radius_m: capture radius ``R`` (m); no correction beyond it.
+        gain: fraction ``g`` of the offset corrected per step (0 < g <= 1).
+        full_m: distance ``r0`` (m) within which the pull is at full gain (< ``radius_m``).
+        max_step_rad: cap on the per-step joint correction (rad, max over joints).
+        placement: tracker -> robot base (default: :class:`robot.placement.HumanPlacement`).
+        damping: damped-least-squares regulariser (m^2).
+        budget_steps: the assist acts on at most this many steps of an episode (None: no limit): one
+            touch per greeting, after which the method's own motion takes the arm away again.
+    """
+
+    def __init__(self, *, radius_m: float, gain: float = 0.5, full_m: float = 0.10, max_step_rad: float = 0.05,
+                 placement=None, damping: float = 1e-3, budget_steps: int | None = None):
+        if not radius_m > 0:
+            raise ValueError(f"radius_m must be > 0, got {radius_m}")
+        if not 0 < gain <= 1:
+            raise ValueError(f"gain must be in (0, 1], got {gain}")
+        if not 0 <= full_m < radius_m:
+            raise ValueError(f"full_m must be in [0, radius_m={radius_m}), got {full_m}")
+        if not max_step_rad > 0:
+            raise ValueError(f"max_step_rad must be > 0, got {max_step_rad}")
+        from robot import HumanPlacement, Yumi
+
+        self.radius, self.gain, self.full, self.max_step = float(radius_m), float(gain), float(full_m), float(max_step_rad)
+        self.placement = placement or HumanPlacement()
+        self.R = self.placement.rotation()
+        self.origin = np.asarray(self.placement.shoulder_m, float)
+        self.damping = float(damping)
+        if budget_steps is not None and budget_steps < 1:
+            raise ValueError(f"budget_steps must be >= 1 (or None), got {budget_steps}")
+        self.budget = budget_steps
+        self.yumi = Yumi(frame="tool")
+        self.reset()
+
+    def reset(self) -> None:
+        self._shoulder0 = None      # the first received frame's shoulder (tracker frame)
+        self.steps = 0              # steps the command was corrected
+        self.pulled_m = 0.0         # sum of the task-space corrections asked for (m)
+
+    def wrist(self, human) -> np.ndarray | None:
+        """``(3,)`` the person's wrist in the robot's base frame, or None (frame missing)."""
+        h = None if human is None else np.asarray(human, float)
+        if h is None or h.shape[-1] < 9 or not np.all(np.isfinite(h[:9])):
+            return None
+        if self._shoulder0 is None:
+            self._shoulder0 = h[0:3].copy()
+        return (h[6:9] - self._shoulder0) @ self.R.T + self.origin
+
+    def weight(self, dist: float) -> float:
+        """The ramp ``w``: 1 within ``full_m``, 0 beyond ``radius_m``, linear between."""
+        return float(np.clip((self.radius - dist) / (self.radius - self.full), 0.0, 1.0))
+
+    def __call__(self, human, command) -> np.ndarray:
+        """``command (7,)`` rad -> the corrected command (unchanged when out of reach)."""
+        wrist = self.wrist(human)
+        q = np.asarray(command, float)
+        if wrist is None or (self.budget is not None and self.steps >= self.budget):
+            return q
+        tool = self.yumi.tool_position(q)
+        d = wrist - tool
+        w = self.weight(float(np.linalg.norm(d)))
+        if w == 0.0:
+            return q
+        dx = self.gain * w * d
+        J = self.yumi.jacobian(q)[:3]
+        dq = J.T @ np.linalg.solve(J @ J.T + self.damping * np.eye(3), dx)
+        big = np.abs(dq).max()
+        if big > self.max_step:
+            dq *= self.max_step / big
+        self.steps += 1
+        self.pulled_m += float(np.linalg.norm(dx))
+        return q + dq
