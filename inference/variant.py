@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_budget_s`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -215,7 +215,9 @@ class LoopSpec:
     #: reach assist (simulation.assist, ours; not the paper's method): within this distance (m) of the
     #: person's wrist the commanded tool point is pulled onto it, reach_gain of the offset per step (0: off)
     reach_radius_m: float = bounded(0.0, lo=0.0)
-    reach_gain: float = bounded(0.5, lo=0.0, hi=1.0, lo_open=True)
+    reach_gain: float = bounded(0.2, lo=0.0, hi=1.0, lo_open=True)
+    #: the reach assist's joint change per step at most (rad, max over joints)
+    reach_max_step_rad: float = bounded(0.02, lo=0.0, lo_open=True)
     #: seconds of an episode the reach assist may act on at most (one touch per greeting; 0: no limit)
     reach_budget_s: float = bounded(1.0, lo=0.0)
 

@@ -23,7 +23,8 @@ there by the tracker-to-robot calibration (:class:`robot.placement.HumanPlacemen
 same placement the scene uses), as a real robot knows its camera's extrinsics; the
 position is relative to the shoulder of the first frame received (causal). It is not told
 the gesture and never sees the recorded robot. It is an engineering layer on top of any
-trained method (declared in ``[loop]``: ``reach_radius_m``, ``reach_gain``), not part of
+trained method (declared in ``[loop]``: ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``,
+``reach_budget_s``), not part of
 the paper's method, and the benchmark's tables say so when it is on.
 """
 from __future__ import annotations
@@ -45,7 +46,7 @@ class ReachAssist:
             touch per greeting, after which the method's own motion takes the arm away again.
     """
 
-    def __init__(self, *, radius_m: float, gain: float = 0.5, full_m: float = 0.10, max_step_rad: float = 0.05,
+    def __init__(self, *, radius_m: float, gain: float = 0.2, full_m: float = 0.10, max_step_rad: float = 0.02,
                  placement=None, damping: float = 1e-3, budget_steps: int | None = None):
         if not radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")

@@ -178,7 +178,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
                          "reach_assist": {n: {"radius_m": p.assist.radius, "gain": p.assist.gain,
-                                              "budget_steps": p.assist.budget}
+                                              "max_step_rad": p.assist.max_step, "budget_steps": p.assist.budget}
                                           for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,

@@ -167,7 +167,7 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
-    not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``, ``reach_budget_s``,
+    not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``,
     the tracker-to-robot ``placement``, default the scene's) corrects the commands near the hand. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
     the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
@@ -192,7 +192,8 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
         from .assist import ReachAssist
 
         budget = int(round(loop.reach_budget_s * (rate_hz or run.rate_hz))) if loop.reach_budget_s > 0 else None
-        assist = ReachAssist(radius_m=radius, gain=loop.reach_gain, placement=placement, budget_steps=budget or None)
+        assist = ReachAssist(radius_m=radius, gain=loop.reach_gain, max_step_rad=loop.reach_max_step_rad,
+                             placement=placement, budget_steps=budget or None)
     return MethodPolicy(method, assist=assist,
                         representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
                         execution=execution or loop.execution,
