@@ -31,6 +31,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from robot import HumanPlacement, Yumi
+
 
 class ReachAssist:
     """Task-space pull of the commanded tool point onto the person's wrist (see the module doc).
@@ -56,9 +58,8 @@ class ReachAssist:
             raise ValueError(f"full_m must be in [0, radius_m={radius_m}), got {full_m}")
         if not max_step_rad > 0:
             raise ValueError(f"max_step_rad must be > 0, got {max_step_rad}")
-        from robot import HumanPlacement, Yumi
-
-        self.radius, self.gain, self.full, self.max_step = float(radius_m), float(gain), float(full_m), float(max_step_rad)
+        self.radius, self.gain = float(radius_m), float(gain)
+        self.full, self.max_step = float(full_m), float(max_step_rad)
         self.placement = placement or HumanPlacement()
         self.R = self.placement.rotation()
         self.origin = np.asarray(self.placement.shoulder_m, float)

@@ -82,8 +82,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     e.g. the seeds of one configuration); the test trials are refused if any is a training
     trial of any of them.
 
-    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames``/``reach_radius_m`` (``None``: each run's ``[loop]`` declaration) apply to the
-    trained runs; baselines command the first frame of their newest prediction.
+    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames``/``reach_radius_m`` (``None``: each run's
+    ``[loop]`` declaration) apply to the trained runs; baselines command the first frame of their newest prediction.
     ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
     (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
     the run's horizon) for every method that samples: ``predictive.<method>.<start>``.

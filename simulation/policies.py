@@ -124,8 +124,11 @@ class MethodPolicy:
         if not self._primed and frame is not None:     # the first present frame, held as if standing still
             h = np.broadcast_to(np.asarray(frame, float), (self.prime, len(frame)))
             r = np.broadcast_to(np.asarray(obs["robot"], float), (self.prime, len(obs["robot"])))
-            self.method.observe_many(h, r) if hasattr(self.method, "observe_many") else \
-                [self.method.observe(a, b) for a, b in zip(h, r)]
+            if hasattr(self.method, "observe_many"):
+                self.method.observe_many(h, r)
+            else:
+                for a, b in zip(h, r):
+                    self.method.observe(a, b)
             self._primed = True
         self.method.observe(frame, obs["robot"])
         self.t += 1
@@ -167,8 +170,9 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
-    not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``,
-    the tracker-to-robot ``placement``, default the scene's) corrects the commands near the hand. A list of runs
+    not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
+    ``reach_max_step_rad``, ``reach_budget_s``; the tracker-to-robot ``placement``, default the scene's)
+    corrects the commands near the hand. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
     the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
     kw = {} if seed is None else {"seed": seed}
