@@ -71,7 +71,8 @@ def main() -> int:
                 if engine == "torch" and S not in (0, 100):
                     continue
                 pol = MethodPolicy(make(), representation=run.online_representation(),
-                                   execution=execution, samples=S, window=run.variant.window)
+                                   execution=execution, samples=S, window=run.variant.window,
+                                   prime_frames=run.variant.loop.prime_frames)     # as the run acts
                 ms = time_policy(pol, H, R, args.steps)
                 key = f"{engine} {execution} {'mean' if S == 0 else f'{S} samples'}"
                 rows[key] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
