@@ -61,8 +61,6 @@ class ReachAssist:
         self.radius, self.gain = float(radius_m), float(gain)
         self.full, self.max_step = float(full_m), float(max_step_rad)
         self.placement = placement or HumanPlacement()
-        self.R = self.placement.rotation()
-        self.origin = np.asarray(self.placement.shoulder_m, float)
         self.damping = float(damping)
         if budget_steps is not None and budget_steps < 1:
             raise ValueError(f"budget_steps must be >= 1 (or None), got {budget_steps}")
@@ -71,18 +69,17 @@ class ReachAssist:
         self.reset()
 
     def reset(self) -> None:
-        self._shoulder0 = None      # the first received frame's shoulder (tracker frame)
+        self._first = None          # the first received frame (tracker frame): its shoulder is the origin
         self.steps = 0              # steps the command was corrected
-        self.pulled_m = 0.0         # sum of the task-space corrections asked for (m)
 
     def wrist(self, human) -> np.ndarray | None:
         """``(3,)`` the person's wrist in the robot's base frame, or None (frame missing)."""
         h = None if human is None else np.asarray(human, float)
         if h is None or h.shape[-1] < 9 or not np.all(np.isfinite(h[:9])):
             return None
-        if self._shoulder0 is None:
-            self._shoulder0 = h[0:3].copy()
-        return (h[6:9] - self._shoulder0) @ self.R.T + self.origin
+        if self._first is None:
+            self._first = h[:9].copy()
+        return self.placement.to_base(np.stack([self._first, h[:9]]))[1, 2]     # as the scene places the person
 
     def weight(self, dist: float) -> float:
         """The ramp ``w``: 1 within ``full_m``, 0 beyond ``radius_m``, linear between."""
@@ -106,5 +103,4 @@ class ReachAssist:
         if big > self.max_step:
             dq *= self.max_step / big
         self.steps += 1
-        self.pulled_m += float(np.linalg.norm(dx))
         return q + dq

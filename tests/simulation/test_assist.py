@@ -55,7 +55,8 @@ def test_assist_caps_the_step_and_reads_the_shoulder_causally():
     c = ReachAssist(radius_m=0.25, budget_steps=2)
     near = _frame(tool + np.array([0.0, 0.05, 0.0]))
     assert [not np.array_equal(c(near, q), q) for _ in range(3)] == [True, True, False] and c.steps == 2
-    for kw, field in (({"radius_m": 0.0}, "radius_m"), ({"radius_m": 0.2, "budget_steps": 0}, "budget_steps"), ({"radius_m": 0.2, "gain": 1.5}, "gain"),
+    for kw, field in (({"radius_m": 0.0}, "radius_m"), ({"radius_m": 0.2, "budget_steps": 0}, "budget_steps"),
+                      ({"radius_m": 0.2, "gain": 1.5}, "gain"),
                       ({"radius_m": 0.2, "full_m": 0.2}, "full_m"), ({"radius_m": 0.2, "max_step_rad": 0}, "max_step")):
         with pytest.raises(ValueError, match=field):
             ReachAssist(**kw)
