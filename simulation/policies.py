@@ -195,9 +195,10 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     if radius > 0:
         from .assist import ReachAssist
 
-        budget = int(round(loop.reach_budget_s * (rate_hz or run.rate_hz))) if loop.reach_budget_s > 0 else None
+        budget = (max(1, int(round(loop.reach_budget_s * (rate_hz or run.rate_hz)))) if loop.reach_budget_s > 0
+                  else None)      # a positive budget is at least one step, never "no limit"
         assist = ReachAssist(radius_m=radius, gain=loop.reach_gain, max_step_rad=loop.reach_max_step_rad,
-                             placement=placement, budget_steps=budget or None)
+                             placement=placement, budget_steps=budget)
     return MethodPolicy(method, assist=assist,
                         representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
                         execution=execution or loop.execution,

@@ -202,6 +202,18 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     from simulation.policies import run_policy
 
     assert run_policy(run).prime == run.variant.loop.prime_frames
+    # the reach assist from [loop]: the budget in steps at the run's rate; a tiny positive budget is one step
+    import dataclasses
+
+    assert run_policy(run).assist is None                         # off by default (reach_radius_m = 0)
+    assert run_policy(run, reach_radius_m=0.25).assist.budget == round(run.variant.loop.reach_budget_s * run.rate_hz)
+    tiny = dataclasses.replace(run.variant, loop=dataclasses.replace(run.variant.loop, reach_budget_s=0.001))
+    orig = run.variant
+    try:
+        run.variant = tiny
+        assert run_policy(run, reach_radius_m=0.25).assist.budget == 1
+    finally:
+        run.variant = orig
     primed = run_policy(run, prime_frames=6)
     rec = InteractionDataset([trials[0]]).resample(run.rate_hz)[0]
     obs = {"human": rec.streams["human"][0].astype(float), "robot": rec.streams["robot"][0].astype(float)}
