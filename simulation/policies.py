@@ -191,6 +191,8 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     run = runs[0]
     loop = run.variant.loop
     radius = loop.reach_radius_m if reach_radius_m is None else reach_radius_m
+    if radius < 0:
+        raise ValueError(f"reach_radius_m must be >= 0 (0: off), got {radius}")
     assist = None
     if radius > 0:
         from .assist import ReachAssist

@@ -12,6 +12,19 @@ from .data import add_load_options, load_from_args
 from .play import pick_trial
 
 
+def _at_least_zero(kind):
+    """An argparse type: a ``kind`` (int or float) >= 0, refused with the value named."""
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+        if not value >= 0:
+            raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+        return value
+    return parse
+
+
 def _loop_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--execution", choices=("receding", "ensemble", "chunk"), default=None,
                    help="command the first frame of each new window (receding), average the windows that cover "
@@ -22,10 +35,10 @@ def _loop_options(p: argparse.ArgumentParser) -> None:
                         "else the window)")
     p.add_argument("--ensemble-m", type=float, default=None,
                    help="ensemble weights exp(-m * age) (default: the run's [loop] ensemble_m)")
-    p.add_argument("--prime-frames", type=int, default=None, metavar="P",
+    p.add_argument("--prime-frames", type=_at_least_zero(int), default=None, metavar="P",
                    help="the model consumes the first frame P extra times before its first command, as if "
                         "person and robot had stood still (default: the run's [loop] prime_frames)")
-    p.add_argument("--reach-radius", type=float, default=None, metavar="M",
+    p.add_argument("--reach-radius", type=_at_least_zero(float), default=None, metavar="M",
                    help="reach assist (ours, not the paper's method): within M metres of the person's wrist the "
                         "commanded tool point is pulled onto it (0: off; default: the run's [loop] reach_radius_m)")
     p.add_argument("--samples", type=int, default=0,

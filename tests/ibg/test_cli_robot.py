@@ -44,3 +44,13 @@ def test_play_real_trial_with_its_human(hri_path, tmp_path, capsys):
     data = json.loads((tmp_path / "play.json").read_text())
     assert data["action"] == "hand_shake" and data["closest_approach_m"] < 0.15
     assert main(["play", "--robot", str(hri_path), "--trial", "99", "--out", str(tmp_path)]) == 2
+
+
+@pytest.mark.parametrize("flag", ["--prime-frames", "--reach-radius"])
+def test_loop_options_refuse_negative_values(flag, tmp_path, capsys):
+    """The closed loop's own options are checked before any run is loaded; the error names the flag."""
+    with pytest.raises(SystemExit) as e:
+        main(["closed-loop", str(tmp_path / "run"), "--hri", "synthetic", "--out", str(tmp_path / "o"), flag, "-1"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert flag in err and ">= 0" in err and not (tmp_path / "o").exists()

@@ -206,6 +206,8 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     import dataclasses
 
     assert run_policy(run).assist is None                         # off by default (reach_radius_m = 0)
+    with pytest.raises(ValueError, match="reach_radius_m"):
+        run_policy(run, reach_radius_m=-0.1)
     assert run_policy(run, reach_radius_m=0.25).assist.budget == round(run.variant.loop.reach_budget_s * run.rate_hz)
     tiny = dataclasses.replace(run.variant, loop=dataclasses.replace(run.variant.loop, reach_budget_s=0.001))
     orig = run.variant
