@@ -229,8 +229,16 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         xr, win, mask = sequence_tensors(ds, "robot", data.robot_norm, "robot", w, origin)
         qloc, qscale = encode_sequence_windows(models.robot, win)
         xh, _, _ = sequence_tensors(ds, "human", data.human_norm, "human", w, v.human_origin)  # frames only
+        P = m.rollout_prime_frames
+        if P:        # primed: stage 2 reads the first frame P more times, as the primed loop does
+            xh = torch.cat([xh[:, :1].expand(-1, P, -1), xh], 1)
         u, u_scale = human_input(v, models, xh, scale=True)
+        prime = None
+        if P:
+            prime, u, u_scale = u[:, :P], u[:, P:], u_scale[:, P:]
         out = {"xr": xr, "u": u, "qr_loc": qloc, "qr_scale": qscale, "mask": mask}
+        if prime is not None and m.stage4_objective != "teacher_forced":
+            out["u_prime"] = prime           # the rollouts' priming inputs (B, P, U)
         if m.stage4_input_noise:
             out["u_scale"] = u_scale * m.stage4_input_noise
         if m.stage4_objective != "teacher_forced":

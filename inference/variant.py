@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
+  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -135,6 +135,11 @@ class ModelSpec:
     #: shakes' and fist bumps' mean first pose) instead of the trial's recorded first pose, so
     #: that the gesture is read from the person and not from where the arm starts
     rollout_home_fraction: float = bounded(0.0, lo=0.0, hi=1.0)
+    #: stage 4 in training (0: off): every trial is seen as if person and robot had stood still
+    #: for this many frames before it -- stage 2 reads the human's first frame P more times, and
+    #: the free-running rollouts consume their start pose (with those inputs) P more times before
+    #: they run -- as the primed closed loop ([loop] prime_frames) starts at test time
+    rollout_prime_frames: int = bounded(0, lo=0)
     #: predictions continue from the last observed robot frame: its residual (observed - predicted)
     #: is added to the future, decaying as exp(-(k+1) / anchor_frames) (0: off; inference.predictor)
     anchor_frames: float = bounded(0.0, lo=0.0)

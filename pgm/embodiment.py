@@ -171,7 +171,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
     # ------------------------------------------------------------ free running
     def free_run(self, xr0: torch.Tensor, u: torch.Tensor, decoder, *, relative: bool,
                  eps: torch.Tensor | None = None, stride: int = 1, segment: int = 0,
-                 noise: torch.Tensor | None = None) -> torch.Tensor:
+                 noise: torch.Tensor | None = None, prime: torch.Tensor | None = None) -> torch.Tensor:
         """The robot chain on its own, exactly as in the closed loop.
 
         ``xr0 (B, R)`` the first recorded frame (the start pose), ``u (B, T, U)``. The state
@@ -192,6 +192,10 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
         ``noise (B, T, R)``: added to the fed-back frames (``[:, t]`` to frame ``t``; frame 0, the
         start pose, is never perturbed) -- ``model.rollout_feedback_noise`` in training.
+
+        ``prime (B, P, U)``: before it consumes the start pose with ``u_0``, the state consumes it
+        ``P`` times with these inputs, as the primed closed loop does (``model.rollout_prime_frames``:
+        the inputs of the human's first frame read ``P`` more times).
         """
         B, T = u.shape[:2]
         if not 1 <= stride <= decoder.window:
@@ -199,7 +203,10 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         if segment < 0 or segment % stride:
             raise ValueError(f"segment must be 0 or a positive multiple of stride={stride}, got {segment}")
         n = decoded_windows(T, stride)
-        state = self.step(self.initial_state(B, like=xr0), xr0, u[:, 0])
+        state = self.initial_state(B, like=xr0)
+        for p in range(0 if prime is None else prime.shape[1]):
+            state = self.step(state, xr0, prime[:, p])
+        state = self.step(state, xr0, u[:, 0])
         per = segment // stride
         nz = None if noise is None else noise[:, 1:]
         if not per or per >= n or not torch.is_grad_enabled():
@@ -244,7 +251,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         of each rollout (default the recorded first frame), ``target (B, T, w, R)`` the recorded
         windows (absolute, normalised; ``[:, t]`` holds frames ``t .. t+w-1``) and
         ``target_mask (B, T, w)``; the window decoded after frame ``t`` is scored against
-        ``target[:, t + 1]`` (:meth:`free_run`, every ``stride`` frames; optional ``feedback_noise
+        ``target[:, t + 1]`` (:meth:`free_run`, every ``stride`` frames; optional ``u_prime (B, P, U)``
+        primes each rollout's state, :meth:`free_run`'s ``prime``; optional ``feedback_noise
         (B, T, R)`` perturbs the frames fed back, :meth:`free_run`'s ``noise``; each scored window then
         counts ``stride`` times, so that the objective weighs the same frames whatever the
         stride); ``decoder`` the frozen stage-3 embedding; ``segment`` truncates the
@@ -263,7 +271,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                     eps = pyro.sample("eps_r", dist.Normal(sub["xr"].new_zeros(self.z_dim), 1.0).to_event(1))
                 xr0 = sub["xr0"] if "xr0" in sub else sub["xr"][:, 0]
                 wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps, stride=stride,
-                                     segment=segment, noise=sub.get("feedback_noise"))
+                                     segment=segment, noise=sub.get("feedback_noise"), prime=sub.get("u_prime"))
                 fm = sub["target_mask"][:, at]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
                 pyro.sample("x_r", obs, obs=sub["target"][:, at])

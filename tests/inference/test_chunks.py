@@ -228,6 +228,49 @@ def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validatio
     assert n1["u"].shape[-1] == 0 and "feedback_noise" in n1
 
 
+def test_primed_stage4_inputs_are_the_primed_loops():
+    """``model.rollout_prime_frames = P``: stage 2 reads each trial's first human frame P more
+    times (as the primed closed loop feeds it), the rollouts get those P inputs as ``u_prime``
+    and ``u`` is stage 2's output from there on; validation alike; teacher forced, no rollouts."""
+    import dataclasses
+
+    from inference.data import prepare
+    from inference.staged import build_models, data_channels, human_input, stage_problem
+    from inference.variant import Variant
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    P = 4
+    base = Variant()
+    model = dataclasses.replace(base.model, stage4_objective="free_running", rollout_prime_frames=P)
+    v = dataclasses.replace(base, model=model, data=dataclasses.replace(base.data, val_fraction=0.5))
+    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.25))
+    models = build_models(v, *data_channels(data))
+    (b,), _ = stage_problem(4, v, data, models).train_args(0)
+    (plain,), _ = stage_problem(4, dataclasses.replace(v, model=dataclasses.replace(model, rollout_prime_frames=0)),
+                                data, models).train_args(0)
+    assert "u_prime" not in plain and b["u_prime"].shape == (b["u"].shape[0], P, b["u"].shape[-1])
+    assert b["u"].shape == plain["u"].shape and not torch.allclose(b["u"][:, 0], plain["u"][:, 0])
+    # the online chain of stage 2, fed the first frame P + 1 times and then the trial, frame by frame
+    from inference.staged import sequence_tensors
+    xh, _, _ = sequence_tensors(data.hri_fit, "human", data.human_norm, "human", v.window, v.human_origin)
+    dyn = models.dynamics
+    with torch.no_grad():
+        state, got = dyn.initial_state(xh.shape[0]), []
+        for t in range(P + 6):
+            got.append(dyn.emit(state)[0])
+            state = dyn.step(state, xh[:, max(t - P, 0)])
+        got = torch.stack(got, 1)
+    rows = b["u"].shape[0]
+    assert torch.allclose(b["u_prime"], got[:rows, :P], atol=1e-5)
+    assert torch.allclose(b["u"][:, :6], got[:rows, P:], atol=1e-5)
+    assert torch.allclose(human_input(v, models, xh)[:rows, 1:6], plain["u"][:, 1:6], atol=1e-6)
+    (vb,), _ = stage_problem(4, v, data, models).val_args()
+    assert vb["u_prime"].shape[1] == P
+    tf = dataclasses.replace(v, model=dataclasses.replace(model, stage4_objective="teacher_forced"))
+    (t1,), _ = stage_problem(4, tf, data, models).train_args(0)
+    assert "u_prime" not in t1
+
+
 def test_hri_augmentation_changes_the_person_and_keeps_the_robots_answer():
     """``data.hri_augment_copies``: copies of the HRI training trials with the person turned and
     re-proportioned, the robot stream the recorded one; validation trials untouched; with speed

@@ -130,6 +130,35 @@ def test_free_running_program(latent, relative):
     assert torch.allclose(tr.nodes["x_r"]["log_prob_sum"], tr3.nodes["x_r"]["log_prob_sum"])
 
 
+def test_primed_free_run_consumes_the_start_pose_first():
+    """``prime (B, P, U)``: the state consumes the start pose P times with those inputs, then
+    with ``u_0``, before the rollout -- the primed closed loop; the program passes ``u_prime``."""
+    torch.manual_seed(0)
+    P = 3
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    emb.requires_grad_(False)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8)
+    xr, u, prime = torch.randn(B, T, 7), torch.randn(B, T, D_), torch.randn(B, P, D_)
+    wins = m.free_run(xr[:, 0], u, emb, relative=False, prime=prime)
+    state = m.initial_state(B)
+    for p in range(P):
+        state = m.step(state, xr[:, 0], prime[:, p])
+    state, last = m.step(state, xr[:, 0], u[:, 0]), xr[:, 0]
+    for t in range(3):
+        w = m.next_window(state, emb, last, relative=False)
+        assert torch.allclose(w, wins[:, t], atol=1e-6)
+        last = w[:, 0]
+        state = m.step(state, last, u[:, t + 1])
+    assert not torch.allclose(wins, m.free_run(xr[:, 0], u, emb, relative=False))
+    b = {"xr": xr, "u": u, "target": torch.randn(B, T, 4, 7), "target_mask": torch.ones(B, T, 4, dtype=torch.bool),
+         "mask": torch.ones(B, T, dtype=torch.bool)}
+    kw = dict(decoder=emb, relative=False, latent="mean")
+    tr = poutine.trace(m.free_running_model).get_trace(dict(b, u_prime=prime), **kw)
+    tr.compute_log_prob()
+    by_hand = emb.obs_dist(wins).to_event(2).log_prob(b["target"][:, 1:]).sum()
+    assert torch.allclose(tr.nodes["x_r"]["log_prob_sum"], by_hand, rtol=1e-5)
+
+
 @pytest.mark.parametrize("relative", [False, True])
 def test_free_running_with_a_stride_is_the_chunk_execution(relative):
     """With ``stride = k`` a window is decoded every k frames and its first k frames are fed
