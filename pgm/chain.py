@@ -127,7 +127,7 @@ class Chain:
     def robot_input(self, state: ChainState, xh, *, hold: bool = False):
         """``u_{t-1}`` for the robot cell, from the human state *before* consuming ``x^h_{t-1}``."""
         if self.input == "dynamics":
-            return self.dynamics.emit(state.human)[0]
+            return self.dynamics.emit_loc(state.human)
         if self.input == "human_raw":
             return state.last_human if hold else xh
         return self.ops.zeros(xh.shape[0], 0, like=xh)
@@ -170,9 +170,10 @@ class Chain:
 
     def robot_window(self, state: ChainState, draws: Draws):
         """The robot's next window ``(B, w, Dr)`` from ``z^r``."""
-        loc = self.embodiment.emit(state.robot)[0]
-        return self.embodiment.next_window(state.robot, self.robot, state.last_robot, eps=draws.eps("zr", loc),
-                                           relative=self.relative)
+        loc = self.embodiment.emit_loc(state.robot)
+        eps = draws.eps("zr", loc)
+        return self.embodiment.next_window(state.robot, self.robot, state.last_robot, eps=eps,
+                                           relative=self.relative, loc=loc if eps is None else None)
 
     def rollout(self, state: ChainState, horizon: int, *, draws: Draws | None = None, stride: int | None = None,
                 robot_stride: int | None = None, obs_noise: bool = False, gen=None, human: bool = True):

@@ -76,6 +76,10 @@ class DynamicsSteps:
         """``loc, scale (B, d)`` of ``p(d_t | h_t)``."""
         return self.d_head(self.rnn.output(state))
 
+    def emit_loc(self, state):
+        """``loc (B, d)`` of ``p(d_t | h_t)`` alone."""
+        return self.d_head.loc(self.rnn.output(state))
+
     def z_given_d(self, d):
         """``d (..., d) -> loc, scale (..., Z)`` of ``p(z_t | d_t)``."""
         return self.z_head(d)

@@ -20,7 +20,7 @@ import torch
 from pyro import poutine
 from torch import nn
 
-from .nets import GaussianHead, mlp
+from .nets import GaussianHead, mlp, run_mlp
 from .ops import TORCH, standard_noise
 
 LIKELIHOODS = ("normal", "laplace", "student_t")
@@ -35,7 +35,7 @@ class EmbeddingSteps:
 
     def decode(self, z):
         """``z (..., Z) -> mean window (..., w, D)``."""
-        y = self.decoder(z)
+        y = run_mlp(self.decoder, z) if isinstance(self.decoder, nn.Sequential) else self.decoder(z)
         return y.reshape(tuple(y.shape[:-1]) + (self.window, self.channels))
 
     def obs_scale(self):

@@ -88,12 +88,20 @@ class EmbodimentSteps:
         """``loc, scale (B, Z)`` of ``p(z^r_t | h^r_t)``."""
         return self.z_head(self.rnn.output(state))
 
-    def next_window(self, state, decoder, last, *, eps=None, relative: bool = False):
+    def emit_loc(self, state):
+        """``loc (B, Z)`` of ``p(z^r_t | h^r_t)`` alone."""
+        return self.z_head.loc(self.rnn.output(state))
+
+    def next_window(self, state, decoder, last, *, eps=None, relative: bool = False, loc=None):
         """The window ``x^r_{t:t+w}`` ``(B, w, R)`` decoded from ``z^r_t``: its mean
         (``eps=None``) or ``loc + scale * eps`` (``eps (B, Z)``); with ``relative`` windows
-        the decoder's output is a displacement from ``last (B, R)``, the last frame consumed."""
-        loc, scale = self.emit(state)
-        z = loc if eps is None else loc + scale * eps
+        the decoder's output is a displacement from ``last (B, R)``, the last frame consumed.
+        ``loc``: :meth:`emit_loc` of ``state`` where the caller has it (the mean window only)."""
+        if eps is None:
+            z = self.emit_loc(state) if loc is None else loc
+        else:
+            loc, scale = self.emit(state)
+            z = loc + scale * eps
         win = decoder.decode(z)
         return win + last[:, None] if relative else win
 

@@ -70,6 +70,9 @@ class LeanHead:
         y = self.net(x)
         return y[..., :self.out_dim], np.logaddexp(0.0, y[..., self.out_dim:]) + MIN_SCALE
 
+    def loc(self, x):
+        return self.net(x)[..., :self.out_dim]
+
 
 class LeanRecurrent:
     """:class:`~pgm.nets.Recurrent`'s one-step API (PyTorch's gate layout)."""

@@ -15,6 +15,21 @@ MIN_SCALE = 1e-3
 CELLS = ("gru", "lstm")
 
 
+def run_mlp(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``seq(x)`` for an :func:`mlp`, calling the functional ops directly (the same numbers):
+    rollouts call these nets tens of thousands of times a step, and ``nn.Module.__call__``'s
+    hook machinery costs more than a small layer's arithmetic. Other layers go through their module."""
+    for layer in seq:
+        kind = type(layer)
+        if kind is nn.Linear:
+            x = F.linear(x, layer.weight, layer.bias)
+        elif kind is nn.ELU:
+            x = F.elu(x, layer.alpha, layer.inplace)
+        else:
+            x = layer(x)
+    return x
+
+
 def mlp(sizes: list[int], activation: type[nn.Module] = nn.ELU) -> nn.Sequential:
     """Fully connected net ``sizes[0] -> ... -> sizes[-1]``, no activation after the last layer."""
     layers: list[nn.Module] = []
@@ -38,8 +53,12 @@ class GaussianHead(nn.Module):
         self.out_dim = out_dim
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc, raw = self.net(x).split(self.out_dim, dim=-1)
+        loc, raw = run_mlp(self.net, x).split(self.out_dim, dim=-1)
         return loc, F.softplus(raw) + MIN_SCALE
+
+    def loc(self, x: torch.Tensor) -> torch.Tensor:
+        """``loc`` alone (``(..., out)``), as :meth:`forward` computes it."""
+        return run_mlp(self.net, x)[..., :self.out_dim]
 
 
 class Recurrent(nn.Module):

@@ -315,3 +315,31 @@ def test_feedback_noise_perturbs_only_the_fed_back_frames_and_segments_see_the_s
     assert torch.allclose(noisy, torch.stack(wins, 1), atol=1e-5)
     seg = m.free_run(xr0, u, emb, relative=False, noise=noise, segment=6)
     assert torch.allclose(seg, noisy, atol=1e-5)
+
+
+def test_functional_mlp_and_loc_only_heads_compute_the_modules_numbers():
+    """``run_mlp`` and the heads' ``loc`` (the fast paths of rollouts) give the modules' own
+    numbers and gradients exactly; the numpy mirror's ``loc`` is its head's ``loc`` too."""
+    import numpy as np
+
+    from pgm.lean import LeanHead
+    from pgm.nets import GaussianHead, mlp, run_mlp
+
+    torch.manual_seed(0)
+    seq, head = mlp([6, 8, 8, 5]), GaussianHead(6, 3, 8)
+    x = torch.randn(4, 6, requires_grad=True)
+    a, b = seq(x), run_mlp(seq, x)
+    assert torch.equal(a, b)
+    ga = torch.autograd.grad(a.sum(), [x, *seq.parameters()])
+    gb = torch.autograd.grad(b.sum(), [x, *seq.parameters()])
+    assert all(torch.equal(p, q) for p, q in zip(ga, gb))
+    assert torch.equal(head.loc(x), head(x)[0])
+    lean = LeanHead(head)
+    xn = x.detach().double().numpy()
+    np.testing.assert_array_equal(lean.loc(xn), lean(xn)[0])
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8)
+    state, last = m.step(m.initial_state(2), torch.randn(2, 7), torch.randn(2, D_)), torch.randn(2, 7)
+    mean = m.next_window(state, emb, last)
+    assert torch.equal(mean, emb.decoder(m.emit(state)[0]).reshape(2, 4, 7))
+    assert torch.equal(m.next_window(state, emb, last, loc=m.emit_loc(state)), mean)
