@@ -171,9 +171,8 @@ class Chain:
     def robot_window(self, state: ChainState, draws: Draws):
         """The robot's next window ``(B, w, Dr)`` from ``z^r``."""
         loc = self.embodiment.emit_loc(state.robot)
-        eps = draws.eps("zr", loc)
-        return self.embodiment.next_window(state.robot, self.robot, state.last_robot, eps=eps,
-                                           relative=self.relative, loc=loc if eps is None else None)
+        return self.embodiment.next_window(state.robot, self.robot, state.last_robot, eps=draws.eps("zr", loc),
+                                           relative=self.relative, loc=loc)
 
     def rollout(self, state: ChainState, horizon: int, *, draws: Draws | None = None, stride: int | None = None,
                 robot_stride: int | None = None, obs_noise: bool = False, gen=None, human: bool = True):

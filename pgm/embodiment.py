@@ -96,7 +96,7 @@ class EmbodimentSteps:
         """The window ``x^r_{t:t+w}`` ``(B, w, R)`` decoded from ``z^r_t``: its mean
         (``eps=None``) or ``loc + scale * eps`` (``eps (B, Z)``); with ``relative`` windows
         the decoder's output is a displacement from ``last (B, R)``, the last frame consumed.
-        ``loc``: :meth:`emit_loc` of ``state`` where the caller has it (the mean window only)."""
+        ``loc``: :meth:`emit_loc` of ``state`` where the caller has it (read for the mean window only)."""
         if eps is None:
             z = self.emit_loc(state) if loc is None else loc
         else:
