@@ -78,6 +78,7 @@ def test_new_fields_are_checked():
 
     for raw, msg in (({"model": {"stage4_objective": "sometimes"}}, "model.stage4_objective"),
                      ({"model": {"rollout_home_fraction": 1.5}}, "model.rollout_home_fraction"),
+                     ({"model": {"rollout_prime_frames": -1}}, "model.rollout_prime_frames"),
                      ({"train": {"rollout_segment": -1}}, "train.rollout_segment"),
                      ({"train": {"lr_final": 0.0}}, "train.lr_final"),
                      ({"data": {"dynamics_pitch_deg": 100.0}}, "data.dynamics_pitch_deg"),
