@@ -9,7 +9,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * top level: ``name``, ``seed``, ``members``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
-  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
+  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
@@ -87,6 +87,12 @@ class DataSpec:
     #: ... and its proportions changed: the upper arm scaled by 1 + a, the forearm by 1 - a,
     #: a uniform in +- dynamics_segment_ratio per person (the sets' segments differ: docs/evaluation.md)
     dynamics_segment_ratio: float = bounded(0.0, lo=0.0, hi=0.5)
+    #: ... and framed by standing still: every person of a copy holds the copy's first pose for a
+    #: time uniform in [0, dynamics_still_s] seconds before the motion and its last pose for
+    #: another such time after it (the same times for both partners of a pair; 0: none). The
+    #: human-robot trials' people stand 1-2 s before and 2-3.5 s after their gesture, NuiSI's
+    #: pairs 0-0.4 s (docs/evaluation.md)
+    dynamics_still_s: float = bounded(0.0, lo=0.0, hi=10.0)
     #: training-time augmentation of the person in the human-robot training trials (stages 3-4):
     #: this many copies of each, the person turned about their shoulder (heading +- hri_yaw_deg,
     #: elevation +- hri_pitch_deg) and re-proportioned (+- hri_segment_ratio, as above), the

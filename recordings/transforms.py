@@ -113,6 +113,19 @@ def reproportion_arm(rec: Recording, stream: str, *, upper: float = 1.0, fore: f
     return rec.with_streams({**rec.streams, stream: np.concatenate([sh, el2, wr2], 1).astype(x.dtype)})
 
 
+def held_still(rec: Recording, *, lead: int = 0, tail: int = 0) -> Recording:
+    """``rec`` framed by standing still: every stream's first frame repeated ``lead`` times
+    before the recording and its last frame ``tail`` times after it (``T -> lead + T + tail``
+    frames); the ``active`` mask is extended with its own first and last values."""
+    if lead < 0 or tail < 0:
+        raise ValueError(f"held_still: lead and tail must be >= 0 frames, got lead={lead}, tail={tail}")
+    if lead == tail == 0:
+        return rec
+    pad = ((lead, tail), (0, 0))
+    streams = {k: np.pad(v, pad, mode="edge") for k, v in rec.streams.items()}
+    return rec.with_streams(streams, active=np.pad(rec.active, (lead, tail), mode="edge"))
+
+
 class OnlineHumanFrame:
     """The human representation applied frame by frame, causally (the online loop).
 

@@ -166,6 +166,31 @@ def test_dynamics_augmentation_turns_and_retimes_copies_of_the_training_trials_o
         assert not np.allclose(c.streams["human"][0], r.streams["human"][0], atol=1e-3)
 
 
+def test_dynamics_still_augmentation_frames_both_partners_copies_by_the_same_still_phases():
+    import numpy as np
+
+    _, _, _, data, plain = _prepared_with_and_without("dynamics_augment_copies", 0.1, dynamics_augment_copies=2,
+                                                      dynamics_still_s=1.0)
+    by_id = {str(r.trial): r for r in data.human_train}
+    copies = [r for r in data.human_fit if "~" in str(r.trial)]
+    assert len(copies) == 2 * len(data.human_train)
+    longer = 0
+    for c in copies:
+        r = by_id[str(c.trial).split("~")[0]]
+        extra = c.n_frames - r.n_frames
+        assert 0 <= extra <= 2 * 40                                        # at most 1 s before and 1 s after
+        a = r.streams["human"]
+        starts = [k for k in range(extra + 1) if np.array_equal(c.streams["human"][k:k + len(a)], a)]
+        assert starts, "the recorded motion is inside the copy, unchanged"
+        k = starts[0]
+        for s in ("human", "partner"):                                     # both partners still together
+            np.testing.assert_array_equal(c.streams[s][:k], np.repeat(r.streams[s][:1], k, 0))
+            np.testing.assert_array_equal(c.streams[s][k + len(a):], np.repeat(r.streams[s][-1:], extra - k, 0))
+        longer += extra > 0
+    assert longer >= len(copies) - 1
+    assert [str(r.trial) for r in data.human_val] == [str(r.trial) for r in plain.human_val]   # never augmented
+
+
 def test_a_rollout_segment_that_is_no_multiple_of_the_stride_is_refused_naming_both_fields():
     import dataclasses
 

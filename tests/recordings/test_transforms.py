@@ -2,8 +2,8 @@
 import numpy as np
 
 from recordings import HUMAN_CHANNELS, Recording
-from recordings.transforms import (OnlineHumanFrame, causal_arm_scale, reproportion_arm, scale_arm, shoulder_frame,
-                                   turn_about_origin)
+from recordings.transforms import (OnlineHumanFrame, causal_arm_scale, held_still, reproportion_arm, scale_arm,
+                                   shoulder_frame, turn_about_origin)
 
 
 def _arm(T=120, seed=0, length=0.4):
@@ -64,3 +64,19 @@ def test_reproportioning_scales_each_segment_and_keeps_the_joint_directions():
     np.testing.assert_allclose(np.linalg.norm(wr2 - el2, axis=1), 0.8 * np.linalg.norm(wr - el, axis=1), rtol=1e-5)
     unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
     np.testing.assert_allclose(unit(wr2 - el2), unit(wr - el), atol=1e-5)
+
+
+def test_standing_still_holds_the_first_and_last_pose_and_keeps_the_motion():
+    import pytest
+
+    x = _arm(T=50)
+    r = _rec(x)
+    y = held_still(r, lead=7, tail=3)
+    h = y.streams["human"]
+    assert h.shape == (60, 9) and y.active.shape == (60,) and y.active.all()
+    np.testing.assert_array_equal(h[:7], np.repeat(x[:1], 7, 0))       # the first pose, held
+    np.testing.assert_array_equal(h[7:57], x)                          # the motion itself, unchanged
+    np.testing.assert_array_equal(h[57:], np.repeat(x[-1:], 3, 0))     # the last pose, held
+    assert held_still(r) is r
+    with pytest.raises(ValueError, match="lead"):
+        held_still(r, lead=-1)
