@@ -141,13 +141,20 @@ class EnsemblePredictor:
                     out[key] = np.concatenate([o[key] for o in drawn], axis=0)
         return out
 
-    def next_window(self, *, samples: int = 0) -> np.ndarray:
-        """The members' mean next window ``(w, Dr)``, or the mixture's ``(S, w, Dr)`` paths."""
+    def next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:
+        """The members' mean next window ``(w, Dr)``, or the mixture's ``(S, w, Dr)`` paths, or
+        with ``path = k`` path ``k`` of them alone ``(w, Dr)`` (decoded by the member it belongs to)."""
         if not samples:
             if self.stacked is not None:
                 return self.stacked.next_window()
             return np.mean([m.next_window() for m in self.members], axis=0)
-        parts = [m.next_window(samples=n) for m, n in zip(self._members(), self.shares(samples)) if n]
+        shares = self.shares(samples)
+        if path is not None:
+            if not 0 <= path < samples:
+                raise ValueError(f"path must be in 0..{samples - 1}, got {path}")
+            i = int(np.searchsorted(np.cumsum(shares), path, side="right"))
+            return self._members()[i].next_window(samples=shares[i], path=path - sum(shares[:i]))
+        parts = [m.next_window(samples=n) for m, n in zip(self._members(), shares) if n]
         return np.concatenate(parts, axis=0)
 
 
@@ -196,6 +203,8 @@ class StackedMembers:
         self.hm, self.hs = np.stack([m.hm for m in members]), np.stack([m.hs for m in members])     # (K, Dh)
         self.rm, self.rs = np.stack([m.rm for m in members]), np.stack([m.rs for m in members])     # (K, Dr)
         self._decay, self._smooth = first._decay, first._smooth
+        self._rs, self._rm = self.rs[:, None], self.rm[:, None]                                    # (K, 1, Dr)
+        self._wdecay = self._decay(self.window)[None] if self.anchor else None                     # (1, w, 1)
         self.reset()
 
     def reset(self) -> None:
@@ -208,7 +217,7 @@ class StackedMembers:
         """``(K, w, Dr)`` rad: each member's mean window from its row of the state (cached)."""
         if self._cache is None or self._cache[0] is not self.state:
             win = self.chain.robot_window(self.state, Draws(self.ops, "mean"))
-            self._cache = (self.state, win * self.rs[:, None] + self.rm[:, None])
+            self._cache = (self.state, win * self._rs + self._rm)
         return self._cache[1]
 
     def observe(self, human, robot) -> bool:
@@ -216,9 +225,13 @@ class StackedMembers:
         if self.anchor:
             self.residual = robot - self._mean_windows()[:, 0]
         xr = (robot - self.rm) / self.rs
-        ok = human is not None and bool(np.all(np.isfinite(human)))
+        ok = human is not None and bool(np.isfinite(human).all())
         xh = (np.asarray(human, np.float64) - self.hm) / self.hs if ok else self.state.last_human
-        self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
+        if self.anchor:     # as ChainPredictor.observe: the next mean windows in the same call
+            self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok)
+            self._cache = (self.state, win * self._rs + self._rm)
+        else:
+            self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
         self.frames += 1
         self.missing += int(not ok)
         return ok
@@ -252,8 +265,8 @@ class StackedMembers:
     def next_window(self) -> np.ndarray:
         win = self._mean_windows()
         if self.anchor:
-            win = win + self.residual[:, None] * self._decay(self.window)[None]
-        return win.mean(axis=0)
+            win = win + self.residual[:, None] * self._wdecay
+        return win.sum(axis=0) / self.K
 
     def sync(self, members) -> None:
         """Set every member's state to its row of the stacked state (before it draws)."""

@@ -151,7 +151,11 @@ class ChainPredictor:
         xr = self._norm(robot, self.rm, self.rs)
         ok = human is not None and bool(np.all(np.isfinite(human)))
         xh = self._norm(human, self.hm, self.hs) if ok else self.state.last_human
-        self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
+        if self.anchor:     # the next mean window is needed (the next residual, the loop's command): one call
+            self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok)
+            self._cache = (self.state, self._denorm(win[0], self.rm, self.rs))
+        else:
+            self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
         self.frames += 1
         self.missing += int(not ok)
         return ok
@@ -218,11 +222,13 @@ class ChainPredictor:
 
         return gaussian_filter1d(x, self.smoothing, axis=-2, mode="nearest")
 
-    def next_window(self, *, samples: int = 0) -> np.ndarray:
+    def next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:
         """The robot's next decoded window, rad: ``(w, Dr)`` (mean) or ``(S, w, Dr)`` (paths;
-        no observation noise: these are commands). The fast path of the 40 Hz loop."""
+        no observation noise: these are commands), or with ``path = k`` path ``k`` of the ``S``
+        alone, ``(w, Dr)`` (only it is decoded: what a policy commanding one path needs). The
+        fast path of the 40 Hz loop."""
         shift = self.residual * self._decay(self.window) if self.anchor else 0.0
         if not samples:
             return self._mean_window() + shift
-        st = self.state.select(self.ops, np.zeros(samples, dtype=np.int64))
-        return self._denorm(self.chain.robot_window(st, self._draws), self.rm, self.rs) + shift
+        win = self._denorm(self.chain.robot_window_paths(self.state, self._draws, samples, path=path), self.rm, self.rs)
+        return (win[0] if path is not None else win) + shift

@@ -145,6 +145,21 @@ class Chain:
             return ChainState(state.human, robot, state.last_human, xr)
         return ChainState(self.dynamics.step(state.human, xh), robot, xh, xr)
 
+    def consume_window(self, state: ChainState, xh, xr, *, hold_human: bool = False):
+        """:meth:`consume` one frame, then the robot's mean window of the new state
+        (:meth:`robot_window` with ``Draws("mean")``): ``(state', window (B, w, Dr))``. On the
+        numpy mirrors of a GRU chain this is one compiled call (:func:`pgm.lean.fused_step`:
+        the 40 Hz loop's step); otherwise the two calls."""
+        fused = self.__dict__.get("_fused", False)
+        if fused is False:
+            from .lean import fused_step
+
+            fused = self._fused = fused_step(self)
+        if fused is not None and fused.enabled():
+            return fused(state, xh, xr, hold_human)
+        state = self.consume(state, xh, xr, hold_human=hold_human)
+        return state, self.robot_window(state, Draws(self.ops, "mean"))
+
     def observe(self, state: ChainState, xh, xr, *, keep=()):
         """Consume ``xh (B, L, Dh)``, ``xr (B, L, Dr)``; returns the final state and, for every
         ``k`` in ``keep`` (in the caller's order, repeats allowed), the state after ``k`` frames."""
@@ -173,6 +188,24 @@ class Chain:
         loc = self.embodiment.emit_loc(state.robot)
         return self.embodiment.next_window(state.robot, self.robot, state.last_robot, eps=draws.eps("zr", loc),
                                            relative=self.relative, loc=loc)
+
+    def robot_window_paths(self, state: ChainState, draws: Draws, samples: int, *, path: int | None = None):
+        """``samples`` draws of the robot's next window from one state (batch 1): ``(S, w, Dr)``,
+        what :meth:`robot_window` gives for the state repeated ``S`` times (the same draws), with
+        ``p(z^r | h^r)`` evaluated once instead of for every repeat. ``path = k``: only draw ``k``
+        of the ``S`` is decoded, ``(1, w, Dr)`` (the same window; the draws are made for all ``S``)."""
+        if state.batch != 1:
+            raise ValueError(f"robot_window_paths: a state of batch 1 expected, got {state.batch}")
+        if path is not None and not 0 <= path < samples:
+            raise ValueError(f"path must be in 0..{samples - 1}, got {path}")
+        loc, scale = self.embodiment.emit(state.robot)                      # (1, Z)
+        zeros = self.ops.zeros(samples, loc.shape[-1], like=loc)
+        eps = draws.eps("zr", zeros)
+        eps = zeros if eps is None else eps
+        if path is not None:
+            eps = eps[path:path + 1]
+        win = self.robot.decode(loc + scale * eps)                          # (S, w, Dr) or (1, w, Dr)
+        return win + state.last_robot[:, None] if self.relative else win
 
     def rollout(self, state: ChainState, horizon: int, *, draws: Draws | None = None, stride: int | None = None,
                 robot_stride: int | None = None, obs_noise: bool = False, gen=None, human: bool = True):

@@ -6,13 +6,16 @@ per-operation overhead on such small tensors. :func:`lean` copies a trained stag
 parameters into numpy arrays. The mirrors share the stages' step definitions (the
 ``*Steps`` classes) and hence the generative chain (:mod:`pgm.chain`): what differs is
 only the array library (the layers below mirror ``nn.Linear``, ``nn.ELU``, the GRU and
-LSTM cells and :class:`~pgm.nets.GaussianHead` exactly, float64).
+LSTM cells and :class:`~pgm.nets.GaussianHead` exactly, float64). Where numba is installed
+the layers run as compiled kernels instead (:mod:`pgm.kernels`: one call per MLP or cell
+step, float32 as the torch modules compute), several times cheaper per call.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from . import kernels
 from .dynamics import DynamicsSteps, TaskDynamics
 from .embedding import EmbeddingSteps, MotionEmbedding
 from .embodiment import EmbodimentMapping, EmbodimentSteps
@@ -53,6 +56,13 @@ class LeanMLP:
                 raise TypeError(f"lean: unsupported layer {type(m).__name__} in an MLP")
 
     def __call__(self, x):
+        if kernels.enabled:
+            packed = self.__dict__.get("_packed")
+            if packed is None:
+                packed = self._packed = kernels.pack(self.layers)
+            x = np.asarray(x, np.float64)
+            y = kernels.mlp(np.ascontiguousarray(x.reshape(-1, x.shape[-1])), *packed)
+            return y.reshape(*x.shape[:-1], y.shape[-1])
         for W, b, act in self.layers:
             x = _affine(x, W, b)
             if act:
@@ -88,6 +98,15 @@ class LeanRecurrent:
         return (h, h.copy()) if self.cell == "lstm" else h
 
     def step(self, x, state):
+        if kernels.enabled and np.ndim(x) == 2:
+            packed = self.__dict__.get("_packed")
+            if packed is None:
+                packed = self._packed = kernels.pack_cell(self.W_ih, self.W_hh, self.b_ih, self.b_hh)
+            x = np.ascontiguousarray(x, np.float64)
+            if self.cell == "lstm":
+                h, c = state
+                return kernels.lstm(x, np.ascontiguousarray(h), np.ascontiguousarray(c), *packed)
+            return kernels.gru(x, np.ascontiguousarray(state, np.float64), *packed)
         if self.cell == "lstm":
             h, c = state
             i, f, g, o = np.split(_affine(x, self.W_ih, self.b_ih) + _affine(h, self.W_hh, self.b_hh), 4, axis=-1)
@@ -205,3 +224,40 @@ def stack(mirrors):
     out.obs_noise = _no_obs_noise
     out.members = len(mirrors)
     return out
+
+
+# ------------------------------------------------------------------ the fused loop step
+_MODES = {"dynamics": 0, "human_raw": 1, "none": 2}
+
+
+def fused_step(chain):
+    """The compiled :meth:`pgm.chain.Chain.consume_window` of ``chain`` (one kernel call,
+    :func:`pgm.kernels.gru_chain_step`), or ``None`` where it does not apply: kernels off,
+    stages that are not numpy mirrors, LSTM cells, a human window relative to the last frame
+    does not matter (the human window is not decoded). Returns ``f(state, xh, xr, hold)``."""
+    if not kernels.enabled or chain.ops is not NUMPY or chain.input not in _MODES:
+        return None
+    dyn, emb, dec = chain.dynamics, chain.embodiment, chain.robot
+    if not (isinstance(dyn, LeanDynamics) and isinstance(emb, LeanEmbodiment) and isinstance(dec, LeanEmbedding)):
+        return None
+    if dyn.rnn.cell != "gru" or emb.rnn.cell != "gru":
+        return None
+    cell = lambda r: kernels.pack_cell(r.W_ih, r.W_hh, r.b_ih, r.b_hh)
+    args = (cell(dyn.rnn), cell(emb.rnn), kernels.pack(dyn.d_head.net.layers), kernels.pack(emb.z_head.net.layers),
+            kernels.pack(dec.decoder.layers), int(dyn.d_head.out_dim), int(emb.z_head.out_dim))
+    mode, relative, w, Dr = _MODES[chain.input], bool(chain.relative), dec.window, dec.channels
+
+    def step(state, xh, xr, hold):
+        xh = np.ascontiguousarray(xh, np.float64)
+        xr = np.ascontiguousarray(xr, np.float64)
+        hh, hr, win = kernels.gru_chain_step(np.ascontiguousarray(state.human, np.float64),
+                                             np.ascontiguousarray(state.robot, np.float64), xh, xr,
+                                             np.ascontiguousarray(state.last_human, np.float64), bool(hold), mode,
+                                             relative, *args)
+        from .chain import ChainState
+
+        new = ChainState(state.human if hold else hh, hr, state.last_human if hold else xh, xr)
+        return new, win.reshape(len(win), w, Dr)
+
+    step.enabled = lambda: kernels.enabled      # kernels.disabled() turns the fused step off too
+    return step

@@ -15,6 +15,9 @@ are put into the same representation:
 """
 from __future__ import annotations
 
+import math
+import statistics
+
 import numpy as np
 
 from .errors import DataError
@@ -147,15 +150,14 @@ class OnlineHumanFrame:
 
     def __call__(self, frame) -> np.ndarray:
         x = np.asarray(frame, float).reshape(9)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             return np.full(9, np.nan)
-        if self.shoulder:
-            if self.origin is None:
-                self.origin = np.tile(x[0:3], 3)
+        if self.shoulder and self.origin is None:
+            self.origin = np.tile(x[0:3], 3)
+        if self.scale and len(self.lengths) < self.frames:     # (plain floats: a few microseconds a frame)
+            p = x.tolist()
+            self.lengths.append(math.dist(p[0:3], p[3:6]) + math.dist(p[3:6], p[6:9]))
+            self.factor = self.reference_m / max(statistics.median(self.lengths), 1e-3)
+        if self.shoulder:       # one or two array operations per frame once the scale is settled (the 40 Hz loop)
             x = x - self.origin
-        if self.scale:
-            if len(self.lengths) < self.frames:
-                self.lengths.append(float(arm_lengths(x[None])[0]))
-                self.factor = self.reference_m / max(float(np.median(self.lengths)), 1e-3)
-            x = x * self.factor
-        return x
+        return x * self.factor if self.scale else x

@@ -102,9 +102,8 @@ class MethodPolicy:
             self.assist.reset()
 
     def _window(self, horizon: int) -> np.ndarray:
-        if self._fast:
-            win = self.method.next_window(samples=self.samples)
-            return win[self.k] if self.samples else win
+        if self._fast:      # a sampled path: only the commanded one is decoded (the same window)
+            return self.method.next_window(samples=self.samples, path=self.k) if self.samples else self.method.next_window()
         out = self.method.predict(horizon, samples=self.samples)
         return out["robot_samples"][self.k] if self.samples else out["robot"]
 

@@ -51,15 +51,18 @@ class HumanGuard:
         self.frames += 1
         self.gap += 1
         x = None if frame is None else np.asarray(frame, float)
-        if x is None or not np.all(np.isfinite(x)):
+        if x is None or not np.isfinite(x).all():
             self.counts["missing"] += 1
             return None
         if self.last is not None:
-            if np.array_equal(x, self.last):
+            d = x - self.last
+            d *= d
+            jump2 = float(d.reshape(-1, 3).sum(1).max())     # the largest point's squared jump (few array calls:
+            if jump2 == 0.0:                                 # this runs in every 40 Hz step)
                 self.counts["duplicate"] += 1
                 return None
-            jump = np.linalg.norm((x - self.last).reshape(-1, 3), axis=1).max()
-            if jump > self.step_m * self.gap and self.rejected_run < self.reacquire:
+            limit = self.step_m * self.gap
+            if jump2 > limit * limit and self.rejected_run < self.reacquire:
                 self.counts["outlier"] += 1
                 self.rejected_run += 1
                 return None

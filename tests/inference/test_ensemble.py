@@ -32,9 +32,9 @@ class Constant:
             out["robot_samples"] = np.full((samples, horizon, 7), self.value)
         return out
 
-    def next_window(self, *, samples=0):
-        w = np.full((self.window, 7), self.value)
-        return np.repeat(w[None], samples, 0) if samples else w
+    def next_window(self, *, samples=0, path=None):
+        w = np.full((self.window, 7), self.value + (0.0 if path is None else 0.01 * path))
+        return np.repeat(w[None], samples, 0) if samples and path is None else w
 
 
 def test_mean_and_mixture_by_hand():
@@ -49,6 +49,11 @@ def test_mean_and_mixture_by_hand():
     np.testing.assert_allclose(out["robot_samples"][:, 0, 0], [1, 1, 1, 4, 4])
     np.testing.assert_allclose(ens.next_window(), 2.5)
     np.testing.assert_allclose(ens.next_window(samples=3)[:, 0, 0], [1, 1, 4])
+    # path k alone comes from the member it belongs to, as its own path k - (paths of the members before)
+    np.testing.assert_allclose([ens.next_window(samples=5, path=k)[0, 0] for k in range(5)],
+                               [1.0, 1.01, 1.02, 4.0, 4.01])
+    with pytest.raises(ValueError, match="path"):
+        ens.next_window(samples=5, path=5)
     assert ens.predict(4, samples=1)["robot_samples"].shape == (1, 4, 7)    # one member draws nothing
 
 

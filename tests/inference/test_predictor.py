@@ -49,6 +49,7 @@ def test_paths_keep_their_identity_over_time(run, trial):
     for t in range(20):
         p.observe(H[t], R[t])
         np.testing.assert_allclose(p.next_window(samples=4), first[t])   # same seed, same paths
+        np.testing.assert_allclose(p.next_window(samples=4, path=t % 4), first[t][t % 4], atol=1e-6)  # one path alone
     # one path is one draw over time: its latent quantile is kept, so the paths keep their order
     # on the joint they spread most on
     W = np.stack(first)[:, :, 0]                      # (T, S, 7) first frames of each path

@@ -183,3 +183,27 @@ def test_human_windows_can_be_relative_while_the_robots_stay_absolute():
     torch.testing.assert_close(b - a, state.last_human[:, None].expand_as(a))
     assert torch.allclose(state.last_human, xh[:, 11])
     torch.testing.assert_close(both_abs.robot_window(state, mean), human_rel.robot_window(state, mean))
+
+
+@pytest.mark.parametrize("origin", ["absolute", "previous_frame"])
+@pytest.mark.parametrize("backend", ["torch", "numpy"])
+def test_window_paths_from_one_state_are_the_repeated_state_s_windows(origin, backend):
+    """``robot_window_paths`` (``p(z^r | h^r)`` once, S draws) is ``robot_window`` of the state
+    repeated S times with the same draws; with mean draws every path is the mean window."""
+    _, _, tc, nc = make(origin=origin)
+    chain, ops = (tc, TORCH) if backend == "torch" else (nc, NUMPY)
+    xh, xr = frames(15)
+    if backend == "numpy":
+        xh, xr = xh.numpy().astype(np.float64), xr.numpy().astype(np.float64)
+    state, _ = chain.observe(chain.initial_state(1), xh, xr)
+    gen = (lambda: torch.Generator().manual_seed(4)) if backend == "torch" else (lambda: np.random.default_rng(4))
+    many = state.select(ops, np.zeros(6, dtype=np.int64))
+    a = chain.robot_window_paths(state, Draws(ops, "paths", gen()), 6)
+    b = chain.robot_window(many, Draws(ops, "paths", gen()))
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+    assert np.asarray(a).shape == (6, 5, 7) and not np.allclose(np.asarray(a)[0], np.asarray(a)[1])
+    mean = chain.robot_window_paths(state, Draws(ops, "mean"), 3)
+    np.testing.assert_allclose(np.asarray(mean), np.repeat(np.asarray(chain.robot_window(state, Draws(ops, "mean"))), 3, 0),
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="batch 1"):
+        chain.robot_window_paths(many, Draws(ops, "mean"), 2)

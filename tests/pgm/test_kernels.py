@@ -1,0 +1,133 @@
+"""The compiled kernels of the numpy mirrors against the mirrors' numpy path and the torch modules."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from inference.staged import build_models
+from inference.variant import Variant
+from pgm import kernels
+from pgm.chain import Chain, Draws
+from pgm.lean import LeanMLP, LeanRecurrent, lean, stack
+from pgm.nets import Recurrent, mlp
+from pgm.ops import NUMPY
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed: the mirrors run on numpy")
+
+
+def _both(f):
+    """``f()`` with the kernels, then with numpy."""
+    assert kernels.enabled
+    fast = f()
+    with kernels.disabled():
+        assert not kernels.enabled
+        slow = f()
+    assert kernels.enabled
+    return fast, slow
+
+
+def test_tanh_and_elu_of_the_kernels_hold_at_the_extremes():
+    torch.manual_seed(0)
+    net = mlp([3, 8, 4])
+    m = LeanMLP(net)
+    x = np.array([[-800.0, 0.0, 800.0], [1e-9, -1e-9, 30.0]])
+    fast, slow = _both(lambda: m(x))
+    assert np.all(np.isfinite(fast))
+    np.testing.assert_allclose(fast, slow, rtol=1e-5, atol=1e-4)
+    rec = LeanRecurrent(Recurrent(3, 5, "gru"))
+    h = np.zeros((2, 5))
+    fast, slow = _both(lambda: rec.step(x, h))
+    assert np.all(np.isfinite(fast)) and np.all(np.abs(fast) <= 1.0)
+    np.testing.assert_allclose(fast, slow, atol=1e-6)
+
+
+@pytest.mark.parametrize("cell", ["gru", "lstm"])
+def test_cells_and_mlps_match_numpy_and_torch_stacked_or_not(cell):
+    torch.manual_seed(1)
+    nets = [mlp([6, 16, 16, 4]) for _ in range(3)]
+    cells = [Recurrent(6, 12, cell) for _ in range(3)]
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((3 * 2, 6))          # member-major: 2 rows per member
+    one = LeanMLP(nets[0])
+    fast, slow = _both(lambda: one(x[:2]))
+    np.testing.assert_allclose(fast, slow, atol=1e-5)
+    np.testing.assert_allclose(fast, nets[0](torch.as_tensor(x[:2], dtype=torch.float32)).detach().numpy(), atol=1e-5)
+    many = LeanMLP.__new__(LeanMLP)
+    many.layers = [(np.stack([LeanMLP(n).layers[i][0] for n in nets]), np.stack([LeanMLP(n).layers[i][1] for n in nets])[:, None],
+                    one.layers[i][2]) for i in range(len(one.layers))]
+    fast, slow = _both(lambda: many(x))
+    np.testing.assert_allclose(fast, slow, atol=1e-5)
+    for k in range(3):      # row block k went through member k
+        np.testing.assert_allclose(fast[2 * k:2 * k + 2], LeanMLP(nets[k])(x[2 * k:2 * k + 2]), atol=1e-5)
+    lc = [LeanRecurrent(c) for c in cells]
+    st = lc[0].zero_state(2)
+    for t in range(20):      # a recurrence: the differences must not grow
+        st_fast = lc[0].step(x[:2] * np.sin(t), st)
+        with kernels.disabled():
+            st_slow = lc[0].step(x[:2] * np.sin(t), st)
+        for a, b in zip(st_fast if cell == "lstm" else [st_fast], st_slow if cell == "lstm" else [st_slow]):
+            np.testing.assert_allclose(a, b, atol=1e-6)
+        st = st_fast
+    torch_state = cells[0].rnn(torch.as_tensor(x[:2, None], dtype=torch.float32))[1]
+    h_torch = (torch_state[0] if cell == "lstm" else torch_state)[0].detach().numpy()
+    h = lc[0].step(x[:2], lc[0].zero_state(2))
+    np.testing.assert_allclose(h[0] if cell == "lstm" else h, h_torch, atol=1e-5)
+
+
+def test_a_stacked_chain_rollout_is_the_same_with_and_without_kernels():
+    v = Variant(window=5)
+    v = dataclasses.replace(v, model=dataclasses.replace(v.model, z_dim=3, d_dim=3, hidden=16, rnn_hidden=12))
+    chains = []
+    for seed in range(2):
+        torch.manual_seed(seed)
+        m = build_models(v, 9, 7)
+        chains.append([lean(x) for x in (m.human, m.dynamics, m.robot, m.embodiment)])
+    chain = Chain(*(stack([c[i] for c in chains]) for i in range(4)), stage4_input="dynamics", relative=False,
+                  ops=NUMPY)
+    rng = np.random.default_rng(2)
+    xh, xr = rng.standard_normal((2, 30, 9)), rng.standard_normal((2, 30, 7))
+
+    def run():
+        state, _ = chain.observe(chain.initial_state(2), xh, xr)
+        ph, pr, _ = chain.rollout(state, 25, stride=1)
+        return np.concatenate([ph, pr], -1), chain.robot_window(state, Draws(NUMPY, "mean"))
+
+    (a, wa), (b, wb) = _both(run)
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    np.testing.assert_allclose(wa, wb, atol=1e-5)
+
+
+@pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none"])
+@pytest.mark.parametrize("origin", ["absolute", "previous_frame"])
+def test_the_fused_loop_step_is_consume_then_the_mean_window(inp, origin):
+    v = Variant(window=5)
+    v = dataclasses.replace(v, model=dataclasses.replace(v.model, z_dim=3, d_dim=3, hidden=16, rnn_hidden=12,
+                                                         stage4_input=inp, window_origin=origin))
+    torch.manual_seed(3)
+    m = build_models(v, 9, 7)
+    chain = Chain(*(lean(x) for x in (m.human, m.dynamics, m.robot, m.embodiment)), stage4_input=inp,
+                  relative=origin == "previous_frame", ops=NUMPY)
+    rng = np.random.default_rng(5)
+    state = chain.initial_state(1)
+    fused_state = state
+    for t in range(40):
+        xh, xr = rng.standard_normal((1, 9)), rng.standard_normal((1, 7))
+        hold = t % 7 == 3                      # a missing human frame now and then
+        fused_state, fused_win = chain.consume_window(fused_state, fused_state.last_human if hold else xh, xr,
+                                                      hold_human=hold)
+        with kernels.disabled():
+            state, win = chain.consume_window(state, state.last_human if hold else xh, xr, hold_human=hold)
+        np.testing.assert_allclose(fused_win, win, atol=1e-5)
+        np.testing.assert_allclose(fused_state.human, state.human, atol=1e-5)
+        np.testing.assert_allclose(fused_state.robot, state.robot, atol=1e-5)
+        np.testing.assert_allclose(fused_state.last_human, state.last_human)
+    assert chain._fused is not None and fused_win.shape == (1, 5, 7)
+    lstm = dataclasses.replace(v, model=dataclasses.replace(v.model, cell="lstm"))
+    ml = build_models(lstm, 9, 7)
+    other = Chain(*(lean(x) for x in (ml.human, ml.dynamics, ml.robot, ml.embodiment)), stage4_input=inp,
+                  relative=False, ops=NUMPY)
+    other.consume_window(other.initial_state(1), xh, xr)          # LSTM chains take the two calls
+    assert other._fused is None
