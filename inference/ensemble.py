@@ -73,7 +73,8 @@ class EnsemblePredictor:
 
     def shares(self, samples: int) -> list[int]:
         """Draws per member of ``samples`` (as even as possible, the first members one more)."""
-        return [len(a) for a in np.array_split(np.arange(samples), len(self.members))]
+        K = len(self.members)
+        return [samples // K + (i < samples % K) for i in range(K)]
 
     # ------------------------------------------------------------ the loop
     def fit(self, train) -> "EnsemblePredictor":
@@ -93,6 +94,12 @@ class EnsemblePredictor:
             self.stacked.sync(self.members)
             self._synced = True
         return self.members
+
+    def _member(self, i: int):
+        """Member ``i`` alone, its state set to its row of the stacked state (the others are left as they are)."""
+        if self.stacked is not None and not self._synced:
+            self.stacked.sync(self.members, only=i)
+        return self.members[i]
 
     def observe(self, human, robot) -> bool:
         if self.stacked is not None:
@@ -153,7 +160,7 @@ class EnsemblePredictor:
             if not 0 <= path < samples:
                 raise ValueError(f"path must be in 0..{samples - 1}, got {path}")
             i = int(np.searchsorted(np.cumsum(shares), path, side="right"))
-            return self._members()[i].next_window(samples=shares[i], path=path - sum(shares[:i]))
+            return self._member(i).next_window(samples=shares[i], path=path - sum(shares[:i]))
         parts = [m.next_window(samples=n) for m, n in zip(self._members(), shares) if n]
         return np.concatenate(parts, axis=0)
 
@@ -268,9 +275,11 @@ class StackedMembers:
             win = win + self.residual[:, None] * self._wdecay
         return win.sum(axis=0) / self.K
 
-    def sync(self, members) -> None:
-        """Set every member's state to its row of the stacked state (before it draws)."""
+    def sync(self, members, *, only: int | None = None) -> None:
+        """Set every member's state (``only``: member ``only``'s) to its row of the stacked state (before it draws)."""
         for i, m in enumerate(members):
+            if only is not None and i != only:
+                continue
             m.set_state(self.state.select(self.ops, np.array([i])), residual=self.residual[i].copy(),
                         frames=self.frames, missing=self.missing)
 

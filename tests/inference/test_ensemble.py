@@ -144,6 +144,11 @@ def test_stacked_members_predict_as_the_members_one_by_one(smoke_run, anchor):
         p.observe(h[40], r[40])
     np.testing.assert_allclose(fast.predict(10)["robot"], slow.predict(10)["robot"], atol=1e-9)
     np.testing.assert_allclose(fast.next_window(samples=3), slow.next_window(samples=3), atol=1e-9)
+    fast.observe(h[41], r[41])      # the stacked state moves on; path k alone syncs only its member
+    slow.observe(h[41], r[41])
+    all_paths = slow.next_window(samples=3)
+    for k in (2, 0, 1):
+        np.testing.assert_allclose(fast.next_window(samples=3, path=k), all_paths[k], atol=1e-6)
 
 
 def test_stacking_is_refused_with_the_reason(smoke_run):
