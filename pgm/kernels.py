@@ -67,7 +67,7 @@ def _sigmoid(v):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def _tanh(v):
-    # 1 - 2 / (exp(2v) + 1): one exp, ~3x faster than libm's tanh here, the same to ~1e-16
+    # 1 - 2 / (exp(2v) + 1): one exp, ~3x faster than libm's tanh here; agrees with it to ~1e-16 in float64
     return 1.0 - 2.0 / (np.exp(2.0 * v) + 1.0)
 
 
@@ -98,7 +98,6 @@ def lstm(x, h, c, W_ih, W_hh, b_ih, b_hh):
             c2[r, j] = fg * c[r, j] + ig * g
             h2[r, j] = og * _tanh(c2[r, j])
     return h2, c2
-
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
