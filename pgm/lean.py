@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from . import kernels
+from .chain import ChainState
 from .dynamics import DynamicsSteps, TaskDynamics
 from .embedding import EmbeddingSteps, MotionEmbedding
 from .embodiment import EmbodimentMapping, EmbodimentSteps
@@ -57,17 +58,22 @@ class LeanMLP:
 
     def __call__(self, x):
         if kernels.enabled:
-            packed = self.__dict__.get("_packed")
-            if packed is None:
-                packed = self._packed = kernels.pack(self.layers)
             x = np.asarray(x, np.float64)
-            y = kernels.mlp(np.ascontiguousarray(x.reshape(-1, x.shape[-1])), *packed)
+            y = kernels.mlp(np.ascontiguousarray(x.reshape(-1, x.shape[-1])), *self.packed())
             return y.reshape(*x.shape[:-1], y.shape[-1])
         for W, b, act in self.layers:
             x = _affine(x, W, b)
             if act:
                 x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
         return x
+
+
+    def packed(self):
+        """The layers as :mod:`pgm.kernels` takes them (packed once, shared by every caller)."""
+        packed = self.__dict__.get("_packed")
+        if packed is None:
+            packed = self._packed = kernels.pack(self.layers)
+        return packed
 
 
 class LeanHead:
@@ -99,9 +105,7 @@ class LeanRecurrent:
 
     def step(self, x, state):
         if kernels.enabled and np.ndim(x) == 2:
-            packed = self.__dict__.get("_packed")
-            if packed is None:
-                packed = self._packed = kernels.pack_cell(self.W_ih, self.W_hh, self.b_ih, self.b_hh)
+            packed = self.packed()
             x = np.ascontiguousarray(x, np.float64)
             if self.cell == "lstm":
                 h, c = state
@@ -121,6 +125,13 @@ class LeanRecurrent:
         return (1.0 - z) * n + z * state
 
     output = staticmethod(Recurrent.output)
+
+    def packed(self):
+        """The cell's weights as :mod:`pgm.kernels` takes them (packed once, shared by every caller)."""
+        packed = self.__dict__.get("_packed")
+        if packed is None:
+            packed = self._packed = kernels.pack_cell(self.W_ih, self.W_hh, self.b_ih, self.b_hh)
+        return packed
 
 
 class LeanEmbedding(EmbeddingSteps):
@@ -233,8 +244,9 @@ _MODES = {"dynamics": 0, "human_raw": 1, "none": 2}
 def fused_step(chain):
     """The compiled :meth:`pgm.chain.Chain.consume_window` of ``chain`` (one kernel call,
     :func:`pgm.kernels.gru_chain_step`), or ``None`` where it does not apply: kernels off,
-    stages that are not numpy mirrors, LSTM cells, a human window relative to the last frame
-    does not matter (the human window is not decoded). Returns ``f(state, xh, xr, hold)``."""
+    stages that are not numpy mirrors, LSTM cells. (The human's window origin plays no part:
+    the human's window is not decoded.) Returns ``f(state, xh, xr, hold)``; the weights are
+    the mirrors' own packs (:meth:`LeanMLP.packed`, :meth:`LeanRecurrent.packed`)."""
     if not kernels.enabled or chain.ops is not NUMPY or chain.input not in _MODES:
         return None
     dyn, emb, dec = chain.dynamics, chain.embodiment, chain.robot
@@ -242,9 +254,8 @@ def fused_step(chain):
         return None
     if dyn.rnn.cell != "gru" or emb.rnn.cell != "gru":
         return None
-    cell = lambda r: kernels.pack_cell(r.W_ih, r.W_hh, r.b_ih, r.b_hh)
-    args = (cell(dyn.rnn), cell(emb.rnn), kernels.pack(dyn.d_head.net.layers), kernels.pack(emb.z_head.net.layers),
-            kernels.pack(dec.decoder.layers), int(dyn.d_head.out_dim), int(emb.z_head.out_dim))
+    args = (dyn.rnn.packed(), emb.rnn.packed(), dyn.d_head.net.packed(), emb.z_head.net.packed(),
+            dec.decoder.packed(), int(dyn.d_head.out_dim), int(emb.z_head.out_dim))
     mode, relative, w, Dr = _MODES[chain.input], bool(chain.relative), dec.window, dec.channels
 
     def step(state, xh, xr, hold):
@@ -254,8 +265,6 @@ def fused_step(chain):
                                              np.ascontiguousarray(state.robot, np.float64), xh, xr,
                                              np.ascontiguousarray(state.last_human, np.float64), bool(hold), mode,
                                              relative, *args)
-        from .chain import ChainState
-
         new = ChainState(state.human if hold else hh, hr, state.last_human if hold else xh, xr)
         return new, win.reshape(len(win), w, Dr)
 
