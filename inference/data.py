@@ -118,14 +118,16 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
 def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Variant) -> InteractionDataset:
     """The trials and ``data.dynamics_augment_copies`` copies of each: every person (stream)
     of a copy turned about their shoulder by its own random heading and elevation, the copy
-    played at a random speed, each person's arm re-proportioned, the copy framed by standing
-    still (``data.dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``,
-    ``dynamics_segment_ratio``, ``dynamics_still_s``; seeded by the
+    played at a random speed, each person's arm re-proportioned and their reach shrunk, the
+    copy framed by standing still (``data.dynamics_yaw_deg``, ``dynamics_pitch_deg``,
+    ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``,
+    ``dynamics_reach``, ``dynamics_still_s``; seeded by the
     variant's seed). The copies' ids end in ``~k``; the
     normalisation stays the one fitted on the trials themselves."""
     d = v.data
     copies = people_copies(ds, streams, copies=d.dynamics_augment_copies, yaw_deg=d.dynamics_yaw_deg,
                            pitch_deg=d.dynamics_pitch_deg, speed=d.dynamics_speed,
+                           speed_centre=d.dynamics_speed_centre, reach=d.dynamics_reach,
                            segment_ratio=d.dynamics_segment_ratio, still_s=d.dynamics_still_s,
                            rng=np.random.default_rng([v.seed, 14]))
     return InteractionDataset(list(ds) + copies, name=ds.name)
@@ -144,17 +146,20 @@ def hri_person_copies(ds: InteractionDataset, v: Variant) -> list:
 
 
 def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,
-                  pitch_deg: float, speed: float, segment_ratio: float, rng, still_s: float = 0.0) -> list:
+                  pitch_deg: float, speed: float, segment_ratio: float, rng, still_s: float = 0.0,
+                  speed_centre: float = 1.0, reach: float = 0.0) -> list:
     """``copies`` copies of each trial of ``ds`` (the trials themselves not included): every
     person (stream) of a copy turned about their shoulder by a heading uniform in
     ``+- yaw_deg`` and an elevation in ``+- pitch_deg``, the upper arm scaled by ``1 + a`` and
-    the forearm by ``1 - a`` (``a`` uniform in ``+- segment_ratio``), the copy played at a speed
-    uniform in ``1 +- speed`` (every stream, the robot's too), then (``still_s > 0``) its first
+    the forearm by ``1 - a`` (``a`` uniform in ``+- segment_ratio``), (``reach > 0``) their
+    motion shrunk to a fraction uniform in ``[1 - reach, 1]`` of its angles
+    (:func:`recordings.transforms.reduced_reach`), the copy played at a speed uniform in
+    ``speed_centre +- speed`` (every stream, the robot's too), then (``still_s > 0``) its first
     frame held for a time uniform in ``[0, still_s]`` s before it and its last frame for another
     such time after it (every stream together). Copies' ids end in ``~k``."""
     import dataclasses
 
-    from recordings.transforms import held_still, reproportion_arm, turn_about_origin
+    from recordings.transforms import held_still, reduced_reach, reproportion_arm, turn_about_origin
 
     out = []
     for k in range(1, copies + 1):
@@ -166,8 +171,10 @@ def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: i
                 if segment_ratio:
                     a = float(rng.uniform(-1, 1) * segment_ratio)
                     c = reproportion_arm(c, s, upper=1.0 + a, fore=1.0 - a)
-            factor = 1.0 + rng.uniform(-1, 1) * speed
-            if speed > 0:
+                if reach:
+                    c = reduced_reach(c, s, fraction=1.0 - float(rng.uniform(0, reach)))
+            factor = speed_centre + rng.uniform(-1, 1) * speed
+            if speed > 0 or speed_centre != 1.0:
                 c = played_at(c, factor)
             if still_s > 0:
                 lead, tail = np.rint(rng.uniform(0, still_s, 2) * c.rate_hz).astype(int)

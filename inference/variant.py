@@ -9,7 +9,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * top level: ``name``, ``seed``, ``members``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
-  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_segment_ratio``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
+  ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
@@ -79,11 +79,18 @@ class DataSpec:
     #: each training trial, every person of a copy turned about their own shoulder by a random
     #: heading (uniform in +- dynamics_yaw_deg about the vertical) and elevation (+-
     #: dynamics_pitch_deg about the lateral axis), the trial played at a random speed in
-    #: 1 +- dynamics_speed (0: none). Validation trials are never augmented
+    #: dynamics_speed_centre +- dynamics_speed (1 +- 0: none). Validation trials are never augmented
     dynamics_augment_copies: int = bounded(0, lo=0)
     dynamics_yaw_deg: float = bounded(0.0, lo=0.0, hi=180.0)
     dynamics_pitch_deg: float = bounded(0.0, lo=0.0, hi=90.0)
     dynamics_speed: float = bounded(0.0, lo=0.0, hi=0.5)
+    #: the centre of the copies' speeds (< 1: slower on average; the HRI trials' people move
+    #: slower than NuiSI's pairs, docs/evaluation.md)
+    dynamics_speed_centre: float = bounded(1.0, lo=0.6, hi=1.5)
+    #: ... and each person's motion shrunk (recordings.transforms.reduced_reach): the arm's
+    #: segments turned only a fraction uniform in [1 - dynamics_reach, 1] of the way from their
+    #: first-frame directions to their recorded ones (0: none): a person who reaches less far
+    dynamics_reach: float = bounded(0.0, lo=0.0, hi=0.9)
     #: ... and its proportions changed: the upper arm scaled by 1 + a, the forearm by 1 - a,
     #: a uniform in +- dynamics_segment_ratio per person (the sets' segments differ: docs/evaluation.md)
     dynamics_segment_ratio: float = bounded(0.0, lo=0.0, hi=0.5)

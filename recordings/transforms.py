@@ -116,6 +116,43 @@ def reproportion_arm(rec: Recording, stream: str, *, upper: float = 1.0, fore: f
     return rec.with_streams({**rec.streams, stream: np.concatenate([sh, el2, wr2], 1).astype(x.dtype)})
 
 
+def _slerp(a: np.ndarray, b: np.ndarray, f: float) -> np.ndarray:
+    """``(T, 3)`` unit vectors a fraction ``f`` of the way from unit ``a`` to unit ``b`` along
+    the great circle (row by row; where the two are (anti)parallel, the normalised chord)."""
+    cos = np.clip(np.sum(a * b, axis=1, keepdims=True), -1.0, 1.0)
+    theta = np.arccos(cos)
+    sin = np.sin(theta)
+    ok = sin > 1e-6
+    safe = np.where(ok, sin, 1.0)
+    arc = (np.sin((1 - f) * theta) * a + np.sin(f * theta) * b) / safe
+    chord = (1 - f) * a + f * b
+    chord = chord / np.maximum(np.linalg.norm(chord, axis=1, keepdims=True), 1e-9)
+    return np.where(ok, arc, np.where(cos > 0, b, chord))
+
+
+def reduced_reach(rec: Recording, stream: str, *, fraction: float) -> Recording:
+    """Stream ``stream`` (``(T, 9)``) moving only ``fraction`` of the way its arm moves: every
+    frame's upper-arm and forearm directions turned from the first frame's directions a
+    fraction ``fraction`` of the angle towards their recorded ones (``1``: as recorded, ``0``:
+    the first pose's arm held against the recorded shoulder), each segment keeping its
+    recorded length, the shoulder its recorded path. A person who reaches less far, the
+    same arm: the motion's amplitude at the same timing. The first frame is the rest pose."""
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"reduced_reach: fraction must be in [0, 1], got {fraction}")
+    x = _check(rec, stream)
+    if fraction == 1.0:
+        return rec
+    xf = np.asarray(x, float)
+    sh, el, wr = xf[:, 0:3], xf[:, 3:6], xf[:, 6:9]
+    upper, fore = el - sh, wr - el
+    lu = np.linalg.norm(upper, axis=1, keepdims=True)
+    lf = np.linalg.norm(fore, axis=1, keepdims=True)
+    u, f = upper / np.maximum(lu, 1e-9), fore / np.maximum(lf, 1e-9)
+    el2 = sh + lu * _slerp(np.broadcast_to(u[:1], u.shape), u, fraction)
+    wr2 = el2 + lf * _slerp(np.broadcast_to(f[:1], f.shape), f, fraction)
+    return rec.with_streams({**rec.streams, stream: np.concatenate([sh, el2, wr2], 1).astype(x.dtype)})
+
+
 def held_still(rec: Recording, *, lead: int = 0, tail: int = 0) -> Recording:
     """``rec`` framed by standing still: every stream's first frame repeated ``lead`` times
     before the recording and its last frame ``tail`` times after it (``T -> lead + T + tail``

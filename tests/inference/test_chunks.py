@@ -191,6 +191,29 @@ def test_dynamics_still_augmentation_frames_both_partners_copies_by_the_same_sti
     assert [str(r.trial) for r in data.human_val] == [str(r.trial) for r in plain.human_val]   # never augmented
 
 
+def test_dynamics_slower_and_shorter_copies_keep_the_arm_and_move_less():
+    """``dynamics_speed_centre`` < 1 plays every copy slower (longer); ``dynamics_reach``
+    shrinks each person's motion with their segments' lengths kept."""
+    import numpy as np
+
+    _, _, _, data, _ = _prepared_with_and_without("dynamics_augment_copies", 0.1, dynamics_augment_copies=2,
+                                                  dynamics_speed=0.1, dynamics_speed_centre=0.8,
+                                                  dynamics_reach=0.5)
+    by_id = {str(r.trial): r for r in data.human_train}
+    copies = [r for r in data.human_fit if "~" in str(r.trial)]
+    assert len(copies) == 2 * len(data.human_train)
+    lengths = lambda x: (np.linalg.norm(x[:, 3:6] - x[:, 0:3], axis=1), np.linalg.norm(x[:, 6:9] - x[:, 3:6], axis=1))
+    for c in copies:
+        r = by_id[str(c.trial).split("~")[0]]
+        assert 1 / 0.9 - 0.02 <= c.n_frames / r.n_frames <= 1 / 0.7 + 0.02      # played at 0.7-0.9
+        for s in ("human", "partner"):
+            a, b = r.streams[s], c.streams[s]
+            np.testing.assert_allclose(np.median(lengths(b)[0]), np.median(lengths(a)[0]), rtol=0.02)
+            np.testing.assert_allclose(np.median(lengths(b)[1]), np.median(lengths(a)[1]), rtol=0.02)
+            assert (np.linalg.norm(b[:, 6:9] - b[:1, 6:9], axis=1).max()
+                    <= np.linalg.norm(a[:, 6:9] - a[:1, 6:9], axis=1).max() + 1e-4)    # never reaches further
+
+
 def test_a_rollout_segment_that_is_no_multiple_of_the_stride_is_refused_naming_both_fields():
     import dataclasses
 

@@ -2,8 +2,8 @@
 import numpy as np
 
 from recordings import HUMAN_CHANNELS, Recording
-from recordings.transforms import (OnlineHumanFrame, causal_arm_scale, held_still, reproportion_arm, scale_arm,
-                                   shoulder_frame, turn_about_origin)
+from recordings.transforms import (OnlineHumanFrame, causal_arm_scale, held_still, reduced_reach, reproportion_arm,
+                                   scale_arm, shoulder_frame, turn_about_origin)
 
 
 def _arm(T=120, seed=0, length=0.4):
@@ -80,3 +80,31 @@ def test_standing_still_holds_the_first_and_last_pose_and_keeps_the_motion():
     assert held_still(r) is r
     with pytest.raises(ValueError, match="lead"):
         held_still(r, lead=-1)
+
+
+def test_reduced_reach_turns_each_segment_part_of_the_way_and_keeps_the_arm():
+    import pytest
+
+    x = _arm(T=80, seed=4)
+    x[:, 3:6] += np.stack([0.1 * np.sin(np.linspace(0, 2, 80)), np.zeros(80), np.zeros(80)], 1)  # the elbow moves too
+    r = _rec(x)
+    assert reduced_reach(r, "human", fraction=1.0) is r
+    sh, el, wr = x[:, 0:3], x[:, 3:6], x[:, 6:9]
+    unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
+    angle = lambda a, b: np.arccos(np.clip(np.sum(unit(a) * unit(b), axis=1), -1, 1))
+    reaches = []
+    for f in (0.0, 0.4, 0.75):
+        y = reduced_reach(r, "human", fraction=f).streams["human"]
+        sh2, el2, wr2 = y[:, 0:3], y[:, 3:6], y[:, 6:9]
+        np.testing.assert_allclose(sh2, sh)                                                   # the shoulder's path
+        np.testing.assert_allclose(np.linalg.norm(el2 - sh2, axis=1), np.linalg.norm(el - sh, axis=1), rtol=1e-5)
+        np.testing.assert_allclose(np.linalg.norm(wr2 - el2, axis=1), np.linalg.norm(wr - el, axis=1), rtol=1e-5)
+        for a, a2 in ((el - sh, el2 - sh2), (wr - el, wr2 - el2)):       # each segment turned f of the way from rest
+            np.testing.assert_allclose(angle(a[:1], a2), f * angle(a[:1], a), atol=1e-4)
+            np.testing.assert_allclose(angle(a2, a), (1 - f) * angle(a[:1], a), atol=1e-4)
+        np.testing.assert_allclose(y[0], x[0], atol=1e-6)                                    # the rest pose itself
+        reaches.append(np.linalg.norm(wr2 - wr2[0], axis=1).max())
+    reach = np.linalg.norm(wr - wr[0], axis=1).max()
+    assert reaches[0] < reaches[1] < reaches[2] < reach                                      # it reaches less far
+    with pytest.raises(ValueError, match="fraction"):
+        reduced_reach(r, "human", fraction=1.5)
