@@ -67,7 +67,6 @@ class LeanMLP:
                 x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
         return x
 
-
     def packed(self):
         """The layers as :mod:`pgm.kernels` takes them (packed once, shared by every caller)."""
         packed = self.__dict__.get("_packed")

@@ -203,6 +203,8 @@ def test_dynamics_slower_and_shorter_copies_keep_the_arm_and_move_less():
     copies = [r for r in data.human_fit if "~" in str(r.trial)]
     assert len(copies) == 2 * len(data.human_train)
     lengths = lambda x: (np.linalg.norm(x[:, 3:6] - x[:, 0:3], axis=1), np.linalg.norm(x[:, 6:9] - x[:, 3:6], axis=1))
+    reach = lambda x: np.linalg.norm(x[:, 6:9] - x[:1, 6:9], axis=1).max()      # the wrist's farthest from rest
+    ratios = []
     for c in copies:
         r = by_id[str(c.trial).split("~")[0]]
         assert 1 / 0.9 - 0.02 <= c.n_frames / r.n_frames <= 1 / 0.7 + 0.02      # played at 0.7-0.9
@@ -210,8 +212,9 @@ def test_dynamics_slower_and_shorter_copies_keep_the_arm_and_move_less():
             a, b = r.streams[s], c.streams[s]
             np.testing.assert_allclose(np.median(lengths(b)[0]), np.median(lengths(a)[0]), rtol=0.02)
             np.testing.assert_allclose(np.median(lengths(b)[1]), np.median(lengths(a)[1]), rtol=0.02)
-            assert (np.linalg.norm(b[:, 6:9] - b[:1, 6:9], axis=1).max()
-                    <= np.linalg.norm(a[:, 6:9] - a[:1, 6:9], axis=1).max() + 1e-4)    # never reaches further
+            assert reach(b) <= reach(a) + 1e-4                                    # never reaches further
+            ratios.append(reach(b) / reach(a))
+    assert np.mean(ratios) < 0.9             # ... and less far on average (fractions uniform in [0.5, 1])
 
 
 def test_a_rollout_segment_that_is_no_multiple_of_the_stride_is_refused_naming_both_fields():
