@@ -1,8 +1,9 @@
 """Human-dynamics transfer study: stages 1-2 fitted on HHI, HRI or both, judged on both.
 
 For each ``data.dynamics_data`` in ``hhi`` (NuiSI pairs, the paper), ``hri`` (the YuMi
-trials' humans) and ``both`` (pairs plus HRI humans), and each seed, stages 1-2 of
-``--config`` are fitted on the training sources; stages 3-4 get one step only (the human
+trials' humans), ``both`` (pairs plus HRI humans) and ``hhi_then_hri`` (the pairs, then
+fine-tuned on the HRI humans: ``configs/paper.toml``'s own), and each seed, stages 1-2 of
+``--config`` (its other data settings, e.g. paper.toml's still copies of the pairs, kept) are fitted on the training sources; stages 3-4 get one step only (the human
 MSPE does not depend on them). Then the human MSPE over the 1 s horizon (m^2, the run's
 representation) of the HRI test humans and of both partners of the HHI test pairs
 (NuiSI's published test split) is printed per source and seed, with the ratio to the
@@ -13,7 +14,7 @@ dynamics can predict) and the floor of holding the last frame (issue 14's first 
 in DIR/data); choose settings on a validation split, report on the test split.
 
     python benchmarks/transfer.py --hri-train TRAIN.npz --hri-test TEST.npz [--seeds 0,1,2]
-        [--sources hhi,hri,both] [--config configs/paper.toml] [--workers 2] [--json OUT]
+        [--sources hhi,hri,both,hhi_then_hri] [--config configs/paper.toml] [--workers 2] [--json OUT]
 """
 from __future__ import annotations
 
@@ -73,7 +74,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hri-train", required=True)
     ap.add_argument("--hri-test", required=True)
     ap.add_argument("--seeds", default="0")
-    ap.add_argument("--sources", default="hhi,hri,both")
+    ap.add_argument("--sources", default="hhi,hri,both,hhi_then_hri")
     ap.add_argument("--weight", type=float, default=1.0, help="hri_dynamics_weight of 'both'")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--json", default=None)

@@ -1,11 +1,14 @@
 """``evaluate``: every method on the same held-out trials, under both open-loop protocols.
 
 Runs: the first run given whose stage-4 input is ``dynamics`` (and whose dynamics were
-fitted on human-human data) is the paper's method, ``hme`` (without one, the first run is
+fitted on human-human data, with or without fine-tuning on the HRI humans) is the paper's
+method, ``hme`` (without one, the first run is
 the method under study, named by its role: sweeps evaluate every variant this way). Other
 runs are recognised by their variant: stage-4 input ``human_raw`` -> ``raw_hr``, ``none``
 -> ``raw_r``; dynamics fitted on the human-robot data's human (``dynamics_data = "hri"``)
--> ``hri_only`` (the HHI-versus-HRI comparison). ``raw_hr`` and ``raw_r`` runs not given
+-> ``hri_only``, on both sources -> ``hhi_hri``; runs whose dynamics come from another source
+than the main run's enter the HHI-versus-HRI comparison (``hhi_vs_hri``) under their
+source's key (:data:`inference.trained.DYNAMICS_KEYS`). ``raw_hr`` and ``raw_r`` runs not given
 are fitted here from the main run's *stored* training trials, sharing its frozen stages
 1-3 (``REPORT/fitted/<name>/``), with the same stage-4 objective. The Gaussian model, the
 ProMP and the floors are fitted on the same stored training trials (training and
@@ -35,7 +38,7 @@ import numpy as np
 from inference.checkpoint import trial_digest
 from inference.data import load_source, prepare_humans
 from inference.run import derive_stage4_variant
-from inference.trained import TrainedRun, load_run
+from inference.trained import DYNAMICS_KEYS, TrainedRun, load_run
 from recordings import InteractionDataset
 from recordings.atomic import write_text
 from recordings.errors import DataError
@@ -192,6 +195,7 @@ class Setup:
     tests: InteractionDataset
     fitted: dict
     members: list = dataclasses.field(default_factory=list)   #: average_runs: the runs acting as the main method
+    loaded: list = dataclasses.field(default_factory=list)    #: every run given, in order (the main run among them)
 
 
 def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress: bool = True) -> dict:
@@ -247,19 +251,45 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
         methods.insert(0, predictor(main))
     say(f"fitting baselines on {len(train_trials)} stored training trials ...")
     methods += baselines(train_trials)
-    return Setup(main, by_role, methods, train_trials, ranges, tests, fitted, members if len(members) > 1 else [])
+    return Setup(main, by_role, methods, train_trials, ranges, tests, fitted, members if len(members) > 1 else [],
+                 loaded)
 
 
 def averaged_members(loaded: list, main: TrainedRun, hri: str) -> list:
-    """``--average-runs``: the runs of ``main``'s role (``main`` first), at least two; the test
-    trials of ``hri`` are refused if any is a training trial of any of them."""
-    members = [m for r in loaded if r.role == main.role for m in r.member_runs]   # ensemble runs: their fits
+    """``--average-runs``: the runs of ``main``'s role whose stages 1-2 were fitted on the same
+    source (``data.dynamics_data``; ``main`` first), at least two; the test trials of ``hri``
+    are refused if any is a training trial of any of them."""
+    same = [r for r in loaded if r.role == main.role and r.variant.data.dynamics_data == main.variant.data.dynamics_data]
+    members = [m for r in same for m in r.member_runs]   # ensemble runs: their fits
     if len(members) < 2:
-        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role, got {len(members)}",
-                        field="--average-runs")
+        raise DataError(f"--average-runs needs at least 2 runs of the {main.role} role with dynamics fitted on "
+                        f"{main.variant.data.dynamics_data!r}, got {len(members)}", field="--average-runs")
     for r in members[1:]:
         load_test_trials(hri, r.variant, run=r)
     return members
+
+
+def main_dynamics_key(main: TrainedRun) -> str:
+    """The ``hhi_vs_hri`` key of the run under study: ``hri_dynamics`` for a
+    ``configs/hri_only.toml`` run, ``both_dynamics`` for dynamics fitted on both sources at
+    once, else ``hhi_dynamics`` (the paper's method, whatever its dynamics were fine-tuned on;
+    ``hhi_vs_hri.source`` says)."""
+    return {"hri_only": "hri_dynamics", "hhi_hri": "both_dynamics"}.get(main.role, "hhi_dynamics")
+
+
+def comparison_runs(loaded: list, main: TrainedRun) -> dict:
+    """``{hhi_vs_hri key: run}`` of the runs given beside ``main`` whose human dynamics come
+    from another source than ``main``'s (the first of each source; Raw HR / Raw R runs have
+    no human dynamics and are left out)."""
+    src = main.variant.data.dynamics_data
+    out: dict = {}
+    for r in loaded:
+        s = r.variant.data.dynamics_data
+        if r is main or s == src or r.role in ("raw_hr", "raw_r"):
+            continue
+        out.setdefault(DYNAMICS_KEYS[s], r)
+    out.pop(main_dynamics_key(main), None)
+    return out
 
 
 def ensemble_entry(st: Setup) -> dict:
@@ -312,10 +342,10 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
         result["methods"][m.name] = entry
     pair = ("human", "partner")
     hh = list(load_test_trials(hhi, v, kind="hhi")[0]) if hhi else None
-    # the run under study is reported under the key of its own dynamics' source
-    keys = {"hri_only": "hri_dynamics", "hhi_hri": "both_dynamics", "hhi_ft": "finetuned_dynamics"}
-    main_key = keys.get(main.role, "hhi_dynamics")
-    comparison = {"hhi_dynamics": None, "hri_dynamics": None}
+    # the run under study is reported as hhi_dynamics (the key kept from before its dynamics were fine-tuned),
+    # runs of other sources beside it under their source's key
+    main_key = main_dynamics_key(main)
+    comparison = {"hhi_dynamics": None, "hri_dynamics": None, "source": v.data.dynamics_data}
 
     def transfer_entry(run) -> dict:
         e = {"hri_test": human_mspe(run, tests, spec)}
@@ -329,9 +359,9 @@ def evaluate_setup(st: Setup, spec: ProtocolSpec, *, hri: str, hhi: str | None =
     comparison[main_key] = transfer_entry(main)
     if hh:
         result["methods"][main.role]["mspe_hhi_per_step"] = comparison[main_key]["hhi_test"].get("mspe_per_step")
-    for role, key in keys.items():           # configs/hri_only.toml, configs/hhi_hri_dynamics.toml runs given
-        if role in by_role and role != main.role:
-            comparison[key] = transfer_entry(by_role[role])
+    for key, run in comparison_runs(st.loaded or [main], main).items():   # e.g. configs/hri_only.toml runs given
+        comparison[key] = transfer_entry(run)
+        comparison[key]["source"] = run.variant.data.dynamics_data
     comparison["hold_last_frame"] = {"hri_test": hold_mspe(tests, spec), **({"hhi_test": hold_mspe(hh, spec, pair)}
                                                                            if hh else {})}
     if comparison["hri_dynamics"] is None:

@@ -6,9 +6,13 @@ from pathlib import Path
 import numpy as np
 
 LABELS = {"hme": "Human Motion Embedding (paper's method)", "raw_hr": "Raw Data HR", "raw_r": "Raw Data R",
-          "hri_only": "HRI-only dynamics", "hhi_hri": "HHI + HRI dynamics", "hhi_ft": "HHI dynamics fine-tuned on HRI", "gaussian": "Gaussian model (DTW)", "promp": "Interaction ProMP",
+          "hri_only": "HRI-only dynamics", "hhi_hri": "HHI + HRI dynamics", "gaussian": "Gaussian model (DTW)",
+          "promp": "Interaction ProMP",
           "hold": "hold last pose (floor)", "const_vel": "constant velocity (floor)",
           "hold_first": "hold the first pose (floor)", "gesture_mean": "per-gesture mean trajectory (floor)"}
+#: what a run's stages 1-2 were fitted on (``data.dynamics_data``), for the transfer table
+SOURCE_LABELS = {"hhi": "human-human pairs", "hri": "human-robot data's human", "both": "both at once",
+                 "hhi_then_hri": "human-human pairs, fine-tuned on the HRI humans"}
 
 
 def _f(x, nd=3):
@@ -41,8 +45,9 @@ def write_table(result: dict) -> str:
     lines += ["", f"Best under `anchors`: **{LABELS.get(best, best)}**; under `paper_blocks`: "
                   f"**{LABELS.get(best_b, best_b)}**.", ""]
     c = result.get("hhi_vs_hri") or {}
-    sources = (("hhi_dynamics", "human-human data"), ("hri_dynamics", "human-robot data's human"),
-               ("both_dynamics", "both"), ("finetuned_dynamics", "human-human, fine-tuned on HRI humans"))
+    sources = (("hhi_dynamics", f"the run under study ({SOURCE_LABELS.get(c.get('source'), 'human-human data')})"),
+               ("pairs_only_dynamics", SOURCE_LABELS["hhi"]), ("hri_dynamics", SOURCE_LABELS["hri"]),
+               ("both_dynamics", SOURCE_LABELS["both"]), ("finetuned_dynamics", SOURCE_LABELS["hhi_then_hri"]))
     if sum(1 for k, _ in sources if c.get(k)) >= 2:
         gestures = list((c.get("hold_last_frame") or {}).get("hri_test", {}).get("per_gesture", {}))
         lines += ["## Human prediction: dynamics fitted on HHI vs on HRI humans (MSPE, m^2, mean over 1 s)", "",
@@ -77,8 +82,9 @@ def figure_mspe(metrics: dict, rate_hz: float):
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
     c = metrics.get("hhi_vs_hri") or {}
-    for key, label in (("hhi_dynamics", "dynamics from HHI"), ("hri_dynamics", "dynamics from HRI humans"),
-                       ("both_dynamics", "dynamics from both"), ("finetuned_dynamics", "HHI, fine-tuned")):
+    for key, label in (("hhi_dynamics", "run under study"), ("pairs_only_dynamics", "dynamics from HHI pairs only"),
+                       ("hri_dynamics", "dynamics from HRI humans"), ("both_dynamics", "dynamics from both"),
+                       ("finetuned_dynamics", "HHI, fine-tuned")):
         for test, ls in (("hri_test", "-"), ("hhi_test", "--")):
             d = (c.get(key) or {}).get(test)
             if d and d.get("mspe_per_step"):

@@ -26,17 +26,23 @@ from .variant import Variant
 BACKENDS = ("torch", "numpy")
 
 
+#: ``metrics.json`` ``hhi_vs_hri`` key of a comparison run by the source its stages 1-2 were fitted on
+#: (``data.dynamics_data``); the run under study is reported as ``hhi_dynamics`` whatever its source
+#: (``hhi_vs_hri.source`` names it).
+DYNAMICS_KEYS = {"hhi": "pairs_only_dynamics", "hri": "hri_dynamics", "both": "both_dynamics",
+                 "hhi_then_hri": "finetuned_dynamics"}
+
+
 def role_of(v: Variant) -> str:
-    """The part a run plays in a comparison: ``hme`` (the paper's method), ``raw_hr``,
-    ``raw_r``, ``hri_only`` (dynamics fitted on the HRI humans) or ``hhi_hri`` (on both
-    human sources, ``dynamics_data = "both"``) or ``hhi_ft`` (fitted on HHI, fine-tuned on
-    the HRI humans)."""
+    """The part a run plays in a comparison: ``hme`` (the paper's method: stage 4 driven by
+    dynamics fitted on the human-human pairs, ``dynamics_data = "hhi"``, or on them and then
+    fine-tuned on the HRI humans, ``"hhi_then_hri"``, as ``configs/paper.toml`` does),
+    ``raw_hr``, ``raw_r``, ``hri_only`` (dynamics fitted on the HRI humans alone) or
+    ``hhi_hri`` (on both human sources at once, ``dynamics_data = "both"``)."""
     if v.data.dynamics_data == "hri":
         return "hri_only"
     if v.data.dynamics_data == "both":
         return "hhi_hri"
-    if v.data.dynamics_data == "hhi_then_hri":
-        return "hhi_ft"
     return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r"}[v.model.stage4_input]
 
 

@@ -121,8 +121,8 @@ def test_a_run_without_human_dynamics_evaluates_as_the_main_run(report):
 
 def test_embedding_error_matches_a_direct_computation_and_grows_off_the_training_data(smoke_run):
     """``embedding_error``: stage 1's reconstruction error (m^2 per joint point) of every
-    complete window, computed here by hand from one trial; a person moved 0.5 m away from
-    where the training people stood is represented worse."""
+    complete window, measured from the run's human window origin, computed here by hand from
+    one trial; a person moving three times as far as the training people is represented worse."""
     import numpy as np
     import torch
 
@@ -134,14 +134,19 @@ def test_embedding_error_matches_a_direct_computation_and_grows_off_the_training
     out = embedding_error(run, [rec])
     x, w, norm = rec.streams["human"].astype(float), run.variant.window, run.norms["human"]
     xn = (x - norm.mean["human"]) / norm.std["human"]
-    wins = np.stack([xn[t:t + w] for t in range(len(x) - w + 1)]).astype(np.float32)
+    wins = np.stack([xn[t:t + w] for t in range(len(x) - w + 1)])
+    if run.variant.human_origin == "previous_frame":       # paper.toml's: displacements from the frame before
+        wins = wins - np.stack([xn[max(t - 1, 0)] for t in range(len(x) - w + 1)])[:, None]
+    else:
+        assert run.variant.human_origin == "absolute"
+    wins = wins.astype(np.float32)
     with torch.no_grad():
         m = run.models.human
         rec_w = m.decode(m.encode(torch.as_tensor(wins))[0]).numpy()
     d2 = (((rec_w - wins) * norm.std["human"]) ** 2).reshape(len(wins), w, 3, 3).sum(-1)
     assert out["windows"] == len(wins)
     assert out["mse_mean"] == pytest.approx(float(d2.mean()), rel=1e-4)
-    moved = rec.with_streams({**rec.streams, "human": (x + 0.5).astype(np.float32)})
+    moved = rec.with_streams({**rec.streams, "human": (x[:1] + 3 * (x - x[:1])).astype(np.float32)})
     assert embedding_error(run, [moved])["mse_mean"] > 2 * out["mse_mean"]
 
 
@@ -160,3 +165,39 @@ def test_average_runs_evaluates_the_runs_as_one_method(report, tmp_path):
     assert "ensemble" not in one
     with pytest.raises(DataError, match="at least 2 runs"):
         evaluate([run], "synthetic", tmp_path / "bad", average_runs=True, **kw)
+
+
+def test_comparison_runs_are_keyed_by_their_dynamics_source():
+    """The run under study reports as ``hhi_dynamics`` whatever its stages 1-2 were fitted on;
+    the runs given beside it enter ``hhi_vs_hri`` under their own source's key, the first of
+    each source, and runs without human dynamics (Raw HR / Raw R) or of its own source not at all."""
+    from types import SimpleNamespace
+
+    from evaluation.evaluate import comparison_runs, main_dynamics_key
+
+    def run(role, source):
+        return SimpleNamespace(role=role, variant=SimpleNamespace(data=SimpleNamespace(dynamics_data=source)))
+
+    main = run("hme", "hhi_then_hri")                     # configs/paper.toml
+    pairs, pairs2, hri = run("hme", "hhi"), run("hme", "hhi"), run("hri_only", "hri")
+    both, raw_r, twin = run("hhi_hri", "both"), run("raw_r", "hhi_then_hri"), run("hme", "hhi_then_hri")
+    got = comparison_runs([main, raw_r, pairs, hri, pairs2, both, twin], main)
+    assert main_dynamics_key(main) == "hhi_dynamics"
+    assert got == {"pairs_only_dynamics": pairs, "hri_dynamics": hri, "both_dynamics": both}
+    assert main_dynamics_key(hri) == "hri_dynamics"
+    assert comparison_runs([hri, main, pairs], hri) == {"finetuned_dynamics": main, "pairs_only_dynamics": pairs}
+    assert main_dynamics_key(raw_r) == "hhi_dynamics" and comparison_runs([raw_r], raw_r) == {}
+
+
+def test_a_fine_tuned_paper_run_plays_the_papers_method():
+    """configs/paper.toml fine-tunes its dynamics on the HRI humans: its runs play ``hme``, as a
+    pairs-only run (configs/hhi_still.toml) does; HRI-only and both-at-once runs keep their roles."""
+    from inference.trained import DYNAMICS_KEYS, role_of
+    from inference.variant import load_variant
+
+    roles = {name: role_of(load_variant(ROOT / "configs" / f"{name}.toml"))
+             for name in ("paper", "hhi_still", "hhi_finetuned", "hri_only", "hhi_hri_dynamics", "raw_hr", "raw_r")}
+    assert roles == {"paper": "hme", "hhi_still": "hme", "hhi_finetuned": "hme", "hri_only": "hri_only",
+                     "hhi_hri_dynamics": "hhi_hri", "raw_hr": "raw_hr", "raw_r": "raw_r"}
+    assert load_variant(ROOT / "configs" / "paper.toml").data.dynamics_data == "hhi_then_hri"
+    assert set(DYNAMICS_KEYS) == {"hhi", "hri", "both", "hhi_then_hri"}

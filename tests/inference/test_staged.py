@@ -170,7 +170,7 @@ def test_stage4_objectives_train(tmp_path, run_dir, objective, home):
         assert all(torch.equal(a[k], b[k]) for k in a)
 
 
-@pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hhi_ft")])
+@pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hme")])
 def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; "hhi_then_hri":
     stage 1 (embedding_finetune_steps) and stage 2 (dynamics_finetune_steps) are fine-tuned on
