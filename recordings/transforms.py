@@ -118,16 +118,20 @@ def reproportion_arm(rec: Recording, stream: str, *, upper: float = 1.0, fore: f
 
 def _slerp(a: np.ndarray, b: np.ndarray, f: float) -> np.ndarray:
     """``(T, 3)`` unit vectors a fraction ``f`` of the way from unit ``a`` to unit ``b`` along
-    the great circle (row by row; where the two are (anti)parallel, the normalised chord)."""
+    the great circle (row by row). Where the two coincide, ``b``; where they are opposite (no
+    unique great circle), the half turn about an axis perpendicular to ``a`` (the coordinate
+    axis least aligned with ``a``, crossed with it): still a unit vector at the angle ``f * pi``."""
     cos = np.clip(np.sum(a * b, axis=1, keepdims=True), -1.0, 1.0)
     theta = np.arccos(cos)
     sin = np.sin(theta)
     ok = sin > 1e-6
     safe = np.where(ok, sin, 1.0)
     arc = (np.sin((1 - f) * theta) * a + np.sin(f * theta) * b) / safe
-    chord = (1 - f) * a + f * b
-    chord = chord / np.maximum(np.linalg.norm(chord, axis=1, keepdims=True), 1e-9)
-    return np.where(ok, arc, np.where(cos > 0, b, chord))
+    axis = np.eye(3)[np.argmin(np.abs(a), axis=1)]
+    perp = np.cross(a, axis)
+    perp = perp / np.maximum(np.linalg.norm(perp, axis=1, keepdims=True), 1e-12)
+    half_turn = np.cos(f * np.pi) * a + np.sin(f * np.pi) * perp
+    return np.where(ok, arc, np.where(cos > 0, b, half_turn))
 
 
 def reduced_reach(rec: Recording, stream: str, *, fraction: float) -> Recording:

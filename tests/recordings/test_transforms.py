@@ -108,3 +108,24 @@ def test_reduced_reach_turns_each_segment_part_of_the_way_and_keeps_the_arm():
     assert reaches[0] < reaches[1] < reaches[2] < reach                                      # it reaches less far
     with pytest.raises(ValueError, match="fraction"):
         reduced_reach(r, "human", fraction=1.5)
+
+
+def test_slerp_stays_on_the_sphere_at_the_stated_angle_even_between_opposite_directions():
+    """``_slerp``: a fraction f of the way from a to b is a unit vector at angle f * angle(a, b)
+    from a; for opposite a and b (no unique great circle) still a unit vector at f * pi."""
+    from recordings.transforms import _slerp
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(6, 3))
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = rng.normal(size=(6, 3))
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    b[:2] = -a[:2]                                   # opposite
+    b[2] = a[2]                                      # the same
+    for f in (0.0, 0.25, 0.5, 0.9):
+        out = _slerp(a, b, f)
+        assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
+        full = np.arccos(np.clip(np.sum(a * b, 1), -1, 1))
+        got = np.arccos(np.clip(np.sum(a * out, 1), -1, 1))
+        assert np.allclose(got, f * full, atol=1e-6)
+    assert np.allclose(_slerp(a, b, 1.0)[:2], b[:2])
