@@ -12,6 +12,8 @@ step, float32 as the torch modules compute), several times cheaper per call.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 
@@ -59,7 +61,7 @@ class LeanMLP:
     def __call__(self, x):
         if kernels.enabled:
             x = np.asarray(x, np.float64)
-            y = kernels.mlp(np.ascontiguousarray(x.reshape(-1, x.shape[-1])), *self.packed())
+            y = kernels.mlp(np.ascontiguousarray(x.reshape(-1, x.shape[-1])), *self.packed)
             return y.reshape(*x.shape[:-1], y.shape[-1])
         for W, b, act in self.layers:
             x = _affine(x, W, b)
@@ -67,12 +69,10 @@ class LeanMLP:
                 x = np.where(x > 0, x, np.expm1(np.minimum(x, 0)))
         return x
 
+    @functools.cached_property
     def packed(self):
         """The layers as :mod:`pgm.kernels` takes them (packed once, shared by every caller)."""
-        packed = self.__dict__.get("_packed")
-        if packed is None:
-            packed = self._packed = kernels.pack(self.layers)
-        return packed
+        return kernels.pack(self.layers)
 
 
 class LeanHead:
@@ -104,7 +104,7 @@ class LeanRecurrent:
 
     def step(self, x, state):
         if kernels.enabled and np.ndim(x) == 2:
-            packed = self.packed()
+            packed = self.packed
             x = np.ascontiguousarray(x, np.float64)
             if self.cell == "lstm":
                 h, c = state
@@ -125,12 +125,10 @@ class LeanRecurrent:
 
     output = staticmethod(Recurrent.output)
 
+    @functools.cached_property
     def packed(self):
         """The cell's weights as :mod:`pgm.kernels` takes them (packed once, shared by every caller)."""
-        packed = self.__dict__.get("_packed")
-        if packed is None:
-            packed = self._packed = kernels.pack_cell(self.W_ih, self.W_hh, self.b_ih, self.b_hh)
-        return packed
+        return kernels.pack_cell(self.W_ih, self.W_hh, self.b_ih, self.b_hh)
 
 
 class LeanEmbedding(EmbeddingSteps):
@@ -253,8 +251,8 @@ def fused_step(chain):
         return None
     if dyn.rnn.cell != "gru" or emb.rnn.cell != "gru":
         return None
-    args = (dyn.rnn.packed(), emb.rnn.packed(), dyn.d_head.net.packed(), emb.z_head.net.packed(),
-            dec.decoder.packed(), int(dyn.d_head.out_dim), int(emb.z_head.out_dim))
+    args = (dyn.rnn.packed, emb.rnn.packed, dyn.d_head.net.packed, emb.z_head.net.packed,
+            dec.decoder.packed, int(dyn.d_head.out_dim), int(emb.z_head.out_dim))
     mode, relative, w, Dr = _MODES[chain.input], bool(chain.relative), dec.window, dec.channels
 
     def step(state, xh, xr, hold):
