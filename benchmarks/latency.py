@@ -37,7 +37,7 @@ def _episode(env, policy, trial, start, *, model_only: bool, samples: int = 0):
     out, done = [], False
     method = policy.method
     while not done:
-        if model_only and policy._primed:
+        if model_only and policy.primed:
             frame = policy.guard(obs["human"])
             frame = policy.rep(frame) if frame is not None and policy.rep is not None else frame
             t0 = time.perf_counter()

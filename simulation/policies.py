@@ -101,6 +101,11 @@ class MethodPolicy:
         if self.assist is not None:
             self.assist.reset()
 
+    @property
+    def primed(self) -> bool:
+        """Whether the model has consumed its priming frames (``prime_frames``) this episode."""
+        return self._primed
+
     def _window(self, horizon: int) -> np.ndarray:
         if self._fast:      # a sampled path: only the commanded one is decoded (the same window)
             return self.method.next_window(samples=self.samples, path=self.k) if self.samples else self.method.next_window()

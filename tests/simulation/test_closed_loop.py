@@ -185,14 +185,15 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     miss = {"human": np.full(9, np.nan), "robot": np.zeros(7)}
     first = {"human": np.arange(9.0) * 0.01, "robot": np.full(7, 0.2)}
     pol._command(miss)          # no present frame yet: observed once (as missing), nothing primed
-    assert len(pol.method.seen) == 1 and pol.method.seen[0][0] is None
+    assert len(pol.method.seen) == 1 and pol.method.seen[0][0] is None and not pol.primed
     pol._command(first)
-    assert len(pol.method.seen) == 1 + 4 + 1
+    assert len(pol.method.seen) == 1 + 4 + 1 and pol.primed
     assert all(np.array_equal(h, pol.method.seen[-1][0]) and np.array_equal(r, first["robot"])
                for h, r in pol.method.seen[1:])
     pol._command(first)
     assert len(pol.method.seen) == 7
     pol.reset()                 # a new episode primes again
+    assert not pol.primed
     pol._command(first)
     assert len(pol.method.seen) == 5
     with pytest.raises(ValueError, match="prime_frames"):
