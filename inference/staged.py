@@ -432,7 +432,8 @@ def _finetune_on_hri_humans(stage: int, v: Variant, data: Prepared, models: Mode
                             progress: bool) -> FitResult:
     """``dynamics_data = "hhi_then_hri"``: stage 1 (``data.embedding_finetune_steps`` > 0) or
     stage 2 (``data.dynamics_finetune_steps``), fitted on the pairs, continues on the HRI humans
-    alone (single-person sequences, no JSD; the pairs' normalisation kept)."""
+    alone (single-person sequences, no JSD; the pairs' normalisation kept). Its ``log.jsonl``
+    records carry ``"phase": "finetune_hri"`` (their steps count from 1 again)."""
     humans = dataclasses.replace(data, human_train=data.dynamics_hri_train, human_val=data.dynamics_hri_val,
                                  human_augmented=None, human_streams=("human",))
     fv = dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_data="hri"))
@@ -443,7 +444,8 @@ def _finetune_on_hri_humans(stage: int, v: Variant, data: Prepared, models: Mode
     try:
         return fit_stage(stage, module, problem.model, problem.guide, train_args=problem.train_args,
                          val_args=problem.val_args, train_units=problem.train_units, val_units=problem.val_units,
-                         spec=spec, seed=v.seed * 1000 + 10 * stage, log=log, progress=progress)
+                         spec=spec, seed=v.seed * 1000 + 10 * stage,
+                         log=lambda rec: log({**rec, "phase": "finetune_hri"}), progress=progress)
     finally:
         _models_to(models, torch.device("cpu"))
 

@@ -1,5 +1,6 @@
 """Staged SVI on synthetic data: losses fall, frozen stages stay bit-identical, resume, divergence."""
 import json
+import math
 import tomllib
 from pathlib import Path
 
@@ -57,18 +58,25 @@ def snapshots(run_dir):
     return {k: v for k, v in SNAPSHOTS.items() if v}
 
 
-def _losses(run, stage):
+def _losses(run, stage, phase=None):
+    """Stage ``stage``'s logged losses: its fit on the pairs / the robot (``phase`` None), or its
+    fine-tuning on the HRI humans (``"finetune_hri"``)."""
     rows = [json.loads(l) for l in (run / "log.jsonl").read_text().splitlines()]
-    return [r["loss"] for r in rows if r["stage"] == stage]
+    return [r["loss"] for r in rows if r["stage"] == stage and r.get("phase") == phase]
 
 
 @pytest.mark.parametrize("stage", [1, 2, 3, 4])
 def test_each_stage_loss_falls(run_dir, stage):
+    """Every stage's loss falls over its 60 steps; stages 1-2 are then fine-tuned on the HRI
+    humans for smoke.toml's 10 steps each (paper.toml's schedule), stages 3-4 are not."""
     run, results = run_dir
     losses = _losses(run, stage)
     assert len(losses) == 60
     first, last = sum(losses[:5]) / 5, sum(losses[-5:]) / 5
     assert last < first, (stage, first, last)
+    tuned = _losses(run, stage, "finetune_hri")
+    assert len(tuned) == (10 if stage in (1, 2) else 0)
+    assert all(math.isfinite(x) for x in tuned)
 
 
 def test_run_directory_contents(run_dir):
@@ -201,6 +209,7 @@ def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     ft = source == "hhi_then_hri"
     assert len(stage1) == v.stage_train(1).steps + (5 if ft else 0)     # "both" does not fine-tune
     assert len(stage2) == v.stage_train(2).steps + (7 if ft else 0)
+    assert [sum(e.get("phase") == "finetune_hri" for e in s) for s in (stage1, stage2)] == ([5, 7] if ft else [0, 0])
     p = run.predictor()
     rec = next(iter(run.training_trials()))
     p.observe_many(rec.streams["human"][:20], rec.streams["robot"][:20])
