@@ -218,6 +218,19 @@ def baselines(train) -> list:
     return [b.fit(train) for b in (DTWGaussian(), InteractionProMP(), HoldLastPose(), ConstantVelocity())]
 
 
+def load_runs(runs: list[str | Path]) -> tuple[list, TrainedRun, dict]:
+    """The run directories loaded (in order), the main run (the first playing the paper's
+    method, ``hme``, else the first) and ``{role: the first run of that role}``."""
+    loaded = [load_run(r) for r in runs]
+    if not loaded:
+        raise DataError("no run given", field="RUN")
+    main = next((r for r in loaded if r.role == "hme"), loaded[0])
+    by_role: dict = {}
+    for r in loaded:
+        by_role.setdefault(r.role, r)
+    return loaded, main, by_role
+
+
 def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = True, progress: bool = True,
           average_runs: bool = False) -> Setup:
     """Load the runs, fit the missing stage-4 variants and the baselines, load the test trials.
@@ -226,13 +239,7 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
     mean of their predictions with the mixture predictive (:class:`~inference.ensemble.EnsemblePredictor`);
     the human MSPE and the comparison runs stay the main run's."""
     say = print if progress else (lambda *a, **k: None)
-    loaded = [load_run(r) for r in runs]
-    if not loaded:
-        raise DataError("no run given", field="RUN")
-    main = next((r for r in loaded if r.role == "hme"), loaded[0])
-    by_role: dict = {}
-    for r in loaded:
-        by_role.setdefault(r.role, r)
+    loaded, main, by_role = load_runs(runs)
     fitted = fit_comparison_runs(main, by_role, out, progress=progress) if fit_missing else {}
     members = averaged_members(loaded, main, hri) if average_runs else main.member_runs   # an ensemble run: its fits
     tests, _ = load_test_trials(hri, main.variant, run=main)

@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.baselines import DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP
-from evaluation.evaluate import MODEL_ROLES, averaged_members, fit_comparison_runs, load_test_trials
-from inference.trained import load_run
+from evaluation.evaluate import MODEL_ROLES, averaged_members, fit_comparison_runs, load_runs, load_test_trials
 from recordings import InteractionDataset
 from recordings.atomic import write_text
 from recordings.errors import DataError
@@ -103,13 +102,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     bad = [m for m in methods if m not in METHODS]
     if bad:
         raise DataError(f"unknown method(s) {bad}; allowed: {METHODS}", field="--methods")
-    loaded = [load_run(r) for r in runs]
-    if not loaded:
-        raise DataError("no run given", field="RUN")
-    main = next((r for r in loaded if r.role == "hme"), loaded[0])
-    by_role: dict = {}
-    for r in loaded:
-        by_role.setdefault(r.role, r)
+    loaded, main, by_role = load_runs(runs)
     if main.role not in MODEL_ROLES:          # a variant under study plays the paper's method's part
         by_role["hme"] = main
     members = averaged_members(loaded, main, hri) if average_runs else main.member_runs   # an ensemble run: its fits
