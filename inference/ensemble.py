@@ -252,12 +252,8 @@ class StackedMembers:
         self.state, _ = self.chain.observe(self.state, xh, xr)
         self.frames += len(robot)
 
-    def advance(self, n: int) -> None:
-        if n > 0:
-            _, _, self.state = self.chain.rollout(self.state, n, stride=self.stride, robot_stride=self.robot_stride,
-                                                 human=False)
-            self.frames += n
-            self.residual = self.residual * float(np.exp(-n / self.anchor)) if self.anchor else self.residual
+    #: ChainPredictor's: the stacked state consumes the members' own mean predictions
+    advance = ChainPredictor.advance
 
     def predict(self, horizon: int, *, human: bool = True) -> dict:
         want_h = human and self.predicts_human
