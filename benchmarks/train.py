@@ -7,7 +7,7 @@ and prints the ratios, since these machines are noisy: ``benchmarks/whole_trials
 the previous code path (stages 2 and 4 back-propagating through whole trials),
 ``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers. Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
-(paper.toml: 3) fits K of them one after another, which the output states.
+(paper.toml: 4) fits K of them one after another, which the output states.
 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
 """

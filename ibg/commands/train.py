@@ -23,7 +23,7 @@ def _stages(text: str) -> list[int]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="fit the four stages by staged SVI",
                        description="Fit stage 1 -> 2 -> 3 -> 4 (the paper's Algorithm 1) into a run directory: "
-                                   "RUN/config.toml, RUN/stage{1..4}.pt, RUN/log.jsonl; a variant with members = K (configs/paper.toml: 3) "
+                                   "RUN/config.toml, RUN/stage{1..4}.pt, RUN/log.jsonl; a variant with members = K (configs/paper.toml: 4) "
                                    "fits K such runs, the others into RUN/members/<i>/, and the run acts as their ensemble.")
     p.add_argument("--config", required=True, help="variant TOML (e.g. configs/paper.toml)")
     p.add_argument("--hhi", default=None, metavar="PATH|synthetic", help="human-human data (default: the variant's)")
