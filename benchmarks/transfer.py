@@ -3,8 +3,9 @@
 For each ``data.dynamics_data`` in ``hhi`` (NuiSI pairs, the paper), ``hri`` (the YuMi
 trials' humans), ``both`` (pairs plus HRI humans) and ``hhi_then_hri`` (the pairs, then
 fine-tuned on the HRI humans: ``configs/paper.toml``'s own), and each seed, stages 1-2 of
-``--config`` (its other data settings, e.g. paper.toml's still copies of the pairs, kept) are fitted on the training sources; stages 3-4 get one step only (the human
-MSPE does not depend on them). Then the human MSPE over the 1 s horizon (m^2, the run's
+``--config`` (its other data settings kept, e.g. paper.toml's still copies of the pairs) are
+fitted on the training sources; stages 3-4 get one step only (the human MSPE does not
+depend on them). Then the human MSPE over the 1 s horizon (m^2, the run's
 representation) of the HRI test humans and of both partners of the HHI test pairs
 (NuiSI's published test split) is printed per source and seed, with the ratio to the
 dynamics fitted on the HRI humans themselves, stage 1's reconstruction error of both test

@@ -295,7 +295,6 @@ def comparison_runs(loaded: list, main: TrainedRun) -> dict:
         if r is main or s == src or r.role in ("raw_hr", "raw_r"):
             continue
         out.setdefault(DYNAMICS_KEYS[s], r)
-    out.pop(main_dynamics_key(main), None)
     return out
 
 
