@@ -243,12 +243,34 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
     def _segment_starts(self, state, xr0, u, decoder, n, *, relative, eps, stride, every, noise=None):
         """``(state, last)`` before every ``every``-th window of the whole rollout, computed
-        without gradients (in inference mode, then copied out as plain tensors)."""
+        without gradients: on the CPU, where the compiled kernels are on (:mod:`pgm.kernels`), by
+        the stages' numpy mirrors (:mod:`pgm.lean`: the same steps in float32, ~1e-6 apart from
+        torch's; this sequential pass over the whole trial was ~40 % of a stage-4 step in eager
+        torch); else in torch's inference mode (then copied out as plain tensors)."""
+        from . import kernels
+
+        if kernels.enabled and xr0.device.type == "cpu":
+            return self._segment_starts_lean(state, xr0, u, decoder, n, relative=relative, eps=eps, stride=stride,
+                                             every=every, noise=noise)
         with torch.inference_mode():
             marks = self.roll(_map_state(torch.Tensor.detach, state), xr0.detach(), u[:, 1:].detach(), decoder, n,
                               relative=relative, eps=None if eps is None else eps.detach(), stride=stride,
                               keep_every=every, noise=None if noise is None else noise.detach())[1]
         return [(_map_state(torch.Tensor.clone, st), last.clone()) for st, last in marks]
+
+    def _segment_starts_lean(self, state, xr0, u, decoder, n, *, relative, eps, stride, every, noise=None):
+        from .lean import lean
+
+        def arr(t):
+            return None if t is None else t.detach().cpu().numpy().astype("float64")
+
+        def back(a):
+            return torch.as_tensor(a, dtype=xr0.dtype)
+
+        mirror = lean(self)
+        marks = mirror.roll(_map_state(arr, state), arr(xr0), arr(u[:, 1:]), lean(decoder), n, relative=relative,
+                            eps=arr(eps), stride=stride, keep_every=every, noise=arr(noise))[1]
+        return [(_map_state(back, st), back(last)) for st, last in marks]
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
                            idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1,

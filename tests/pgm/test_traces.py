@@ -291,6 +291,34 @@ def test_segmented_free_run_has_the_whole_rollouts_windows_and_a_truncated_gradi
         m.free_run(xr0, u, emb, relative=False, stride=2, segment=3)
 
 
+@pytest.mark.parametrize("cell,relative", [("gru", False), ("lstm", True)])
+def test_segment_starts_by_the_compiled_mirrors_are_torchs(cell, relative):
+    """The no-gradient pass that finds the segments' start states runs on the numpy mirrors
+    (compiled kernels) where they are on: the same states and last frames as torch's own
+    rollout, to float32 rounding, with noise and sampled latents."""
+    from pgm import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed: the mirrors' kernels are off, torch computes the starts")
+    torch.manual_seed(3)
+    T_ = 29
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8, cell=cell)
+    xr0, u, noise = torch.randn(B, 7), torch.randn(B, T_, D_), 0.3 * torch.randn(B, T_ - 1, 7)
+    eps = torch.randn(B, T_ - 1, Z)
+    state = m.step(m.initial_state(B), xr0, u[:, 0])
+    kw = dict(relative=relative, eps=eps, stride=1, every=5, noise=noise)
+    fast = m._segment_starts(state, xr0, u, emb, T_ - 1, **kw)
+    with kernels.disabled():
+        slow = m._segment_starts(state, xr0, u, emb, T_ - 1, **kw)
+    assert len(fast) == len(slow) == 6
+    flat = (lambda s: s if isinstance(s, tuple) else (s,))
+    for (sf, lf), (ss, ls) in zip(fast, slow):
+        assert lf.dtype == ls.dtype == torch.float32 and not lf.requires_grad
+        assert torch.allclose(lf, ls, atol=1e-5)
+        assert all(torch.allclose(a, b_, atol=1e-5) for a, b_ in zip(flat(sf), flat(ss)))
+
+
 def test_feedback_noise_perturbs_only_the_fed_back_frames_and_segments_see_the_same_noise():
     """``noise``: the frames the rollout consumes are perturbed (so later windows change, the
     first one does not); the segmented rollout draws nothing itself and sees the same noise."""
