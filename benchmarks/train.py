@@ -7,9 +7,14 @@ and prints the ratios, since these machines are noisy: ``benchmarks/whole_trials
 the previous code path (stages 2 and 4 back-propagating through whole trials),
 ``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers. Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
-(paper.toml: 4) fits K of them one after another, which the output states.
+(paper.toml: 4) fits K of them, which the output states.
+
+``--workers N`` times the whole ensemble run instead (``inference.run.train_run``, all stages):
+its K members one after another (``workers = 1``, the previous code path) and N at a time in
+worker processes, in the same run, with the ratio and the largest worker's peak memory.
 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
+    python benchmarks/train.py --workers 2 [--config configs/paper.toml]
 """
 from __future__ import annotations
 
@@ -65,6 +70,29 @@ def fit(config: str, hhi: str, hri: str, stages: list[int], label: str) -> dict:
     return rows
 
 
+def ensemble(config: str, hhi: str, hri: str, workers: int) -> dict:
+    """The whole ensemble run of ``config``, members one after another and ``workers`` at a time."""
+    from inference.run import train_run
+    from inference.variant import load_variant
+
+    v = load_variant(config)
+    rows = {"members": v.members}
+    for n in (1, workers):
+        out = Path(tempfile.mkdtemp(prefix=f"ibg-bench-workers{n}-"))
+        t = time.perf_counter()
+        train_run(v, out, hhi=hhi, hri=hri, workers=n, progress=n > 1)
+        dt = time.perf_counter() - t
+        rows[f"workers_{n}"] = {"seconds": round(dt, 1), "run": str(out),
+                                "peak_rss_mb": round(peak_rss_mb(), 1) if n == 1 else
+                                round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1)}
+        print(f"[workers {n}] {v.members} members in {dt:.1f} s ({dt / v.members:.1f} s per member), peak RSS "
+              f"{rows[f'workers_{n}']['peak_rss_mb']:.0f} MB{' (largest worker)' if n > 1 else ''}", flush=True)
+    a, b = rows["workers_1"]["seconds"], rows[f"workers_{workers}"]["seconds"]
+    rows["speedup"] = round(a / max(b, 1e-9), 2)
+    print(f"workers {workers} vs 1: {rows['speedup']:.2f}x faster ({b:.1f} s vs {a:.1f} s)")
+    return rows
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "paper.toml"))
@@ -72,11 +100,16 @@ def main() -> int:
     ap.add_argument("--hhi", default=str(DATA / "nuisi" / "hhi.npz"))
     ap.add_argument("--hri", default=str(DATA / "buetepage_hri" / "train.npz"))
     ap.add_argument("--stages", default="1,2,3,4")
+    ap.add_argument("--workers", type=int, default=0,
+                    help="time the whole ensemble run with its members one after another and N at a time")
     args = ap.parse_args()
     for p in (args.hhi, args.hri):
         if not Path(p).exists():
             print(f"skipped: real data not found at {p}", file=sys.stderr)
             return 0
+    if args.workers:
+        print(json.dumps({"ensemble": ensemble(args.config, args.hhi, args.hri, args.workers)}))
+        return 0
     stages = [int(s) for s in args.stages.split(",")]
     res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
     if args.compare:

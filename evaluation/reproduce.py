@@ -66,7 +66,8 @@ def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path
         run = out / "runs" / name
         t = time.perf_counter()
         say(f"training {name} -> {run}")
-        train_run(variant, run, hhi=str(hhi), hri=str(train_path), resume=True, progress=progress)
+        train_run(variant, run, hhi=str(hhi), hri=str(train_path), resume=True, progress=progress,
+                  workers="auto")
         timings[f"train_{name}_s"] = round(time.perf_counter() - t, 1)
         runs.append(run)
     t = time.perf_counter()

@@ -36,7 +36,8 @@ def resolve_sources(v: Variant, hhi, hri) -> Variant:
 
 
 def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterable[int] = STAGES,
-              resume: bool = False, progress: bool = True, allow_pickle: bool = False) -> dict[int, FitResult | None]:
+              resume: bool = False, progress: bool = True, allow_pickle: bool = False,
+              workers: int | str = 1) -> dict[int, FitResult | None]:
     """Resolve the variant, write ``RUN/config.toml``, load and prepare the data, store the
     run's data (manifest and HRI trials), fit the stages.
 
@@ -45,25 +46,124 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
 
     With ``members = K > 1`` the run is an ensemble: member 0 is fitted into ``out`` itself,
     member ``i`` (the same variant with seed :func:`member_seed`, ``seed + 1000 i``) into
-    ``out/members/<i>/``, every
-    member on the same loaded data; the returned results are member 0's.
+    ``out/members/<i>/``, every member on the same loaded data; the returned results are
+    member 0's. ``workers = N > 1`` fits up to ``N`` members at once, each in its own process
+    with ``torch.get_num_threads() // N`` threads (``"auto"``: :func:`auto_workers`); the
+    members are the same fits (seeds, data, steps) either way, up to the rounding of
+    multi-threaded sums. Per-stage progress bars are shown for ``workers = 1`` only.
     """
     out = Path(out)
     v_res = resolve_sources(v, hhi, hri)
     _check_resume(out, v_res, resume)
+    n_workers = resolve_workers(workers, v_res.members)
     if v_res.members > 1:      # load the sources once: synthetic data stays the run's, not a member's seed
         hhi, hri = load_sources(v_res, hhi=hhi, hri=hri, allow_pickle=allow_pickle)
     say = print if progress else (lambda *a, **k: None)
-    if v_res.members > 1:
-        say(f"member 1 of {v_res.members} (seed {v_res.seed}) -> {out}", flush=True)
-    results = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=progress, allow_pickle=allow_pickle)
+    jobs = [(v_res, out)]
     for i in range(1, v_res.members):
         mv = dataclasses.replace(v_res, seed=member_seed(v_res.seed, i), members=1)
         mdir = member_dir(out, i)
-        say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
         _check_resume(mdir, mv, resume)
-        _train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress, allow_pickle=allow_pickle)
+        jobs.append((mv, mdir))
+    if n_workers > 1:
+        return _train_members_parallel(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
+                                       allow_pickle=allow_pickle)
+    results = None
+    for i, (mv, mdir) in enumerate(jobs):
+        if v_res.members > 1:
+            say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
+        res = _train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress,
+                         allow_pickle=allow_pickle)
+        results = res if i == 0 else results
     return results
+
+
+def auto_workers(members: int) -> int:
+    """Members fitted at once by ``workers = "auto"``: one per CPU core, at most one per member.
+    (On the project's 2-core machine two single-threaded fits at once take ~0.55x the time of
+    the same fits one after another with two threads each: small recurrent steps scale poorly
+    over threads; ``benchmarks/train.py --workers``.)"""
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(int(members), cores))
+
+
+def resolve_workers(workers: int | str, members: int) -> int:
+    """``workers`` (an int >= 1 or ``"auto"``) as a number of processes for ``members`` fits."""
+    if workers == "auto":
+        return auto_workers(members)
+    try:
+        n = int(workers)
+    except (TypeError, ValueError):
+        raise VariantError(f"workers: expected a positive integer or 'auto', got {workers!r}") from None
+    if n < 1:
+        raise VariantError(f"workers: expected a positive integer or 'auto', got {workers!r}")
+    return min(n, max(1, int(members)))
+
+
+def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool, allow_pickle: bool,
+                threads: int) -> tuple[dict[int, FitResult | None], float]:
+    """One member in a worker process (``threads`` torch threads); returns its results and seconds."""
+    import time
+
+    import torch
+
+    torch.set_num_threads(max(1, int(threads)))
+    t0 = time.perf_counter()
+    res = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=False, allow_pickle=allow_pickle)
+    return res, time.perf_counter() - t0
+
+
+def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say,
+                            allow_pickle: bool) -> dict[int, FitResult | None]:
+    """Fit the ``(variant, directory)`` jobs in ``n_workers`` spawned processes (spawned, not
+    forked: a forked torch process can hang in its thread pool); the first job's results."""
+    import os
+
+    import torch
+
+    threads = max(1, torch.get_num_threads() // n_workers)
+    K = len(jobs)
+    say(f"fitting {K} members, {n_workers} at a time ({threads} thread{'s' * (threads > 1)} each; "
+        f"progress per member)", flush=True)
+    # the workers' numpy / BLAS / OpenMP pools too: N processes x every core's threads oversubscribe the machine
+    limits = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+                                        "NUMBA_NUM_THREADS")}
+    saved = {k: os.environ.get(k) for k in limits}
+    os.environ.update(limits)             # inherited by the spawned workers (started at the first submit)
+    try:
+        return _run_pool(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
+                         allow_pickle=allow_pickle, threads=threads)
+    finally:
+        for k, old in saved.items():
+            if old is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = old
+
+
+def _run_pool(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say, allow_pickle: bool,
+              threads: int) -> dict[int, FitResult | None]:
+    import multiprocessing
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    K = len(jobs)
+    with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_fit_member, mv, mdir, hhi, hri, list(stages), resume, allow_pickle, threads): i
+                   for i, (mv, mdir) in enumerate(jobs)}
+        pending, results = set(futures), {}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for f in done:
+                i = futures[f]
+                if f.exception() is not None:     # the members not started are dropped, running ones finish
+                    pool.shutdown(wait=True, cancel_futures=True)
+                    raise f.exception()
+                results[i], seconds = f.result()
+                mv, mdir = jobs[i]
+                say(f"member {i + 1} of {K} (seed {mv.seed}) fitted in {seconds:.0f} s -> {mdir}", flush=True)
+    return results[0]
 
 
 #: member ``i`` of an ensemble run with seed ``s`` is fitted with seed ``s + MEMBER_SEED_STRIDE * i``: the

@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--stages", type=_stages, default=[1, 2, 3, 4], help="stages to fit, e.g. 1,2 (default all)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run from its last checkpoint")
     p.add_argument("--allow-pickle", action="store_true", help="allow object-array .npz data (runs pickle)")
+    p.add_argument("--workers", default="auto", metavar="N|auto",
+                   help="members of an ensemble fitted at once, each in its own process (default auto: one per CPU "
+                        "core, at most one per member; 1: one after another with per-stage progress bars)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 
@@ -40,7 +43,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         v = load_variant(args.config)
         results = train_run(v, args.out, hhi=args.hhi, hri=args.hri, stages=args.stages, resume=args.resume,
-                            progress=not args.quiet, allow_pickle=args.allow_pickle)
+                            progress=not args.quiet, allow_pickle=args.allow_pickle, workers=args.workers)
     except VariantError as exc:
         print(f"ibg train: error: {exc}", file=sys.stderr)
         return 2

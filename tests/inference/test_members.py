@@ -41,6 +41,33 @@ def test_members_are_fitted_with_their_own_seeds_on_the_same_data(ensemble_run):
     assert all(not r.is_ensemble for r in run.member_runs) and run.single().variant.members == 1
 
 
+def test_members_fitted_by_parallel_workers_are_the_same_fits(ensemble_run, tmp_path):
+    """``workers = 2``: the members are fitted in two processes at once, into the same places,
+    with the same seeds and data: the same parameters as the fits one after another (up to the
+    rounding of multi-threaded sums); a bad ``workers`` is refused by name."""
+    import torch
+
+    from inference.checkpoint import load_stage
+    from inference.run import resolve_workers
+    from inference.variant import VariantError
+
+    v = read_config(ensemble_run)
+    par = tmp_path / "par"
+    res = train_run(v, par, workers=2, progress=False)
+    assert sorted(res) == [1, 2, 3, 4] and res[4].steps == 6          # member 0's results, as sequentially
+    assert read_config(member_dir(par, 1)) == read_config(member_dir(ensemble_run, 1))
+    for d_seq, d_par in ((ensemble_run, par), (member_dir(ensemble_run, 1), member_dir(par, 1))):
+        for stage in (1, 2, 3, 4):
+            a, b = load_stage(d_seq, stage)["state_dict"], load_stage(d_par, stage)["state_dict"]
+            assert a.keys() == b.keys()
+            for k in a:
+                assert torch.allclose(a[k], b[k], atol=1e-4), (d_par, stage, k)
+    assert resolve_workers(8, 2) == 2 and resolve_workers("auto", 1) == 1
+    for bad in (0, "two", None):
+        with pytest.raises(VariantError, match="workers"):
+            resolve_workers(bad, 2)
+
+
 def test_the_run_predicts_the_mean_of_its_members(ensemble_run):
     run = load_run(ensemble_run)
     ens = run.predictor()
