@@ -19,7 +19,10 @@ worker processes, in the same run, with the ratio and the largest worker's peak 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
+import re
 import resource
 import sys
 import tempfile
@@ -80,11 +83,17 @@ def ensemble(config: str, hhi: str, hri: str, workers: int) -> dict:
     for n in (1, workers):
         out = Path(tempfile.mkdtemp(prefix=f"ibg-bench-workers{n}-"))
         t = time.perf_counter()
-        train_run(v, out, hhi=hhi, hri=hri, workers=n, progress=n > 1)
+        if n == 1:
+            train_run(v, out, hhi=hhi, hri=hri, workers=1, progress=False)
+        else:      # the workers report their own peaks (VmHWM) in their lines
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf):
+                train_run(v, out, hhi=hhi, hri=hri, workers=n, progress=True)
+            print(buf.getvalue(), end="", flush=True)
         dt = time.perf_counter() - t
-        rows[f"workers_{n}"] = {"seconds": round(dt, 1), "run": str(out),
-                                "peak_rss_mb": round(peak_rss_mb(), 1) if n == 1 else
-                                round(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0, 1)}
+        peak = (peak_rss_mb() if n == 1 else
+                max((float(x) for x in re.findall(r"peak (\d+) MB", buf.getvalue())), default=float("nan")))
+        rows[f"workers_{n}"] = {"seconds": round(dt, 1), "run": str(out), "peak_rss_mb": round(peak, 1)}
         print(f"[workers {n}] {v.members} members in {dt:.1f} s ({dt / v.members:.1f} s per member), peak RSS "
               f"{rows[f'workers_{n}']['peak_rss_mb']:.0f} MB{' (largest worker)' if n > 1 else ''}", flush=True)
     a, b = rows["workers_1"]["seconds"], rows[f"workers_{workers}"]["seconds"]

@@ -103,8 +103,9 @@ def resolve_workers(workers: int | str, members: int) -> int:
 
 
 def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool, allow_pickle: bool,
-                threads: int) -> tuple[dict[int, FitResult | None], float]:
-    """One member in a worker process (``threads`` torch threads); returns its results and seconds."""
+                threads: int) -> tuple[dict[int, FitResult | None], float, float | None]:
+    """One member in a worker process (``threads`` torch threads); returns its results, seconds
+    and the worker's peak resident memory in MB (``VmHWM``; None where /proc does not tell)."""
     import time
 
     import torch
@@ -112,7 +113,19 @@ def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool, allow
     torch.set_num_threads(max(1, int(threads)))
     t0 = time.perf_counter()
     res = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=False, allow_pickle=allow_pickle)
-    return res, time.perf_counter() - t0
+    return res, time.perf_counter() - t0, _peak_rss_mb()
+
+
+def _peak_rss_mb() -> float | None:
+    """This process's peak resident set (``/proc/self/status`` ``VmHWM``, which, unlike
+    ``getrusage``'s ``ru_maxrss``, does not carry the parent's size over a spawn's fork)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
 
 
 def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say,
@@ -160,9 +173,10 @@ def _run_pool(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say, allo
                 if f.exception() is not None:     # the members not started are dropped, running ones finish
                     pool.shutdown(wait=True, cancel_futures=True)
                     raise f.exception()
-                results[i], seconds = f.result()
+                results[i], seconds, peak = f.result()
                 mv, mdir = jobs[i]
-                say(f"member {i + 1} of {K} (seed {mv.seed}) fitted in {seconds:.0f} s -> {mdir}", flush=True)
+                mem = "" if peak is None else f", peak {peak:.0f} MB"
+                say(f"member {i + 1} of {K} (seed {mv.seed}) fitted in {seconds:.0f} s{mem} -> {mdir}", flush=True)
     return results[0]
 
 
