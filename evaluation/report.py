@@ -15,6 +15,16 @@ SOURCE_LABELS = {"hhi": "human-human pairs", "hri": "human-robot data's human", 
                  "hhi_then_hri": "human-human pairs, fine-tuned on the HRI humans"}
 
 
+def comparison_sources(c: dict) -> list[tuple[str, str]]:
+    """``(key, label)`` of every dynamics source ``metrics.json`` ``hhi_vs_hri`` (``c``) may hold:
+    the run under study (``hhi_dynamics``, its own ``source`` named), then the other runs' keys
+    (:data:`inference.trained.DYNAMICS_KEYS`)."""
+    from inference.trained import DYNAMICS_KEYS
+
+    own = f"the run under study ({SOURCE_LABELS.get(c.get('source'), 'human-human data')})"
+    return [("hhi_dynamics", own)] + [(key, SOURCE_LABELS[src]) for src, key in DYNAMICS_KEYS.items()]
+
+
 def _f(x, nd=3):
     return "-" if x is None else f"{x:.{nd}f}"
 
@@ -45,9 +55,7 @@ def write_table(result: dict) -> str:
     lines += ["", f"Best under `anchors`: **{LABELS.get(best, best)}**; under `paper_blocks`: "
                   f"**{LABELS.get(best_b, best_b)}**.", ""]
     c = result.get("hhi_vs_hri") or {}
-    sources = (("hhi_dynamics", f"the run under study ({SOURCE_LABELS.get(c.get('source'), 'human-human data')})"),
-               ("pairs_only_dynamics", SOURCE_LABELS["hhi"]), ("hri_dynamics", SOURCE_LABELS["hri"]),
-               ("both_dynamics", SOURCE_LABELS["both"]), ("finetuned_dynamics", SOURCE_LABELS["hhi_then_hri"]))
+    sources = comparison_sources(c)
     if sum(1 for k, _ in sources if c.get(k)) >= 2:
         gestures = list((c.get("hold_last_frame") or {}).get("hri_test", {}).get("per_gesture", {}))
         lines += ["## Human prediction: dynamics fitted on HHI vs on HRI humans (MSPE, m^2, mean over 1 s)", "",
@@ -56,7 +64,7 @@ def write_table(result: dict) -> str:
                   "| dynamics fitted on | HRI test humans | HHI test humans | stage-1 reconstruction, HRI / HHI | "
                   + " | ".join(gestures) + (" |" if gestures else ""),
                   "|---|---|---|---|" + "---|" * len(gestures)]
-        for k, label in sources + (("hold_last_frame", "floor: hold the last frame"),):
+        for k, label in sources + [("hold_last_frame", "floor: hold the last frame")]:
             d = c.get(k)
             if not d:
                 continue
@@ -82,9 +90,7 @@ def figure_mspe(metrics: dict, rate_hz: float):
 
     fig, ax = plt.subplots(figsize=(6, 3.6))
     c = metrics.get("hhi_vs_hri") or {}
-    for key, label in (("hhi_dynamics", "run under study"), ("pairs_only_dynamics", "dynamics from HHI pairs only"),
-                       ("hri_dynamics", "dynamics from HRI humans"), ("both_dynamics", "dynamics from both"),
-                       ("finetuned_dynamics", "HHI, fine-tuned")):
+    for key, label in comparison_sources(c):
         for test, ls in (("hri_test", "-"), ("hhi_test", "--")):
             d = (c.get(key) or {}).get(test)
             if d and d.get("mspe_per_step"):
