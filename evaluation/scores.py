@@ -41,7 +41,10 @@ def crps(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None)
     import scoringrules as sr
 
     samples, truth, mask = _check(samples, truth, mask)
-    c = np.asarray(sr.crps_ensemble(truth, np.moveaxis(samples, 0, -1), m_axis=-1, estimator="fair"))   # (N, H, J)
+    # the fair estimator in its probability-weighted-moment form ("pwm": the same value from the sorted
+    # draws, O(S log S); scoringrules' "fair" form builds all S x S differences: 11 GB for ibg ppc's 100
+    # draws of ~500 futures; tests/evaluation/test_scores.py checks the two agree)
+    c = np.asarray(sr.crps_ensemble(truth, np.moveaxis(samples, 0, -1), m_axis=-1, estimator="pwm"))   # (N, H, J)
     w = mask[..., None].astype(float) * np.ones_like(c)
     tot = max(w.sum(), 1.0)
     return {"mean": float((c * w).sum() / tot),
@@ -59,8 +62,18 @@ def energy_score(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
         return {"mean": None, "futures": 0}
     S, N, H, J = samples.shape
     fct = np.moveaxis(samples[:, full].reshape(S, -1, H * J), 0, 1)        # (n, S, H*J)
-    es = np.asarray(sr.es_ensemble(truth[full].reshape(-1, H * J), fct, m_axis=-2, v_axis=-1, estimator="fair"))
+    obs = truth[full].reshape(-1, H * J)
+    # the fair estimator holds all S x S differences of a future's draws (S * S * H * J values): in chunks
+    # of futures of at most ES_CHUNK_BYTES, not all at once (10 GB for ibg ppc's 100 draws of ~500 futures)
+    per = max(1, int(ES_CHUNK_BYTES // (8 * S * S * H * J)))
+    es = np.concatenate([np.asarray(sr.es_ensemble(obs[i:i + per], fct[i:i + per], m_axis=-2, v_axis=-1,
+                                                   estimator="fair"))
+                         for i in range(0, len(obs), per)])
     return {"mean": float(es.mean()), "futures": int(full.sum())}
+
+
+#: memory bound of one chunk of :func:`energy_score`'s pairwise differences
+ES_CHUNK_BYTES = 2 ** 28
 
 
 def roughness(x: np.ndarray, mask: np.ndarray | None = None) -> float:

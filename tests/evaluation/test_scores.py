@@ -50,6 +50,25 @@ def test_energy_score_is_the_crps_in_one_dimension_and_sees_dependence():
     assert SC.crps(joint, truth)["mean"] == pytest.approx(SC.crps(indep, truth)["mean"], rel=0.1)
 
 
+def test_crps_is_the_fair_estimator_and_the_energy_score_in_chunks_is_the_whole(monkeypatch):
+    """The CRPS (scoringrules' sorted "pwm" form) is the fair estimator written out with all
+    S x S differences; the energy score computed a few futures at a time (a small memory bound)
+    is the one computed at once."""
+    rng = np.random.default_rng(4)
+    S, N, H, J = 7, 5, 4, 3
+    samples, truth = rng.normal(size=(S, N, H, J)), rng.normal(size=(N, H, J))
+    e1 = np.abs(samples - truth[None]).mean(0)
+    e2 = np.abs(samples[:, None] - samples[None]).sum((0, 1)) / (S * (S - 1))
+    assert SC.crps(samples, truth)["mean"] == pytest.approx(float((e1 - 0.5 * e2).mean()), rel=1e-12)
+    whole = SC.energy_score(samples, truth)
+    monkeypatch.setattr(SC, "ES_CHUNK_BYTES", 8 * S * S * H * J * 2)          # two futures per chunk
+    assert SC.energy_score(samples, truth) == pytest.approx(whole, rel=1e-12)
+    v = samples.reshape(S, N, H * J)
+    by_hand = (np.linalg.norm(v - truth.reshape(N, -1)[None], axis=-1).mean(0)
+               - 0.5 * np.linalg.norm(v[:, None] - v[None], axis=-1).sum((0, 1)) / (S * (S - 1)))
+    assert whole["mean"] == pytest.approx(float(by_hand.mean()), rel=1e-12)
+
+
 def test_roughness_ratio_tells_white_noise_from_trajectories():
     t = np.linspace(0, 1, 40)
     truth = np.sin(2 * np.pi * t)[None, :, None] * np.ones((5, 1, 2))
