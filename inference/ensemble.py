@@ -14,6 +14,12 @@ every member filter the same frames, and predicts
   each with its own post-hoc calibration if its run holds one (``robot_samples (S, H, Dr)``;
   ``robot_samples_raw`` where every member has it). Path ``k`` of ``S`` always belongs to the
   same member, so a sampled command path stays one coherent behaviour over an episode.
+  With ``predictive = "centred"`` (a run's ``members_predictive``) each member's draws of
+  :meth:`EnsemblePredictor.predict` are moved by the difference between the ensemble's mean and
+  the member's own (``x - mean_i + mean``): the members' (calibrated) spreads around the mean the
+  robot is commanded, without the spread between the members' means, which the mixture adds on
+  top of spreads each fitted to its member's own errors. The sampled command paths of
+  :meth:`EnsemblePredictor.next_window` stay the members' own.
 
 The members must share the window; :func:`check_compatible` also checks that the runs share
 the rate, the human representation and the robot's joint ranges. Every member is told
@@ -47,7 +53,13 @@ class EnsemblePredictor:
 
     told_gesture = False
 
-    def __init__(self, members, *, name: str = "ensemble", stacked: bool | None = None):
+    PREDICTIVES = ("mixture", "centred")
+
+    def __init__(self, members, *, name: str = "ensemble", stacked: bool | None = None,
+                 predictive: str = "mixture"):
+        if predictive not in self.PREDICTIVES:
+            raise ValueError(f"predictive must be one of {self.PREDICTIVES}, got {predictive!r}")
+        self.predictive = predictive
         members = list(members)
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
@@ -145,7 +157,12 @@ class EnsemblePredictor:
         if samples:
             for key in ("robot_samples", "robot_samples_raw", "human_samples"):
                 if all(key in o for o in drawn):
-                    out[key] = np.concatenate([o[key] for o in drawn], axis=0)
+                    mean = key.split("_")[0]             # the member's mean it scatters around
+                    if self.predictive == "centred" and mean in out and all(mean in o for o in drawn):
+                        parts = [o[key] - o[mean][None] + out[mean][None] for o in drawn]
+                    else:
+                        parts = [o[key] for o in drawn]
+                    out[key] = np.concatenate(parts, axis=0)
         return out
 
     def next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:
@@ -297,7 +314,8 @@ def check_compatible(runs) -> None:
 
 def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, stacked: bool | None = None,
                      **predictor_kwargs) -> EnsemblePredictor:
-    """An :class:`EnsemblePredictor` of trained runs (checked by :func:`check_compatible`).
+    """An :class:`EnsemblePredictor` of trained runs (checked by :func:`check_compatible`), its
+    predictive the first run's ``members_predictive``.
 
     ``predictor(run)`` makes each member (default: the run's numpy predictor with
     ``predictor_kwargs``, :meth:`~inference.trained.TrainedRun.predictor`); ``name`` defaults
@@ -308,4 +326,5 @@ def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, stacked: 
     check_compatible(runs)
     make = predictor or (lambda r: r.predictor(backend="numpy", **predictor_kwargs))
     members = [make(r) for r in runs]
-    return EnsemblePredictor(members, name=name or members[0].name, stacked=stacked)
+    predictive = getattr(getattr(runs[0], "variant", None), "members_predictive", "mixture")
+    return EnsemblePredictor(members, name=name or members[0].name, stacked=stacked, predictive=predictive)

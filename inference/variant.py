@@ -6,7 +6,7 @@ is typed and has a default; a bad field gets an error naming it and the allowed 
 
 Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
-* top level: ``name``, ``seed``, ``members``, ``rate_hz``, ``window``, ``horizon``
+* top level: ``name``, ``seed``, ``members``, ``members_predictive``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
@@ -249,6 +249,10 @@ class Variant:
     #: ``RUN/members/<i>/``): every use of the run commands the mean of the members'
     #: predictions and draws from the mixture of their predictives (inference.ensemble)
     members: int = bounded(1, lo=1)
+    #: an ensemble run's predictive: "mixture" (each member's draws around its own mean, the mixture of
+    #: the members' predictives) or "centred" (each member's draws, with its calibration, moved onto the
+    #: ensemble's mean: the members' spreads without the spread between their means; inference.ensemble)
+    members_predictive: str = choice("mixture", "centred", default="mixture")
     rate_hz: float = bounded(40.0, lo=0.0, lo_open=True)
     window: int = bounded(10, lo=1)
     horizon: int = bounded(40, lo=1)

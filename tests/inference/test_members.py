@@ -41,6 +41,36 @@ def test_members_are_fitted_with_their_own_seeds_on_the_same_data(ensemble_run):
     assert all(not r.is_ensemble for r in run.member_runs) and run.single().variant.members == 1
 
 
+def test_a_centred_predictive_moves_each_members_draws_onto_the_ensembles_mean(ensemble_run):
+    """``predictive = "centred"``: the same draws as the mixture's, each member's moved by the
+    ensemble's mean minus its own; the mean itself unchanged. A run's ``members_predictive``
+    chooses it; an unknown name is refused."""
+    run = load_run(ensemble_run)
+    rec = next(iter(run.training_trials()))
+    h, r = rec.streams["human"][:25], rec.streams["robot"][:25]
+    outs = {}
+    for mode in ("mixture", "centred"):
+        ens = EnsemblePredictor([m.predictor() for m in run.member_runs], predictive=mode)
+        ens.reset(seed=3)
+        ens.observe_many(h, r)
+        outs[mode] = ens.predict(15, samples=6)
+    singles = [m.predictor() for m in run.member_runs]
+    for p in singles:
+        p.reset(seed=1)
+        p.observe_many(h, r)
+    means = [p.predict(15)["robot"] for p in singles]
+    mix, cen = outs["mixture"], outs["centred"]
+    np.testing.assert_allclose(cen["robot"], mix["robot"], atol=1e-12)
+    assert cen["robot_samples"].shape == mix["robot_samples"].shape == (6, 15, 7)
+    for i, sl in enumerate((slice(0, 3), slice(3, 6))):           # three draws per member, in member order
+        np.testing.assert_allclose(cen["robot_samples"][sl], mix["robot_samples"][sl] - means[i] + mix["robot"],
+                                   atol=1e-9)
+    assert not np.allclose(cen["robot_samples"], mix["robot_samples"])
+    assert read_config(ensemble_run).members_predictive == "mixture"        # the default
+    with pytest.raises(ValueError, match="predictive"):
+        EnsemblePredictor([m.predictor() for m in run.member_runs], predictive="median")
+
+
 def test_members_fitted_by_parallel_workers_are_the_same_fits(ensemble_run, tmp_path):
     """``workers = 2``: the members are fitted in two processes at once, into the same places,
     with the same seeds and data: the same parameters as the fits one after another (up to the
