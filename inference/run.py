@@ -102,6 +102,22 @@ def resolve_workers(workers: int | str, members: int) -> int:
     return min(n, max(1, int(members)))
 
 
+def _watch_parent(parent: int) -> None:
+    """In a worker: exit as soon as the process that started it is gone (``ibg train`` killed by
+    a scheduler's SIGTERM), instead of fitting on for minutes as an orphan."""
+    import os
+    import threading
+    import time
+
+    def watch():
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(1.0)
+
+    threading.Thread(target=watch, name="ibg-parent-watch", daemon=True).start()
+
+
 def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool, allow_pickle: bool,
                 threads: int) -> tuple[dict[int, FitResult | None], float, float | None]:
     """One member in a worker process (``threads`` torch threads); returns its results, seconds
@@ -162,7 +178,10 @@ def _run_pool(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say, allo
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
     K = len(jobs)
-    with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    import os
+
+    with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(_fit_member, mv, mdir, hhi, hri, list(stages), resume, allow_pickle, threads): i
                    for i, (mv, mdir) in enumerate(jobs)}
         pending, results = set(futures), {}

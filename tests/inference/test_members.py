@@ -167,3 +167,60 @@ def test_the_latent_diagnostics_read_member_0(ensemble_run):
     a, b = filtered_streams(run, rec), filtered_streams(run.single(), rec)
     assert a["d"].shape == (len(rec.streams["robot"]), run.variant.model.d_dim)
     np.testing.assert_allclose(a["d"], b["d"])
+
+
+def test_the_workers_stop_when_ibg_train_is_killed(tmp_path):
+    """SIGTERM to a training process with member workers (a scheduler's kill): the workers
+    exit within seconds instead of fitting on as orphans."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(f'base = "{ROOT / "configs" / "smoke.toml"}"\nmembers = 2\n[train]\nsteps = 100000\n')
+    code = ("from inference.run import train_run; from inference.variant import load_variant; "
+            f"train_run(load_variant({str(cfg)!r}), {str(tmp_path / 'run')!r}, hhi='synthetic', hri='synthetic', "
+            "progress=False, workers=2)")
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stderr=subprocess.DEVNULL)
+
+    def workers():
+        out = []
+        for d in Path("/proc").iterdir():
+            try:
+                if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == proc.pid \
+                        and b"spawn_main" in (d / "cmdline").read_bytes():
+                    out.append(int(d.name))
+            except (OSError, ValueError, IndexError):
+                pass
+        return out
+
+    def alive(pid):
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    if not Path("/proc/self/stat").exists():
+        proc.kill()
+        pytest.skip("needs /proc to find the worker processes")
+    kids = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(kids) < 2 and proc.poll() is None:
+            kids = workers()
+            time.sleep(0.3)
+        assert len(kids) == 2, "the two member workers did not start"
+        os.kill(proc.pid, signal.SIGTERM)
+        proc.wait(30)
+        deadline = time.monotonic() + 20
+        while any(alive(k) for k in kids) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(alive(k) for k in kids), "member workers outlived the killed training process"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for k in set(kids) | set(workers()):
+            if alive(k):
+                os.kill(k, signal.SIGKILL)
