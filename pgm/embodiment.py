@@ -259,6 +259,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         return [(_map_state(torch.Tensor.clone, st), last.clone()) for st, last in marks]
 
     def _segment_starts_lean(self, state, xr0, u, decoder, n, *, relative, eps, stride, every, noise=None):
+        from threadpoolctl import threadpool_limits
+
         from .lean import lean
 
         def arr(t):
@@ -268,8 +270,12 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
             return torch.as_tensor(a, dtype=xr0.dtype)
 
         mirror = lean(self)
-        marks = mirror.roll(_map_state(arr, state), arr(xr0), arr(u[:, 1:]), lean(decoder), n, relative=relative,
-                            eps=arr(eps), stride=stride, keep_every=every, noise=arr(noise))[1]
+        # one BLAS thread: the kernels' products are small (B x 192), and a second OpenBLAS thread fights
+        # torch's OpenMP pool for the cores (a stage-4 step 0.42 s with it, 0.34 s without, torch alone 0.38 s)
+        with threadpool_limits(1, user_api="blas"):
+            marks = mirror.roll(_map_state(arr, state), arr(xr0), arr(u[:, 1:]), lean(decoder), n,
+                                relative=relative, eps=arr(eps), stride=stride, keep_every=every,
+                                noise=arr(noise))[1]
         return [(_map_state(back, st), back(last)) for st, last in marks]
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
