@@ -206,7 +206,8 @@ def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress:
     for role, inp in (("raw_hr", "human_raw"), ("raw_r", "none")):
         if role not in by_role:
             say(f"fitting {role} (stage 4 with input {inp!r}) on the run's stored training trials ...")
-            path = derive_stage4_variant(main.path, inp, out / "fitted" / role, name=role, progress=progress)
+            path = derive_stage4_variant(main.path, inp, out / "fitted" / role, name=role, progress=progress,
+                                         workers="auto")          # an ensemble's members a core each
             by_role[role] = load_run(path)
             fitted[role] = str(path)
     return fitted

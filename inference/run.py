@@ -17,6 +17,7 @@ from .data import Prepared, load_source, prepare
 from .staged import STAGES, train_stages
 from .svi import FitResult
 from .variant import Variant, VariantError, dump_variant
+from .workers import resolve_workers, run_in_workers
 
 #: Gestures whose first robot pose defines the shared ``home`` start (they agree within 0.15 rad).
 HOME_GESTURES = ("hand_shake", "rocket", "parachute")
@@ -48,7 +49,7 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
     member ``i`` (the same variant with seed :func:`member_seed`, ``seed + 1000 i``) into
     ``out/members/<i>/``, every member on the same loaded data; the returned results are
     member 0's. ``workers = N > 1`` fits up to ``N`` members at once, each in its own process
-    with ``torch.get_num_threads() // N`` threads (``"auto"``: :func:`auto_workers`); the
+    with ``torch.get_num_threads() // N`` threads (``"auto"``: :func:`~inference.workers.auto_workers`); the
     members are the same fits (seeds, data, steps) either way, up to the rounding of
     multi-threaded sums. Per-stage progress bars are shown for ``workers = 1`` only.
     """
@@ -78,125 +79,30 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
     return results
 
 
-def auto_workers(members: int) -> int:
-    """Members fitted at once by ``workers = "auto"``: one per CPU core, at most one per member.
-    (On the project's 2-core machine two single-threaded fits at once take ~0.55x the time of
-    the same fits one after another with two threads each: small recurrent steps scale poorly
-    over threads; ``benchmarks/train.py --workers``.)"""
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(int(members), cores))
-
-
-def resolve_workers(workers: int | str, members: int) -> int:
-    """``workers`` (an int >= 1 or ``"auto"``) as a number of processes for ``members`` fits."""
-    if workers == "auto":
-        return auto_workers(members)
-    try:
-        n = int(workers)
-    except (TypeError, ValueError):
-        raise VariantError(f"workers: expected a positive integer or 'auto', got {workers!r}") from None
-    if n < 1:
-        raise VariantError(f"workers: expected a positive integer or 'auto', got {workers!r}")
-    return min(n, max(1, int(members)))
-
-
-def _watch_parent(parent: int) -> None:
-    """In a worker: exit as soon as the process that started it is gone (``ibg train`` killed by
-    a scheduler's SIGTERM), instead of fitting on for minutes as an orphan."""
-    import os
-    import threading
-    import time
-
-    def watch():
-        while True:
-            if os.getppid() != parent:
-                os._exit(1)
-            time.sleep(1.0)
-
-    threading.Thread(target=watch, name="ibg-parent-watch", daemon=True).start()
-
-
-def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool, allow_pickle: bool,
-                threads: int) -> tuple[dict[int, FitResult | None], float, float | None]:
-    """One member in a worker process (``threads`` torch threads); returns its results, seconds
-    and the worker's peak resident memory in MB (``VmHWM``; None where /proc does not tell)."""
-    import time
-
-    import torch
-
-    torch.set_num_threads(max(1, int(threads)))
-    t0 = time.perf_counter()
-    res = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=False, allow_pickle=allow_pickle)
-    return res, time.perf_counter() - t0, _peak_rss_mb()
-
-
-def _peak_rss_mb() -> float | None:
-    """This process's peak resident set (``/proc/self/status`` ``VmHWM``, which, unlike
-    ``getrusage``'s ``ru_maxrss``, does not carry the parent's size over a spawn's fork)."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return None
-
-
 def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say,
                             allow_pickle: bool) -> dict[int, FitResult | None]:
-    """Fit the ``(variant, directory)`` jobs in ``n_workers`` spawned processes (spawned, not
-    forked: a forked torch process can hang in its thread pool); the first job's results."""
-    import os
-
+    """Fit the ``(variant, directory)`` jobs in ``n_workers`` worker processes
+    (:func:`inference.workers.run_in_workers`); the first job's results."""
     import torch
 
     threads = max(1, torch.get_num_threads() // n_workers)
     K = len(jobs)
     say(f"fitting {K} members, {n_workers} at a time ({threads} thread{'s' * (threads > 1)} each; "
         f"progress per member)", flush=True)
-    # the workers' numpy / BLAS / OpenMP pools too: N processes x every core's threads oversubscribe the machine
-    limits = {k: str(threads) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-                                        "NUMBA_NUM_THREADS")}
-    saved = {k: os.environ.get(k) for k in limits}
-    os.environ.update(limits)             # inherited by the spawned workers (started at the first submit)
-    try:
-        return _run_pool(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
-                         allow_pickle=allow_pickle, threads=threads)
-    finally:
-        for k, old in saved.items():
-            if old is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = old
+
+    def done(i, _res, seconds, peak):
+        mem = "" if peak is None else f", peak {peak:.0f} MB"
+        say(f"member {i + 1} of {K} (seed {jobs[i][0].seed}) fitted in {seconds:.0f} s{mem} -> {jobs[i][1]}",
+            flush=True)
+
+    calls = [(mv, mdir, hhi, hri, list(stages), resume, allow_pickle) for mv, mdir in jobs]
+    return run_in_workers(_fit_member, calls, n_workers, on_done=done)[0]
 
 
-def _run_pool(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say, allow_pickle: bool,
-              threads: int) -> dict[int, FitResult | None]:
-    import multiprocessing
-    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
-
-    K = len(jobs)
-    import os
-
-    with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(_fit_member, mv, mdir, hhi, hri, list(stages), resume, allow_pickle, threads): i
-                   for i, (mv, mdir) in enumerate(jobs)}
-        pending, results = set(futures), {}
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_EXCEPTION)
-            for f in done:
-                i = futures[f]
-                if f.exception() is not None:     # the members not started are dropped, running ones finish
-                    pool.shutdown(wait=True, cancel_futures=True)
-                    raise f.exception()
-                results[i], seconds, peak = f.result()
-                mv, mdir = jobs[i]
-                mem = "" if peak is None else f", peak {peak:.0f} MB"
-                say(f"member {i + 1} of {K} (seed {mv.seed}) fitted in {seconds:.0f} s{mem} -> {mdir}", flush=True)
-    return results[0]
+def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool,
+                allow_pickle: bool) -> dict[int, FitResult | None]:
+    """One member, in a worker process."""
+    return _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=False, allow_pickle=allow_pickle)
 
 
 #: member ``i`` of an ensemble run with seed ``s`` is fitted with seed ``s + MEMBER_SEED_STRIDE * i``: the
@@ -329,30 +235,49 @@ def stored_prepared(run: Path, v: Variant | None = None) -> Prepared:
 
 
 def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *, name: str | None = None,
-                          progress: bool = True, changes: dict | None = None) -> Path:
+                          progress: bool = True, changes: dict | None = None, workers: int | str = 1) -> Path:
     """A run that shares ``run``'s stages 1-3 and refits stage 4 with another input.
 
     The stage-1..3 checkpoints, the manifest and the stored trials are copied (frozen,
     bit-identical); stage 4 is fitted on the run's stored training trials with
     ``stage4_input`` (``human_raw`` for "Raw HR", ``none`` for "Raw R") and any other
     ``changes`` to ``[model]`` (e.g. the objective). A complete ``out`` is reused. For an
-    ensemble run every member is derived from its own stages (``out/members/<i>/``).
+    ensemble run every member is derived from its own stages (``out/members/<i>/``), up to
+    ``workers`` of them at once (as :func:`train_run`).
     """
     run, out = Path(run), Path(out)
     base = ckpt.read_config(run)
-    v = dataclasses.replace(base, name=name or stage4_input,
-                            model=dataclasses.replace(base.model, stage4_input=stage4_input, **(changes or {})))
+    v = _derived_variant(base, stage4_input, name, changes)
     if (out / "config.toml").exists() and ckpt.stage_path(out, 4).exists():
         if ckpt.read_config(out) == v and all(ckpt.stage_path(member_dir(out, i), 4).exists()
                                                for i in range(1, v.members)):
             return out
+    jobs = [(run, out)] + [(member_dir(run, i), member_dir(out, i)) for i in range(1, v.members)]
+    calls = [(src, dst, stage4_input, name, progress, changes) for src, dst in jobs]
+    n_workers = resolve_workers(workers, len(jobs))
+    if n_workers > 1:
+        run_in_workers(_derive_one, [c[:4] + (False,) + c[5:] for c in calls], n_workers)
+    else:
+        for c in calls:
+            _derive_one(*c)
+    return out
+
+
+def _derived_variant(base: Variant, stage4_input: str, name: str | None, changes: dict | None) -> Variant:
+    return dataclasses.replace(base, name=name or stage4_input,
+                               model=dataclasses.replace(base.model, stage4_input=stage4_input, **(changes or {})))
+
+
+def _derive_one(run: Path, out: Path, stage4_input: str, name: str | None, progress: bool,
+                changes: dict | None) -> Path:
+    """:func:`derive_stage4_variant` of one fit (a member's own stages 1-3)."""
+    v = _derived_variant(ckpt.read_config(run), stage4_input, name, changes)
+    if (out / "config.toml").exists() and ckpt.stage_path(out, 4).exists() and ckpt.read_config(out) == v:
+        return out
     out.mkdir(parents=True, exist_ok=True)
     for f in ["stage1.pt", "stage2.pt", "stage3.pt", "run.json", "hri_train.npz", "hri_val.npz"]:
         if (run / f).exists():
             shutil.copyfile(run / f, out / f)
     ckpt.write_config(out, dump_variant(v))
     train_stages(v, stored_prepared(run, v), out, stages=[4], progress=progress)
-    for i in range(1, v.members):      # an ensemble run: every member's stage 4 on its own stages 1-3
-        derive_stage4_variant(member_dir(run, i), stage4_input, member_dir(out, i), name=name, progress=progress,
-                              changes=changes)
     return out

@@ -78,7 +78,7 @@ def test_members_fitted_by_parallel_workers_are_the_same_fits(ensemble_run, tmp_
     import torch
 
     from inference.checkpoint import load_stage
-    from inference.run import resolve_workers
+    from inference.workers import resolve_workers
     from inference.variant import VariantError
 
     v = read_config(ensemble_run)
@@ -140,6 +140,17 @@ def test_raw_variants_are_derived_member_by_member(ensemble_run, tmp_path):
         pa = dict(a.models.module(2).named_parameters())
         for n, p in b.models.module(2).named_parameters():
             assert (p == pa[n]).all()
+    # two workers at once: the same members' stage-4 fits
+    import torch
+
+    from inference.checkpoint import load_stage
+
+    par = derive_stage4_variant(ensemble_run, "none", tmp_path / "raw_r_par", name="raw_r", progress=False,
+                                workers=2)
+    for d_seq, d_par in ((out, par), (member_dir(out, 1), member_dir(par, 1))):
+        assert read_config(d_seq) == read_config(d_par)
+        a, b = load_stage(d_seq, 4)["state_dict"], load_stage(d_par, 4)["state_dict"]
+        assert all(torch.allclose(a[k], b[k], atol=1e-4) for k in a)
 
 
 def test_closed_loop_and_calibration_act_through_the_members(ensemble_run, tmp_path):

@@ -1,0 +1,32 @@
+"""Parallel worker processes: results in call order, progress as they finish, errors raised."""
+from __future__ import annotations
+
+import math
+import os
+
+import pytest
+
+from inference.variant import VariantError
+from inference.workers import THREAD_VARIABLES, auto_workers, cores, resolve_workers, run_in_workers
+
+
+def test_results_come_back_in_call_order_with_their_timings_and_the_environment_is_restored():
+    before = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    seen = []
+    out = run_in_workers(math.factorial, [(3,), (10,), (4,)], 2,
+                         on_done=lambda i, r, s, peak: seen.append((i, r, s >= 0, peak is None or peak > 0)))
+    assert out == [6, 3628800, 24]
+    assert sorted(seen) == [(0, 6, True, True), (1, 3628800, True, True), (2, 24, True, True)]
+    assert {k: os.environ.get(k) for k in THREAD_VARIABLES} == before
+
+
+def test_a_failing_call_raises_its_own_error():
+    with pytest.raises(ValueError, match="negative"):
+        run_in_workers(math.factorial, [(3,), (-1,)], 2)
+
+
+def test_worker_counts():
+    assert 1 <= auto_workers(64) == min(64, cores()) and auto_workers(1) == 1
+    assert resolve_workers("auto", 3) == auto_workers(3) and resolve_workers(5, 2) == 2
+    with pytest.raises(VariantError, match="workers"):
+        resolve_workers(-2, 4)
