@@ -90,13 +90,63 @@ def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: b
     say(f"fitting {K} members, {n_workers} at a time ({threads} thread{'s' * (threads > 1)} each; "
         f"progress per member)", flush=True)
 
+    finished: set[int] = set()
+
     def done(i, _res, seconds, peak):
+        finished.add(i)
         mem = "" if peak is None else f", peak {peak:.0f} MB"
         say(f"member {i + 1} of {K} (seed {jobs[i][0].seed}) fitted in {seconds:.0f} s{mem} -> {jobs[i][1]}",
             flush=True)
 
+    import threading
+
+    stop = threading.Event()
+
+    def heartbeat():              # the workers show no bars: where each member is, from its log.jsonl
+        while not stop.wait(HEARTBEAT_S):
+            say(members_progress([d for _, d in jobs], finished), flush=True)
+
+    beat = threading.Thread(target=heartbeat, name="ibg-members-progress", daemon=True)
+    beat.start()
     calls = [(mv, mdir, hhi, hri, list(stages), resume, allow_pickle) for mv, mdir in jobs]
-    return run_in_workers(_fit_member, calls, n_workers, on_done=done)[0]
+    try:
+        return run_in_workers(_fit_member, calls, n_workers, on_done=done)[0]
+    finally:
+        stop.set()
+
+
+#: seconds between the progress lines of members fitted in parallel
+HEARTBEAT_S = 30.0
+
+
+def members_progress(dirs, finished=()) -> str:
+    """One line: where each member's fit is, read from the last record of its ``log.jsonl``
+    (``waiting`` before its first step, ``done`` once fitted)."""
+    parts = []
+    for i, d in enumerate(dirs):
+        rec = None if i in finished else _last_record(Path(d) / "log.jsonl")
+        state = ("done" if i in finished else "waiting" if rec is None else
+                 f"stage {rec.get('stage')}{' (fine-tuning)' if rec.get('phase') else ''} step {rec.get('step')}")
+        parts.append(f"{i + 1}: {state}")
+    return "members " + ", ".join(parts)
+
+
+def _last_record(path: Path) -> dict | None:
+    import json
+
+    try:
+        with open(path, "rb") as fh:
+            fh.seek(0, 2)
+            fh.seek(max(0, fh.tell() - 4096))
+            lines = fh.read().decode("utf-8", "replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        try:
+            return json.loads(line)
+        except ValueError:
+            continue
+    return None
 
 
 def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool,

@@ -30,3 +30,18 @@ def test_worker_counts():
     assert resolve_workers("auto", 3) == auto_workers(3) and resolve_workers(5, 2) == 2
     with pytest.raises(VariantError, match="workers"):
         resolve_workers(-2, 4)
+
+
+def test_members_progress_reads_each_members_last_log_record(tmp_path):
+    import json
+
+    from inference.run import members_progress
+
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    a.mkdir()
+    b.mkdir()
+    (a / "log.jsonl").write_text("".join(json.dumps({"stage": 1, "step": k}) + "\n" for k in range(1, 2000)))
+    (b / "log.jsonl").write_text(json.dumps({"stage": 2, "step": 7, "phase": "finetune_hri"}) + "\n" + '{"stage": 2, "st')
+    line = members_progress([a, b, c])
+    assert line == "members 1: stage 1 step 1999, 2: stage 2 (fine-tuning) step 7, 3: waiting"
+    assert members_progress([a, b, c], finished={0}).startswith("members 1: done, 2: stage 2")
