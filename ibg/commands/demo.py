@@ -16,7 +16,7 @@ CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the whole pipeline on synthetic data (about 12 minutes on 2 cores)",
+    p = sub.add_parser("demo", help="the whole pipeline on synthetic data (10-12 minutes on 2 cores)",
                        description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/demo", metavar="DIR", help="output folder (default runs/demo)")
     p.add_argument("--config", default=str(CONFIGS / "demo.toml"), help="variant (default configs/demo.toml)")
