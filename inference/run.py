@@ -17,7 +17,7 @@ from .data import Prepared, load_source, prepare
 from .staged import STAGES, train_stages
 from .svi import FitResult
 from .variant import Variant, VariantError, dump_variant
-from .workers import resolve_workers, run_in_workers
+from .workers import resolve_workers, run_in_workers, worker_threads
 
 #: Gestures whose first robot pose defines the shared ``home`` start (they agree within 0.15 rad).
 HOME_GESTURES = ("hand_shake", "rocket", "parachute")
@@ -69,23 +69,20 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
     if n_workers > 1:
         return _train_members_parallel(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
                                        allow_pickle=allow_pickle)
-    results = None
+    results = []
     for i, (mv, mdir) in enumerate(jobs):
         if v_res.members > 1:
             say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
-        res = _train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress,
-                         allow_pickle=allow_pickle)
-        results = res if i == 0 else results
-    return results
+        results.append(_train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress,
+                                  allow_pickle=allow_pickle))
+    return results[0]
 
 
 def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say,
                             allow_pickle: bool) -> dict[int, FitResult | None]:
     """Fit the ``(variant, directory)`` jobs in ``n_workers`` worker processes
     (:func:`inference.workers.run_in_workers`); the first job's results."""
-    import torch
-
-    threads = max(1, torch.get_num_threads() // n_workers)
+    threads = worker_threads(n_workers)
     K = len(jobs)
     say(f"fitting {K} members, {n_workers} at a time ({threads} thread{'s' * (threads > 1)} each; "
         f"progress per member)", flush=True)
@@ -303,10 +300,11 @@ def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *
                                                for i in range(1, v.members)):
             return out
     jobs = [(run, out)] + [(member_dir(run, i), member_dir(out, i)) for i in range(1, v.members)]
-    calls = [(src, dst, stage4_input, name, progress, changes) for src, dst in jobs]
     n_workers = resolve_workers(workers, len(jobs))
+    bars = progress and n_workers == 1            # a worker's bars would interleave with the others'
+    calls = [(src, dst, stage4_input, name, bars, changes) for src, dst in jobs]
     if n_workers > 1:
-        run_in_workers(_derive_one, [c[:4] + (False,) + c[5:] for c in calls], n_workers)
+        run_in_workers(_derive_one, calls, n_workers)
     else:
         for c in calls:
             _derive_one(*c)

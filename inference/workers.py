@@ -45,6 +45,13 @@ def resolve_workers(workers: int | str, jobs: int) -> int:
     return min(n, max(1, int(jobs)))
 
 
+def worker_threads(n_workers: int) -> int:
+    """Torch / BLAS threads of each of ``n_workers`` workers: this process's torch threads shared out."""
+    import torch
+
+    return max(1, torch.get_num_threads() // max(1, int(n_workers)))
+
+
 def peak_rss_mb() -> float | None:
     """This process's peak resident set in MB (``/proc/self/status`` ``VmHWM``, which, unlike
     ``getrusage``'s ``ru_maxrss``, does not carry the parent's size over a spawn's fork)."""
@@ -88,9 +95,7 @@ def run_in_workers(fn: Callable, calls: Sequence[tuple], n_workers: int, *,
     import multiprocessing
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
-    import torch
-
-    threads = max(1, torch.get_num_threads() // n_workers)
+    threads = worker_threads(n_workers)
     saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
     os.environ.update({k: str(threads) for k in THREAD_VARIABLES})   # inherited by the workers at their spawn
     results: dict[int, Any] = {}
