@@ -71,7 +71,17 @@ def test_a_centred_predictive_moves_each_members_draws_onto_the_ensembles_mean(e
         EnsemblePredictor([m.predictor() for m in run.member_runs], predictive="median")
 
 
-def test_members_fitted_by_parallel_workers_are_the_same_fits(ensemble_run, tmp_path):
+def _count_pools(monkeypatch) -> list:
+    """Record every call of inference.run's worker pool (that the parallel path was taken)."""
+    import inference.run as run_mod
+
+    pools, real = [], run_mod.run_in_workers
+    monkeypatch.setattr(run_mod, "run_in_workers", lambda fn, calls, n, **k: pools.append((len(calls), n))
+                        or real(fn, calls, n, **k))
+    return pools
+
+
+def test_members_fitted_by_parallel_workers_are_the_same_fits(ensemble_run, tmp_path, monkeypatch):
     """``workers = 2``: the members are fitted in two processes at once, into the same places,
     with the same seeds and data: the same parameters as the fits one after another (up to the
     rounding of multi-threaded sums); a bad ``workers`` is refused by name."""
@@ -83,7 +93,9 @@ def test_members_fitted_by_parallel_workers_are_the_same_fits(ensemble_run, tmp_
 
     v = read_config(ensemble_run)
     par = tmp_path / "par"
+    pools = _count_pools(monkeypatch)
     res = train_run(v, par, workers=2, progress=False)
+    assert pools == [(2, 2)]                                            # both members, two workers
     assert sorted(res) == [1, 2, 3, 4] and res[4].steps == 6          # member 0's results, as sequentially
     assert read_config(member_dir(par, 1)) == read_config(member_dir(ensemble_run, 1))
     for d_seq, d_par in ((ensemble_run, par), (member_dir(ensemble_run, 1), member_dir(par, 1))):
@@ -131,7 +143,7 @@ def test_a_missing_or_foreign_member_is_named(ensemble_run, tmp_path):
         _ = load_run(tmp_path / "run2").member_runs
 
 
-def test_raw_variants_are_derived_member_by_member(ensemble_run, tmp_path):
+def test_raw_variants_are_derived_member_by_member(ensemble_run, tmp_path, monkeypatch):
     out = derive_stage4_variant(ensemble_run, "none", tmp_path / "raw_r", name="raw_r", progress=False)
     raw = load_run(out)
     assert raw.is_ensemble and raw.role == "raw_r" and len(raw.member_runs) == 2
@@ -145,8 +157,10 @@ def test_raw_variants_are_derived_member_by_member(ensemble_run, tmp_path):
 
     from inference.checkpoint import load_stage
 
+    pools = _count_pools(monkeypatch)
     par = derive_stage4_variant(ensemble_run, "none", tmp_path / "raw_r_par", name="raw_r", progress=False,
                                 workers=2)
+    assert pools == [(2, 2)]
     for d_seq, d_par in ((out, par), (member_dir(out, 1), member_dir(par, 1))):
         assert read_config(d_seq) == read_config(d_par)
         a, b = load_stage(d_seq, 4)["state_dict"], load_stage(d_par, 4)["state_dict"]

@@ -292,7 +292,7 @@ def test_segmented_free_run_has_the_whole_rollouts_windows_and_a_truncated_gradi
 
 
 @pytest.mark.parametrize("cell,relative", [("gru", False), ("lstm", True)])
-def test_segment_starts_by_the_compiled_mirrors_are_torchs(cell, relative):
+def test_segment_starts_by_the_compiled_mirrors_are_torchs(cell, relative, monkeypatch):
     """The no-gradient pass that finds the segments' start states runs on the numpy mirrors
     (compiled kernels) where they are on: the same states and last frames as torch's own
     rollout, to float32 rounding, with noise and sampled latents."""
@@ -308,9 +308,14 @@ def test_segment_starts_by_the_compiled_mirrors_are_torchs(cell, relative):
     eps = torch.randn(B, T_ - 1, Z)
     state = m.step(m.initial_state(B), xr0, u[:, 0])
     kw = dict(relative=relative, eps=eps, stride=1, every=5, noise=noise)
+    calls = []
+    mirrors = EmbodimentMapping._segment_starts_lean
+    monkeypatch.setattr(EmbodimentMapping, "_segment_starts_lean",
+                        lambda self, *a, **k: calls.append(1) or mirrors(self, *a, **k))
     fast = m._segment_starts(state, xr0, u, emb, T_ - 1, **kw)
     with kernels.disabled():
         slow = m._segment_starts(state, xr0, u, emb, T_ - 1, **kw)
+    assert calls == [1]                    # the mirrors computed the first, torch the second
     assert len(fast) == len(slow) == 6
     flat = (lambda s: s if isinstance(s, tuple) else (s,))
     for (sf, lf), (ss, ls) in zip(fast, slow):
