@@ -109,7 +109,10 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
     human_norm = h_train.fit_normaliser(list(streams), share=share)
     robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
     augmented = augmented_hri(hri_split.train, v)
-    extra = (hri_split.train, hri_split.val) if v.data.dynamics_data in ("both", "hhi_then_hri") else (None, None)
+    extra = (None, None)
+    if v.data.dynamics_data in ("both", "hhi_then_hri"):
+        humans = augmented if (v.data.dynamics_hri_augmented and augmented is not None) else hri_split.train
+        extra = (humans, hri_split.val)
     h_aug = dynamics_augmented(h_train, streams, v) if v.data.dynamics_augment_copies else None
     return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented,
                     *extra, human_augmented=h_aug)

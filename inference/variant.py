@@ -10,7 +10,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
-  ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``synthetic_scale``
+  ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
@@ -70,6 +70,11 @@ class DataSpec:
     embedding_finetune_steps: int = bounded(0, lo=0)
     #: "both": the weight of the HRI humans' terms in stages 1-2 relative to the pairs' (1: equal per frame)
     hri_dynamics_weight: float = bounded(1.0, lo=0.0)
+    #: "both" / "hhi_then_hri": stages 1-2 see the HRI humans of what stages 3-4 are fitted on --
+    #: the training trials and their augmented copies (hri_augment_copies, speed_augment) -- instead
+    #: of the training trials alone (False), so that the d read from a copy's person by the frozen
+    #: stage 2 in stage 4 was fitted on such people too. Validation trials are never augmented
+    dynamics_hri_augmented: bool = False
     #: training-time speed augmentation of the human-robot training trials (stages 3-4): copies
     #: played ``speed_copies`` speeds evenly spread over 1 +- speed_augment (0: none); the
     #: person and the robot are sped up together, as a faster or slower partner would be

@@ -349,3 +349,24 @@ def test_hri_augmentation_changes_the_person_and_keeps_the_robots_answer():
     fit = prepare(both, hhi, hri).hri_fit
     ids = [str(r.trial) for r in fit]
     assert len(ids) == len(set(ids)) == 5 * len(data.hri_train)
+
+
+def test_dynamics_fine_tuning_can_see_the_augmented_hri_humans():
+    """``data.dynamics_hri_augmented``: the HRI humans that stages 1-2 are fine-tuned on (and that
+    ``dynamics_data = "both"`` mixes in) are what stages 3-4 are fitted on -- the training trials
+    and their person-augmented copies -- where it is off, the training trials alone; validation
+    trials are never augmented; without copies declared the flag changes nothing."""
+    import dataclasses
+
+    from inference.data import prepare
+
+    for source in ("hhi_then_hri", "both"):
+        v, hhi, hri, data, _ = _prepared_with_and_without("hri_augment_copies", 0.25, hri_augment_copies=2,
+                                                          hri_yaw_deg=20.0, dynamics_data=source)
+        ids = lambda ds: [str(r.trial) for r in ds]   # noqa: E731
+        assert ids(data.dynamics_hri_train) == ids(data.hri_train)
+        on = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, dynamics_hri_augmented=True)), hhi, hri)
+        assert ids(on.dynamics_hri_train) == ids(on.hri_fit) and len(on.dynamics_hri_train) == 3 * len(on.hri_train)
+        assert ids(on.dynamics_hri_val) == ids(data.dynamics_hri_val) == ids(data.hri_val)
+        bare = dataclasses.replace(v.data, dynamics_hri_augmented=True, hri_augment_copies=0)
+        assert ids(prepare(dataclasses.replace(v, data=bare), hhi, hri).dynamics_hri_train) == ids(data.hri_train)
