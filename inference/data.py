@@ -18,7 +18,7 @@ import torch
 from recordings import InteractionDataset, Normaliser, load
 from recordings.errors import DataError
 from recordings.synthetic import synth_human_human, synth_human_robot
-from recordings.transforms import scale_arm, shoulder_frame
+from recordings.transforms import canonical_arm, scale_arm, shoulder_frame
 
 from .variant import Variant
 
@@ -38,6 +38,8 @@ def prepare_humans(ds: InteractionDataset, v: Variant) -> InteractionDataset:
     if v.data.scale_arm:
         frames = v.data.arm_scale_frames
         ds = ds.map(lambda r: scale_arm(r, frames=frames))
+    if v.data.canonical_arm:
+        ds = ds.map(canonical_arm)
     return ds
 
 
@@ -46,7 +48,7 @@ def online_representation(v: Variant):
     from recordings.transforms import OnlineHumanFrame
 
     return OnlineHumanFrame(shoulder=v.data.human_frame == "shoulder", scale=v.data.scale_arm,
-                            frames=v.data.arm_scale_frames)
+                            frames=v.data.arm_scale_frames, canonical=v.data.canonical_arm)
 
 
 def training_trials(ds: InteractionDataset) -> InteractionDataset:
@@ -133,7 +135,13 @@ def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Vari
                            speed_centre=d.dynamics_speed_centre, reach=d.dynamics_reach,
                            segment_ratio=d.dynamics_segment_ratio, still_s=d.dynamics_still_s,
                            rng=np.random.default_rng([v.seed, 14]))
-    return InteractionDataset(list(ds) + copies, name=ds.name)
+    return InteractionDataset(list(ds) + _canonical(copies, v), name=ds.name)
+
+
+def _canonical(recs: list, v: Variant) -> list:
+    """``data.canonical_arm``: augmented copies put back into the canonical arm (a re-proportioned
+    copy's segment directions are its original's: it becomes that arm again)."""
+    return [canonical_arm(r) for r in recs] if v.data.canonical_arm else recs
 
 
 def hri_person_copies(ds: InteractionDataset, v: Variant) -> list:
@@ -143,9 +151,9 @@ def hri_person_copies(ds: InteractionDataset, v: Variant) -> list:
     one: stages 3-4 learn that the same answer belongs to the same gesture by a person who
     stands or is built a little differently. Ids end in ``~k``."""
     d = v.data
-    return people_copies(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
-                         pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
-                         rng=np.random.default_rng([v.seed, 13]))
+    return _canonical(people_copies(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
+                                    pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
+                                    rng=np.random.default_rng([v.seed, 13])), v)
 
 
 def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,

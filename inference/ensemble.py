@@ -301,7 +301,8 @@ def check_compatible(runs) -> None:
     """Refuse runs that cannot act as one method (naming the run and what differs): the rate,
     the window, the human representation and the robot's joint ranges must agree."""
     first = runs[0]
-    rep = lambda r: (r.variant.data.human_frame, r.variant.data.scale_arm, r.variant.data.arm_scale_frames)
+    rep = lambda r: (r.variant.data.human_frame, r.variant.data.scale_arm, r.variant.data.arm_scale_frames,  # noqa: E731
+                     r.variant.data.canonical_arm)
     for r in runs[1:]:
         for what, a, b in (("rate_hz", first.rate_hz, r.rate_hz), ("window", first.variant.window, r.variant.window),
                            ("human representation", rep(first), rep(r))):

@@ -235,7 +235,7 @@ def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw) -> None:
         "human_streams": list(data.human_streams),
         "rate_hz": float(v.rate_hz),
         "representation": {"human_frame": v.data.human_frame, "scale_arm": v.data.scale_arm,
-                           "arm_scale_frames": v.data.arm_scale_frames,
+                           "arm_scale_frames": v.data.arm_scale_frames, "canonical_arm": v.data.canonical_arm,
                            "note": "human streams relative to the shoulder at the first frame, scaled causally to "
                                    "the reference arm length (recordings.transforms)"},
         "joint_ranges_rad": channel_ranges(train, "robot").tolist(),

@@ -8,7 +8,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
 * top level: ``name``, ``seed``, ``members``, ``members_predictive``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
-  ``arm_scale_frames``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
+  ``arm_scale_frames``, ``canonical_arm``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
@@ -55,6 +55,10 @@ class DataSpec:
     scale_arm: bool = True            #: rescale each human to a reference arm length (HHI <-> HRI transfer)
     #: frames over which the (causal) arm scale is estimated, then fixed (20 = 0.5 s at 40 Hz)
     arm_scale_frames: int = bounded(20, lo=1)
+    #: every frame's arm rebuilt along its segments' directions with fixed lengths (after the
+    #: scale; recordings.transforms.canonical_arm): the two sets' proportions and a tracker's
+    #: bone-length jitter leave the representation (issue 14). False: the recorded segments
+    canonical_arm: bool = False
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
     #: what stages 1-2 are fitted on: "hhi" (the human-human pairs, the paper), "hri" (the
     #: human-robot trials' humans alone), or "both" (the pairs plus the HRI humans as

@@ -11,7 +11,11 @@ are put into the same representation:
   equals a reference length. The scale is causal: at frame ``t`` it is computed from the
   frames up to ``t`` (at most the first ``frames`` of them, after which it is fixed), so
   the same transform can run online, frame by frame (:class:`OnlineHumanFrame`), and
-  no frame is ever scaled by what comes after it.
+  no frame is ever scaled by what comes after it;
+* :func:`canonical_arm` (optional) -- every frame's arm rebuilt from its segments'
+  directions with fixed segment lengths (:data:`CANONICAL_SEGMENTS_M`): the two sets'
+  proportions (upper arm : forearm 1.08 in NuiSI, 0.77 in the YuMi file) and a tracker's
+  bone-length jitter leave the representation; only where the arm points stays.
 """
 from __future__ import annotations
 
@@ -26,6 +30,8 @@ from .recording import Recording
 #: Reference arm length (upper arm + forearm, m) that :func:`scale_arm` normalises to.
 REFERENCE_ARM_M = 0.55
 HUMAN_STREAMS = ("human", "partner")
+#: Upper-arm and forearm lengths (m) of :func:`canonical_arm`'s arm: half the reference arm each.
+CANONICAL_SEGMENTS_M = (REFERENCE_ARM_M / 2, REFERENCE_ARM_M / 2)
 
 
 def _check(rec: Recording, stream: str) -> np.ndarray:
@@ -89,6 +95,41 @@ def scale_arm(rec: Recording, streams=HUMAN_STREAMS, reference_m: float = REFERE
                 raise DataError(f"degenerate arm (median length {length:.4f} m over the first {frames} frames)",
                                 source=rec.source, field=s, trial=rec.trial)
             out[s] = (x * causal_arm_scale(x, frames, reference_m)[:, None]).astype(x.dtype)
+    return rec.with_streams(out)
+
+
+def _unit(v: np.ndarray, stream: str, rec: Recording | None) -> np.ndarray:
+    """Rows of ``v (T, 3)`` scaled to unit length (NaN rows stay NaN); a zero-length segment is an error."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    bad = np.isfinite(n[..., 0]) & ~(n[..., 0] > 1e-6)
+    if bad.any():
+        where = "" if rec is None else f" (frame {int(np.flatnonzero(bad)[0])})"
+        raise DataError(f"an arm segment of zero length{where}: its direction is undefined",
+                        source=None if rec is None else rec.source, field=stream,
+                        trial=None if rec is None else rec.trial)
+    return v / n
+
+
+def canonical_segments(x: np.ndarray, segments_m=CANONICAL_SEGMENTS_M, *, stream: str = "human",
+                       rec: Recording | None = None) -> np.ndarray:
+    """``(T, 9) -> (T, 9)``: the shoulder kept, the elbow at ``segments_m[0]`` along the
+    shoulder-elbow direction, the wrist ``segments_m[1]`` further along the elbow-wrist direction."""
+    x = np.asarray(x)
+    sh = x[:, 0:3].astype(float)
+    up = _unit(x[:, 3:6] - x[:, 0:3], stream, rec)
+    fo = _unit(x[:, 6:9] - x[:, 3:6], stream, rec)
+    el = sh + segments_m[0] * up
+    return np.concatenate([sh, el, el + segments_m[1] * fo], 1).astype(x.dtype)
+
+
+def canonical_arm(rec: Recording, streams=HUMAN_STREAMS, segments_m=CANONICAL_SEGMENTS_M) -> Recording:
+    """Every human stream's arm rebuilt, frame by frame, with the segment lengths ``segments_m``
+    (upper arm, forearm; m) along its recorded segment directions (:func:`canonical_segments`):
+    the same pose for arms of any proportions. Per frame, so causal."""
+    out = dict(rec.streams)
+    for s in streams:
+        if s in rec.streams:
+            out[s] = canonical_segments(_check(rec, s), segments_m, stream=s, rec=rec)
     return rec.with_streams(out)
 
 
@@ -174,14 +215,16 @@ class OnlineHumanFrame:
     """The human representation applied frame by frame, causally (the online loop).
 
     ``shoulder``: positions relative to the shoulder at the first finite frame; ``scale``:
-    the causal arm scale of :func:`causal_arm_scale`. ``frame (9,)`` as recorded ->
-    ``(9,)`` in the model's representation (NaN in, NaN out). Fed a whole trial frame by
-    frame it gives exactly what :func:`shoulder_frame` then :func:`scale_arm` give.
+    the causal arm scale of :func:`causal_arm_scale`; ``canonical``: the arm rebuilt with the
+    segments of :func:`canonical_arm`. ``frame (9,)`` as recorded -> ``(9,)`` in the model's
+    representation (NaN in, NaN out). Fed a whole trial frame by frame it gives exactly what
+    :func:`shoulder_frame`, :func:`scale_arm` (then :func:`canonical_arm`) give.
     """
 
     def __init__(self, *, shoulder: bool = True, scale: bool = True, frames: int = SCALE_FRAMES,
-                 reference_m: float = REFERENCE_ARM_M):
+                 reference_m: float = REFERENCE_ARM_M, canonical: bool = False):
         self.shoulder, self.scale, self.frames, self.reference_m = shoulder, scale, frames, reference_m
+        self.canonical = canonical
         self.reset()
 
     def reset(self) -> None:
@@ -201,4 +244,13 @@ class OnlineHumanFrame:
             self.factor = self.reference_m / max(statistics.median(self.lengths), 1e-3)
         if self.shoulder:       # one or two array operations per frame once the scale is settled (the 40 Hz loop)
             x = x - self.origin
-        return x * self.factor if self.scale else x
+        x = x * self.factor if self.scale else x
+        if self.canonical:
+            p = x.tolist()
+            lu, lf = math.dist(p[0:3], p[3:6]), math.dist(p[3:6], p[6:9])
+            if not (lu > 1e-6 and lf > 1e-6):
+                return np.full(9, np.nan)       # a degenerate frame: no direction to keep (imputed like a dropout)
+            a, b = CANONICAL_SEGMENTS_M
+            el = x[0:3] + (a / lu) * (x[3:6] - x[0:3])
+            x = np.concatenate([x[0:3], el, el + (b / lf) * (x[6:9] - x[3:6])])
+        return x

@@ -2,8 +2,11 @@
 import numpy as np
 
 from recordings import HUMAN_CHANNELS, Recording
-from recordings.transforms import (OnlineHumanFrame, causal_arm_scale, held_still, reduced_reach, reproportion_arm,
-                                   scale_arm, shoulder_frame, turn_about_origin)
+import pytest
+
+from recordings.errors import DataError
+from recordings.transforms import (CANONICAL_SEGMENTS_M, OnlineHumanFrame, canonical_arm, causal_arm_scale, held_still,
+                                   reduced_reach, reproportion_arm, scale_arm, shoulder_frame, turn_about_origin)
 
 
 def _arm(T=120, seed=0, length=0.4):
@@ -129,3 +132,33 @@ def test_slerp_stays_on_the_sphere_at_the_stated_angle_even_between_opposite_dir
         got = np.arccos(np.clip(np.sum(a * out, 1), -1, 1))
         assert np.allclose(got, f * full, atol=1e-6)
     assert np.allclose(_slerp(a, b, 1.0)[:2], b[:2])
+
+
+def test_the_canonical_arm_keeps_the_directions_and_sets_the_segments():
+    """``canonical_arm``: every frame's segments have the canonical lengths and the recorded
+    directions; two arms of other proportions pointing the same way become the same arm; frame
+    by frame online it equals the offline transform (after the shoulder frame and the scale);
+    a zero-length segment is an error naming the stream and frame (online: the frame is dropped)."""
+    x = scale_arm(shoulder_frame(_rec(_arm(seed=4))), frames=20).streams["human"]
+    y = canonical_arm(_rec(x)).streams["human"]
+    up, fo = y[:, 3:6] - y[:, 0:3], y[:, 6:9] - y[:, 3:6]
+    np.testing.assert_allclose(np.linalg.norm(up, axis=1), CANONICAL_SEGMENTS_M[0], atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(fo, axis=1), CANONICAL_SEGMENTS_M[1], atol=1e-5)
+    x_up, x_fo = x[:, 3:6] - x[:, 0:3], x[:, 6:9] - x[:, 3:6]
+    np.testing.assert_allclose(np.sum(up * x_up, 1), np.linalg.norm(up, axis=1) * np.linalg.norm(x_up, axis=1),
+                               rtol=1e-4)                                    # parallel: the same direction
+    np.testing.assert_allclose(np.sum(fo * x_fo, 1), np.linalg.norm(fo, axis=1) * np.linalg.norm(x_fo, axis=1),
+                               rtol=1e-4)
+    np.testing.assert_allclose(y[:, :3], x[:, :3])                           # the shoulder stays
+    other = reproportion_arm(_rec(x), "human", upper=1.3, fore=0.7)
+    np.testing.assert_allclose(canonical_arm(other).streams["human"], y, atol=1e-5)
+    assert not np.allclose(other.streams["human"], x, atol=1e-3)
+    raw = _arm(seed=4)
+    rep = OnlineHumanFrame(frames=20, canonical=True)
+    np.testing.assert_allclose(np.stack([rep(f) for f in raw]), y, atol=1e-5)
+    assert np.all(np.isnan(rep(np.full(9, np.nan))))
+    flat = raw.copy()
+    flat[5, 3:6] = flat[5, 0:3]
+    assert np.all(np.isnan(rep(flat[5])))                                    # online: a degenerate frame is dropped
+    with pytest.raises(DataError, match="zero length.*frame 5"):
+        canonical_arm(_rec(flat))
