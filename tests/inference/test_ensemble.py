@@ -62,7 +62,7 @@ def test_members_must_agree():
         EnsemblePredictor([Constant(1.0)])
     with pytest.raises(ValueError, match="window"):
         EnsemblePredictor([Constant(1.0, window=10), Constant(1.0, window=5)])
-    data = SimpleNamespace(human_frame="shoulder", scale_arm=True, arm_scale_frames=20)
+    data = SimpleNamespace(human_frame="shoulder", scale_arm=True, arm_scale_frames=20, canonical_arm=False)
     a = SimpleNamespace(path="a", rate_hz=40.0, variant=SimpleNamespace(window=10, data=data), joint_ranges=np.ones(7))
     b = SimpleNamespace(**{**vars(a), "path": "b", "rate_hz": 30.0})
     with pytest.raises(ValueError, match="run b: rate_hz"):
@@ -70,6 +70,10 @@ def test_members_must_agree():
     c = SimpleNamespace(**{**vars(a), "path": "c", "joint_ranges": 2 * np.ones(7)})
     with pytest.raises(ValueError, match="run c: joint ranges"):
         check_compatible([a, c])
+    e = SimpleNamespace(**{**vars(a), "path": "e",
+                           "variant": SimpleNamespace(window=10, data=SimpleNamespace(**{**vars(data), "canonical_arm": True}))})
+    with pytest.raises(ValueError, match="run e: human representation"):
+        check_compatible([a, e])
     check_compatible([a, SimpleNamespace(**{**vars(a), "path": "d"})])
 
 
