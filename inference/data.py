@@ -151,9 +151,9 @@ def hri_person_copies(ds: InteractionDataset, v: Variant) -> list:
     one: stages 3-4 learn that the same answer belongs to the same gesture by a person who
     stands or is built a little differently. Ids end in ``~k``."""
     d = v.data
-    return _canonical(people_copies(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
-                                    pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
-                                    rng=np.random.default_rng([v.seed, 13])), v)
+    return people_copies(ds, ("human",), copies=d.hri_augment_copies, yaw_deg=d.hri_yaw_deg,
+                         pitch_deg=d.hri_pitch_deg, speed=0.0, segment_ratio=d.hri_segment_ratio,
+                         rng=np.random.default_rng([v.seed, 13]))
 
 
 def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,
@@ -197,15 +197,15 @@ def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: i
 def augmented_hri(train: InteractionDataset, v: Variant) -> InteractionDataset | None:
     """What stages 3-4 are fitted on beyond the training trials: the speed-augmented copies
     (``data.speed_augment``) and the copies with a changed person (``data.hri_augment_copies``),
-    both of the recorded trials; ``None`` where neither is declared."""
+    both of the recorded trials (put back into the canonical arm where ``data.canonical_arm``);
+    ``None`` where neither is declared."""
     speed, people = v.data.speed_augment > 0, bool(v.data.hri_augment_copies)
     if not (speed or people):
         return None
     base = speed_augmented(train, v) if speed else train
-    if not people:
-        return base
-    name = f"{train.name} (augmented)" if speed else train.name
-    return InteractionDataset(list(base) + hri_person_copies(train, v), name=name)
+    copies = list(base)[len(train):] + (hri_person_copies(train, v) if people else [])
+    name = base.name if not people else f"{train.name} (augmented)" if speed else train.name
+    return InteractionDataset(list(train) + _canonical(copies, v), name=name)
 
 
 def speeds(v: Variant) -> list[float]:

@@ -370,3 +370,31 @@ def test_dynamics_fine_tuning_can_see_the_augmented_hri_humans():
         assert ids(on.dynamics_hri_val) == ids(data.dynamics_hri_val) == ids(data.hri_val)
         bare = dataclasses.replace(v.data, dynamics_hri_augmented=True, hri_augment_copies=0)
         assert ids(prepare(dataclasses.replace(v, data=bare), hhi, hri).dynamics_hri_train) == ids(data.hri_train)
+
+
+def test_the_canonical_arm_holds_for_every_augmented_copy():
+    """``data.canonical_arm``: the recorded trials and every augmented copy (stages 1-2's
+    re-proportioned pairs, stages 3-4's re-proportioned people and speed copies) have the
+    canonical segment lengths; without the option the re-proportioned copies do not."""
+    import dataclasses
+
+    import numpy as np
+
+    from inference.data import prepare
+    from recordings.transforms import CANONICAL_SEGMENTS_M
+
+    def lengths(ds, stream):
+        x = np.concatenate([r.streams[stream] for r in ds])
+        return np.linalg.norm(x[:, 3:6] - x[:, 0:3], axis=1), np.linalg.norm(x[:, 6:9] - x[:, 3:6], axis=1)
+
+    fields = dict(hri_augment_copies=2, hri_segment_ratio=0.2, speed_augment=0.2, speed_copies=2,
+                  dynamics_augment_copies=2, dynamics_segment_ratio=0.2)
+    v, hhi, hri, plain, _ = _prepared_with_and_without("hri_augment_copies", 0.25, **fields)
+    on = prepare(dataclasses.replace(v, data=dataclasses.replace(v.data, canonical_arm=True)), hhi, hri)
+    assert len(on.hri_fit) == len(plain.hri_fit) == 5 * len(on.hri_train)
+    for ds, stream in ((on.hri_fit, "human"), (on.human_fit, "human"), (on.human_fit, "partner"),
+                       (on.hri_val, "human")):
+        up, fo = lengths(ds, stream)
+        np.testing.assert_allclose(up, CANONICAL_SEGMENTS_M[0], atol=1e-4)
+        np.testing.assert_allclose(fo, CANONICAL_SEGMENTS_M[1], atol=1e-4)
+    assert np.ptp(lengths(plain.hri_fit, "human")[0]) > 0.01          # the copies' arms differ without it

@@ -1,9 +1,8 @@
 """The human representation is causal: no frame is transformed by what comes after it."""
 import numpy as np
-
-from recordings import HUMAN_CHANNELS, Recording
 import pytest
 
+from recordings import HUMAN_CHANNELS, Recording
 from recordings.errors import DataError
 from recordings.transforms import (CANONICAL_SEGMENTS_M, OnlineHumanFrame, canonical_arm, causal_arm_scale, held_still,
                                    reduced_reach, reproportion_arm, scale_arm, shoulder_frame, turn_about_origin)
