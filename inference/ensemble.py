@@ -113,20 +113,22 @@ class EnsemblePredictor:
             self.stacked.sync(self.members, only=i)
         return self.members[i]
 
-    def observe(self, human, robot) -> bool:
+    def observe(self, human, robot, *, tick: bool = True) -> bool:
         if self.stacked is not None:
             self._synced = False
-            return self.stacked.observe(human, robot)
-        oks = [m.observe(human, robot) for m in self.members]
+            return self.stacked.observe(human, robot, tick=tick)
+        kw = {} if tick else {"tick": False}     # members that are no chains know no clock
+        oks = [m.observe(human, robot, **kw) for m in self.members]
         return all(oks)
 
-    def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
+    def observe_many(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
         if self.stacked is not None:
             self._synced = False
-            self.stacked.observe_many(human, robot)
+            self.stacked.observe_many(human, robot, tick=tick)
             return
+        kw = {} if tick else {"tick": False}
         for m in self.members:
-            m.observe_many(human, robot)
+            m.observe_many(human, robot, **kw)
 
     def advance(self, n: int) -> None:
         if self.stacked is not None:
@@ -202,7 +204,7 @@ class StackedMembers:
             if len({getattr(m, key) for m in members}) != 1:
                 return f"the members' {key} differ"
         c = [m.chain for m in members]
-        for key in ("input", "relative", "human_relative", "window"):
+        for key in ("input", "relative", "human_relative", "window", "clock"):
             if len({getattr(x, key) for x in c}) != 1:
                 return f"the members' chains differ in {key}"
         from pgm.lean import stack
@@ -220,7 +222,7 @@ class StackedMembers:
         c = [m.chain for m in members]
         self.chain = Chain(*(stack([getattr(x, part) for x in c]) for part in ("human", "dynamics", "robot", "embodiment")),
                            stage4_input=first.chain.input, relative=first.chain.relative, ops=first.ops,
-                           human_relative=first.chain.human_relative)
+                           human_relative=first.chain.human_relative, clock=first.chain.clock)
         self.ops, self.window = first.ops, first.window
         self.predicts_human = first.predicts_human
         self.stride, self.robot_stride, self.anchor, self.smoothing = (getattr(first, k) for k in self.SHARED)
@@ -244,7 +246,7 @@ class StackedMembers:
             self._cache = (self.state, win * self._rs + self._rm)
         return self._cache[1]
 
-    def observe(self, human, robot) -> bool:
+    def observe(self, human, robot, *, tick: bool = True) -> bool:
         robot = np.asarray(robot, np.float64)
         if self.anchor:
             self.residual = robot - self._mean_windows()[:, 0]
@@ -252,10 +254,10 @@ class StackedMembers:
         ok = human is not None and bool(np.isfinite(human).all())
         xh = (np.asarray(human, np.float64) - self.hm) / self.hs if ok else self.state.last_human
         if self.anchor:     # as ChainPredictor.observe: the next mean windows in the same call
-            self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok)
+            self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok, tick=tick)
             self._cache = (self.state, win * self._rs + self._rm)
         else:
-            self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
+            self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok, tick=tick)
         self.frames += 1
         self.missing += int(not ok)
         return ok
@@ -263,10 +265,10 @@ class StackedMembers:
     #: the anchoring split of ChainPredictor (the last frame observed alone), around _observe_block
     observe_many = ChainPredictor.observe_many
 
-    def _observe_block(self, human: np.ndarray, robot: np.ndarray) -> None:
+    def _observe_block(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
         xh = (np.asarray(human, np.float64)[None] - self.hm[:, None]) / self.hs[:, None]     # (K, L, Dh)
         xr = (np.asarray(robot, np.float64)[None] - self.rm[:, None]) / self.rs[:, None]
-        self.state, _ = self.chain.observe(self.state, xh, xr)
+        self.state, _ = self.chain.observe(self.state, xh, xr, tick=tick)
         self.frames += len(robot)
 
     #: ChainPredictor's: the stacked state consumes the members' own mean predictions

@@ -144,40 +144,42 @@ class ChainPredictor:
                                  else np.zeros((horizon, 1)))
         return self._decays[key]
 
-    def observe(self, human, robot) -> bool:
-        """Consume one frame; returns False when the human frame was missing (not consumed)."""
+    def observe(self, human, robot, *, tick: bool = True) -> bool:
+        """Consume one frame; returns False when the human frame was missing (not consumed).
+        ``tick = False``: a priming frame, which the interaction clock (``model.stage4_clock_s``)
+        does not count."""
         if self.anchor:
             self.residual = np.asarray(robot, np.float64) - self._expected_next()
         xr = self._norm(robot, self.rm, self.rs)
         ok = human is not None and bool(np.all(np.isfinite(human)))
         xh = self._norm(human, self.hm, self.hs) if ok else self.state.last_human
         if self.anchor:     # the next mean window is needed (the next residual, the loop's command): one call
-            self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok)
+            self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok, tick=tick)
             self._cache = (self.state, self._denorm(win[0], self.rm, self.rs))
         else:
-            self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok)
+            self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok, tick=tick)
         self.frames += 1
         self.missing += int(not ok)
         return ok
 
-    def observe_many(self, human: np.ndarray, robot: np.ndarray) -> None:
-        """Consume ``(L, Dh)``, ``(L, Dr)`` frames (all present) in one call."""
+    def observe_many(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
+        """Consume ``(L, Dh)``, ``(L, Dr)`` frames (all present) in one call (``tick``: as :meth:`observe`'s)."""
         if self.anchor and len(robot):   # the residual of the last frame, as observing frame by frame leaves it
             tau, self.anchor = self.anchor, 0.0
             try:
-                self.observe_many(human[:-1], robot[:-1])
+                self.observe_many(human[:-1], robot[:-1], tick=tick)
             finally:
                 self.anchor = tau
-            self.observe(human[-1], robot[-1])
+            self.observe(human[-1], robot[-1], tick=tick)
             return
         if len(robot):
-            self._observe_block(human, robot)
+            self._observe_block(human, robot, tick=tick)
 
-    def _observe_block(self, human: np.ndarray, robot: np.ndarray) -> None:
+    def _observe_block(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
         """``observe_many`` without anchoring: ``L >= 1`` present frames through the chain at once."""
         xh = self.ops.asarray((np.asarray(human, np.float64) - self.hm) / self.hs, like=self._like)[None]
         xr = self.ops.asarray((np.asarray(robot, np.float64) - self.rm) / self.rs, like=self._like)[None]
-        self.state, _ = self.chain.observe(self.state, xh, xr)
+        self.state, _ = self.chain.observe(self.state, xh, xr, tick=tick)
         self.frames += len(robot)
 
     def advance(self, n: int) -> None:

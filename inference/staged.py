@@ -17,7 +17,9 @@ import numpy as np
 import torch
 
 from pgm import EmbodimentMapping, MotionEmbedding, TaskDynamics
+from pgm.clock import clock_features, clock_taus
 from pgm.dynamics import select
+from pgm.ops import TORCH
 from recordings import Normaliser
 
 from . import checkpoint as ckpt
@@ -44,7 +46,9 @@ class Models:
 
 
 def stage4_input_dim(v: Variant, human_channels: int) -> int:
-    return {"dynamics": v.model.d_dim, "human_raw": human_channels, "none": 0}[v.model.stage4_input]
+    """Channels of stage 4's input ``u``: the stage-4 input's, plus the clock's (:mod:`pgm.clock`)."""
+    base = {"dynamics": v.model.d_dim, "human_raw": human_channels, "none": 0}[v.model.stage4_input]
+    return base + len(clock_taus(v.model.stage4_clock_s, v.rate_hz))
 
 
 def build_models(v: Variant, human_channels: int, robot_channels: int) -> Models:
@@ -232,7 +236,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         P = m.rollout_prime_frames
         if P:        # primed: stage 2 reads the first frame P more times, as the primed loop does
             xh = torch.cat([xh[:, :1].expand(-1, P, -1), xh], 1)
-        u, u_scale = human_input(v, models, xh, scale=True)
+        u, u_scale = human_input(v, models, xh, scale=True, prime=P)
         prime = None
         if P:
             prime, u, u_scale = u[:, :P], u[:, P:], u_scale[:, P:]
@@ -336,10 +340,12 @@ def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: f
 
 
 @torch.no_grad()
-def human_input(v: Variant, models: Models, xh: torch.Tensor, *, scale: bool = False):
+def human_input(v: Variant, models: Models, xh: torch.Tensor, *, scale: bool = False, prime: int = 0):
     """Stage 4's input stream ``u (B, T, U)`` from the normalised human frames ``xh (B, T, Dh)``;
     with ``scale``, also ``(u, u_scale)``: p(d_t | h_t)'s scale for ``dynamics``, ones for
-    ``human_raw`` (the units of ``model.stage4_input_noise``)."""
+    ``human_raw`` (the units of ``model.stage4_input_noise``). With the interaction clock
+    (``model.stage4_clock_s``) its features of frame ``t`` follow (:mod:`pgm.clock`; scale 0: never
+    perturbed), counted from frame ``prime`` (the first ``prime`` frames are priming frames: 0)."""
     kind = v.model.stage4_input
     if kind == "dynamics":
         loc, sd = models.dynamics.dynamics(xh)
@@ -347,6 +353,12 @@ def human_input(v: Variant, models: Models, xh: torch.Tensor, *, scale: bool = F
         loc, sd = xh, torch.ones_like(xh)
     else:
         loc = sd = xh.new_zeros(xh.shape[:2] + (0,))
+    taus = clock_taus(v.model.stage4_clock_s, v.rate_hz)
+    if taus:
+        B, T = xh.shape[:2]
+        frames = (torch.arange(T, dtype=xh.dtype, device=xh.device) - prime).clamp(min=0.0)
+        c = clock_features(frames[None, :, None].expand(B, T, 1), taus, TORCH)
+        loc, sd = torch.cat([loc, c], -1), torch.cat([sd, torch.zeros_like(c)], -1)
     return (loc, sd) if scale else loc
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from pgm.chain import Chain
+from pgm.clock import clock_taus
 from pgm.lean import lean
 from pgm.ops import NUMPY, TORCH
 from recordings import InteractionDataset, Recording
@@ -108,7 +109,8 @@ class TrainedRun:
             self._chains[backend] = Chain(*stages, stage4_input=self.variant.model.stage4_input,
                                           relative=self.variant.model.window_origin == "previous_frame",
                                           human_relative=self.variant.human_origin == "previous_frame",
-                                          ops=NUMPY if backend == "numpy" else TORCH)
+                                          ops=NUMPY if backend == "numpy" else TORCH,
+                                          clock=clock_taus(self.variant.model.stage4_clock_s, self.variant.rate_hz))
         return self._chains[backend]
 
     # ------------------------------------------------------------ members

@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``
+  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``, ``stage4_clock_s``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -187,6 +187,11 @@ class ModelSpec:
     #: return to the demonstration from states its own errors lead to (as DART perturbs a
     #: demonstrator); the scored windows are the recorded ones. No effect when teacher forced
     rollout_feedback_noise: float = bounded(0.0, lo=0.0)
+    #: the interaction clock (ours, issue 13; 0: off): stage 4's robot cell also reads how long the
+    #: interaction has run, as exp(-t / tau) for tau = (0.5, 1, 2) x this many seconds (pgm.clock),
+    #: counted from the trial's first frame (priming frames read 0). Causal: an online loop knows
+    #: how many frames it has run
+    stage4_clock_s: float = bounded(0.0, lo=0.0)
 
 
 @dataclass(frozen=True)

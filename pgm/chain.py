@@ -32,6 +32,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .clock import clock_features
+
 MODES = ("mean", "sample", "paths")
 
 
@@ -43,11 +45,13 @@ class ChainState:
     robot: object
     last_human: object      # (B, Dh) the last human frame consumed (normalised)
     last_robot: object      # (B, Dr)
+    clock: object = None    # (B, 1) frames consumed since the interaction began (a chain with a clock)
 
     def select(self, ops, idx) -> "ChainState":
         """The chains ``idx`` (repeats allowed)."""
         return ChainState(_map(self.human, lambda s: ops.take(s, idx)), _map(self.robot, lambda s: ops.take(s, idx)),
-                          ops.take(self.last_human, idx), ops.take(self.last_robot, idx))
+                          ops.take(self.last_human, idx), ops.take(self.last_robot, idx),
+                          None if self.clock is None else ops.take(self.clock, idx))
 
     @staticmethod
     def cat(ops, states: list["ChainState"]) -> "ChainState":
@@ -55,8 +59,12 @@ class ChainState:
             if isinstance(parts[0], tuple):
                 return tuple(ops.concat0([p[i] for p in parts]) for i in range(len(parts[0])))
             return ops.concat0(parts)
+        clocks = [s.clock for s in states]
+        if any(c is None for c in clocks) and not all(c is None for c in clocks):
+            raise ValueError("ChainState.cat: states with and without a clock")
         return ChainState(cat([s.human for s in states]), cat([s.robot for s in states]),
-                          ops.concat0([s.last_human for s in states]), ops.concat0([s.last_robot for s in states]))
+                          ops.concat0([s.last_human for s in states]), ops.concat0([s.last_robot for s in states]),
+                          None if clocks[0] is None else ops.concat0(clocks))
 
     @property
     def batch(self) -> int:
@@ -104,12 +112,15 @@ class Chain:
         relative: windows measured from the previous frame (``window_origin``).
         human_relative: the same for the human's windows alone (default: ``relative``).
         ops: the array operations of the stages' library (:mod:`pgm.ops`).
+        clock: the time constants (frames) of the interaction clock fed to the robot cell beside
+            ``u`` (:mod:`pgm.clock`, ``model.stage4_clock_s``; ``()``: none).
     """
 
     def __init__(self, human, dynamics, robot, embodiment, *, stage4_input: str, relative: bool, ops,
-                 human_relative: bool | None = None):
+                 human_relative: bool | None = None, clock: tuple = ()):
         self.human, self.dynamics, self.robot, self.embodiment = human, dynamics, robot, embodiment
         self.input, self.relative, self.ops = stage4_input, relative, ops
+        self.clock = tuple(float(t) for t in clock)
         self.human_relative = relative if human_relative is None else human_relative
         self.window = robot.window
         self.Dh, self.Dr = dynamics.channels, embodiment.robot_channels
@@ -122,30 +133,38 @@ class Chain:
     def initial_state(self, B: int = 1, like=None) -> ChainState:
         ops = self.ops
         return ChainState(self.dynamics.initial_state(B, like=like), self.embodiment.initial_state(B, like=like),
-                          ops.zeros(B, self.Dh, like=like), ops.zeros(B, self.Dr, like=like))
+                          ops.zeros(B, self.Dh, like=like), ops.zeros(B, self.Dr, like=like),
+                          ops.zeros(B, 1, like=like) if self.clock else None)
 
     def robot_input(self, state: ChainState, xh, *, hold: bool = False):
-        """``u_{t-1}`` for the robot cell, from the human state *before* consuming ``x^h_{t-1}``."""
+        """``u_{t-1}`` for the robot cell, from the human state *before* consuming ``x^h_{t-1}``
+        (and, with a clock, the clock's features of the frames consumed before it)."""
         if self.input == "dynamics":
-            return self.dynamics.emit_loc(state.human)
-        if self.input == "human_raw":
-            return state.last_human if hold else xh
-        return self.ops.zeros(xh.shape[0], 0, like=xh)
+            u = self.dynamics.emit_loc(state.human)
+        elif self.input == "human_raw":
+            u = state.last_human if hold else xh
+        else:
+            u = self.ops.zeros(xh.shape[0], 0, like=xh)
+        if not self.clock:
+            return u
+        return self.ops.cat([u, clock_features(state.clock, self.clock, self.ops)])
 
-    def consume(self, state: ChainState, xh, xr, *, hold_human: bool = False) -> ChainState:
+    def consume(self, state: ChainState, xh, xr, *, hold_human: bool = False, tick: bool = True) -> ChainState:
         """Feed one frame ``xh (B, Dh)``, ``xr (B, Dr)`` to both recurrent states.
 
         ``hold_human``: the human frame is not new (a rollout of "Raw HR"/"Raw R", or a
         missing sensor frame): the human state is not advanced and "Raw HR" is fed the last
-        human frame consumed.
+        human frame consumed. ``tick = False``: the clock (if any) does not advance (a priming
+        frame: the time before the interaction began).
         """
         u = self.robot_input(state, xh, hold=hold_human)
         robot = self.embodiment.step(state.robot, xr, u)
+        clock = state.clock if state.clock is None or not tick else state.clock + 1.0
         if hold_human:
-            return ChainState(state.human, robot, state.last_human, xr)
-        return ChainState(self.dynamics.step(state.human, xh), robot, xh, xr)
+            return ChainState(state.human, robot, state.last_human, xr, clock)
+        return ChainState(self.dynamics.step(state.human, xh), robot, xh, xr, clock)
 
-    def consume_window(self, state: ChainState, xh, xr, *, hold_human: bool = False):
+    def consume_window(self, state: ChainState, xh, xr, *, hold_human: bool = False, tick: bool = True):
         """:meth:`consume` one frame, then the robot's mean window of the new state
         (:meth:`robot_window` with ``Draws("mean")``): ``(state', window (B, w, Dr))``. On the
         numpy mirrors of a GRU chain this is one compiled call (:func:`pgm.lean.fused_step`:
@@ -155,21 +174,22 @@ class Chain:
             from .lean import fused_step
 
             fused = self._fused = fused_step(self)
-        if fused is not None and fused.enabled():
+        if fused is not None and fused.enabled():         # (never with a clock: nothing to tick)
             return fused(state, xh, xr, hold_human)
-        state = self.consume(state, xh, xr, hold_human=hold_human)
+        state = self.consume(state, xh, xr, hold_human=hold_human, tick=tick)
         return state, self.robot_window(state, Draws(self.ops, "mean"))
 
-    def observe(self, state: ChainState, xh, xr, *, keep=()):
+    def observe(self, state: ChainState, xh, xr, *, keep=(), tick: bool = True):
         """Consume ``xh (B, L, Dh)``, ``xr (B, L, Dr)``; returns the final state and, for every
-        ``k`` in ``keep`` (in the caller's order, repeats allowed), the state after ``k`` frames."""
+        ``k`` in ``keep`` (in the caller's order, repeats allowed), the state after ``k`` frames.
+        ``tick``: as :meth:`consume`'s."""
         keep = list(keep)
         bad = [k for k in keep if not 0 <= k <= xr.shape[1]]
         if bad:
             raise ValueError(f"keep: frame counts {bad} outside 0..{xr.shape[1]}")
         at = {0: state} if 0 in keep else {}
         for t in range(xr.shape[1]):
-            state = self.consume(state, xh[:, t], xr[:, t])
+            state = self.consume(state, xh[:, t], xr[:, t], tick=tick)
             if t + 1 in keep:
                 at[t + 1] = state
         return state, [at[k] for k in keep]

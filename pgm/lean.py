@@ -244,7 +244,7 @@ def fused_step(chain):
     stages that are not numpy mirrors, LSTM cells. (The human's window origin plays no part:
     the human's window is not decoded.) Returns ``f(state, xh, xr, hold)``; the weights are
     the mirrors' own packs (:meth:`LeanMLP.packed`, :meth:`LeanRecurrent.packed`)."""
-    if not kernels.enabled or chain.ops is not NUMPY or chain.input not in _MODES:
+    if not kernels.enabled or chain.ops is not NUMPY or chain.input not in _MODES or chain.clock:
         return None
     dyn, emb, dec = chain.dynamics, chain.embodiment, chain.robot
     if not (isinstance(dyn, LeanDynamics) and isinstance(emb, LeanEmbodiment) and isinstance(dec, LeanEmbedding)):

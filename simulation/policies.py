@@ -128,8 +128,8 @@ class MethodPolicy:
         if not self._primed and frame is not None:     # the first present frame, held as if standing still
             h = np.broadcast_to(np.asarray(frame, float), (self.prime, len(frame)))
             r = np.broadcast_to(np.asarray(obs["robot"], float), (self.prime, len(obs["robot"])))
-            if hasattr(self.method, "observe_many"):
-                self.method.observe_many(h, r)
+            if hasattr(self.method, "observe_many"):     # priming frames: the interaction clock does not tick
+                self.method.observe_many(h, r, tick=False)
             else:
                 for a, b in zip(h, r):
                     self.method.observe(a, b)
