@@ -174,8 +174,8 @@ class Chain:
             from .lean import fused_step
 
             fused = self._fused = fused_step(self)
-        if fused is not None and fused.enabled():         # (never with a clock: nothing to tick)
-            return fused(state, xh, xr, hold_human)
+        if fused is not None and fused.enabled():
+            return fused(state, xh, xr, hold_human, tick)
         state = self.consume(state, xh, xr, hold_human=hold_human, tick=tick)
         return state, self.robot_window(state, Draws(self.ops, "mean"))
 

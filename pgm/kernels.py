@@ -129,7 +129,7 @@ def _mlp32(x, Ws, bs, acts):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
-                   dyn_cell, emb_cell, d_head, z_head, decoder, d_dim, z_dim):
+                   dyn_cell, emb_cell, d_head, z_head, decoder, d_dim, z_dim, extra):
     """One frame of :meth:`pgm.chain.Chain.consume` and the robot's mean window of the new
     state (:meth:`pgm.chain.Chain.robot_window`, ``Draws("mean")``) in one call, for GRU
     chains: ``hh, hr (B, H)`` the human and robot cells' states, ``xh (B, Dh)``, ``xr (B, Dr)``
@@ -137,7 +137,8 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
     human frame is not new; ``mode`` the robot's input (0 ``dynamics``: the mean ``d`` of the
     human state before the frame, 1 ``human_raw``, 2 ``none``); ``relative``: the window is a
     displacement from ``xr``. ``*_cell``: ``(W_ih, W_hh, b_ih, b_hh)``; heads and decoder:
-    ``(Ws, bs, acts)`` (:func:`pack`). Returns ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``,
+    ``(Ws, bs, acts)`` (:func:`pack`); ``extra (B, E)`` inputs of the robot cell after ``u``
+    (the interaction clock's features, :mod:`pgm.clock`; ``E = 0``: none). Returns ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``,
     float64."""
     B = xr.shape[0]
     dt = decoder[0][0].dtype
@@ -151,12 +152,15 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
         u = last_h.astype(dt) if hold else xh32
     else:
         u = np.empty((B, 0), dtype=dt)
-    inp = np.empty((B, Dr + u.shape[1]), dtype=dt)
+    U = u.shape[1]
+    inp = np.empty((B, Dr + U + extra.shape[1]), dtype=dt)
     for r in range(B):
         for j in range(Dr):
             inp[r, j] = xr[r, j]
-        for j in range(u.shape[1]):
+        for j in range(U):
             inp[r, Dr + j] = u[r, j]
+        for j in range(extra.shape[1]):
+            inp[r, Dr + U + j] = extra[r, j]
     hr2 = np.empty(hr32.shape, dtype=dt)
     _gru_into(inp, hr32, emb_cell[0], emb_cell[1], emb_cell[2], emb_cell[3], hr2)
     if hold:

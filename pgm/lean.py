@@ -19,6 +19,7 @@ import torch
 
 from . import kernels
 from .chain import ChainState
+from .clock import clock_features
 from .dynamics import DynamicsSteps, TaskDynamics
 from .embedding import EmbeddingSteps, MotionEmbedding
 from .embodiment import EmbodimentMapping, EmbodimentSteps
@@ -242,9 +243,10 @@ def fused_step(chain):
     """The compiled :meth:`pgm.chain.Chain.consume_window` of ``chain`` (one kernel call,
     :func:`pgm.kernels.gru_chain_step`), or ``None`` where it does not apply: kernels off,
     stages that are not numpy mirrors, LSTM cells. (The human's window origin plays no part:
-    the human's window is not decoded.) Returns ``f(state, xh, xr, hold)``; the weights are
+    the human's window is not decoded.) An interaction clock (:mod:`pgm.clock`) enters as the
+    kernel's extra inputs and ticks as :meth:`~pgm.chain.Chain.consume`'s. Returns ``f(state, xh, xr, hold, tick=True)``; the weights are
     the mirrors' own packs (:meth:`LeanMLP.packed`, :meth:`LeanRecurrent.packed`)."""
-    if not kernels.enabled or chain.ops is not NUMPY or chain.input not in _MODES or chain.clock:
+    if not kernels.enabled or chain.ops is not NUMPY or chain.input not in _MODES:
         return None
     dyn, emb, dec = chain.dynamics, chain.embodiment, chain.robot
     if not (isinstance(dyn, LeanDynamics) and isinstance(emb, LeanEmbodiment) and isinstance(dec, LeanEmbedding)):
@@ -255,14 +257,19 @@ def fused_step(chain):
             dec.decoder.packed, int(dyn.d_head.out_dim), int(emb.z_head.out_dim))
     mode, relative, w, Dr = _MODES[chain.input], bool(chain.relative), dec.window, dec.channels
 
-    def step(state, xh, xr, hold):
+    taus = chain.clock
+
+    def step(state, xh, xr, hold, tick=True):
         xh = np.ascontiguousarray(xh, np.float64)
         xr = np.ascontiguousarray(xr, np.float64)
+        extra = (np.ascontiguousarray(clock_features(state.clock, taus, NUMPY), np.float64) if taus
+                 else np.zeros((len(xr), 0)))
         hh, hr, win = kernels.gru_chain_step(np.ascontiguousarray(state.human, np.float64),
                                              np.ascontiguousarray(state.robot, np.float64), xh, xr,
                                              np.ascontiguousarray(state.last_human, np.float64), bool(hold), mode,
-                                             relative, *args)
-        new = ChainState(state.human if hold else hh, hr, state.last_human if hold else xh, xr)
+                                             relative, *args, extra)
+        clock = state.clock if state.clock is None or not tick else state.clock + 1.0
+        new = ChainState(state.human if hold else hh, hr, state.last_human if hold else xh, xr, clock)
         return new, win.reshape(len(win), w, Dr)
 
     step.enabled = lambda: kernels.enabled      # kernels.disabled() turns the fused step off too

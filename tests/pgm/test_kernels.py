@@ -101,33 +101,42 @@ def test_a_stacked_chain_rollout_is_the_same_with_and_without_kernels():
 
 
 @pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none"])
-@pytest.mark.parametrize("origin", ["absolute", "previous_frame"])
-def test_the_fused_loop_step_is_consume_then_the_mean_window(inp, origin):
+@pytest.mark.parametrize("origin,clock_s", [("absolute", 0.0), ("previous_frame", 0.0), ("absolute", 0.5)])
+def test_the_fused_loop_step_is_consume_then_the_mean_window(inp, origin, clock_s):
+    """The one-call step equals consume + the mean window, an interaction clock (ticking, and not
+    on priming frames) included."""
+    from pgm.clock import clock_taus
+
     v = Variant(window=5)
     v = dataclasses.replace(v, model=dataclasses.replace(v.model, z_dim=3, d_dim=3, hidden=16, rnn_hidden=12,
-                                                         stage4_input=inp, window_origin=origin))
+                                                         stage4_input=inp, window_origin=origin,
+                                                         stage4_clock_s=clock_s))
     torch.manual_seed(3)
     m = build_models(v, 9, 7)
     chain = Chain(*(lean(x) for x in (m.human, m.dynamics, m.robot, m.embodiment)), stage4_input=inp,
-                  relative=origin == "previous_frame", ops=NUMPY)
+                  relative=origin == "previous_frame", ops=NUMPY, clock=clock_taus(clock_s, v.rate_hz))
     rng = np.random.default_rng(5)
     state = chain.initial_state(1)
     fused_state = state
     for t in range(40):
         xh, xr = rng.standard_normal((1, 9)), rng.standard_normal((1, 7))
         hold = t % 7 == 3                      # a missing human frame now and then
+        tick = t >= 3                          # the first three: priming frames
         fused_state, fused_win = chain.consume_window(fused_state, fused_state.last_human if hold else xh, xr,
-                                                      hold_human=hold)
+                                                      hold_human=hold, tick=tick)
         with kernels.disabled():
-            state, win = chain.consume_window(state, state.last_human if hold else xh, xr, hold_human=hold)
+            state, win = chain.consume_window(state, state.last_human if hold else xh, xr, hold_human=hold,
+                                              tick=tick)
         np.testing.assert_allclose(fused_win, win, atol=1e-5)
         np.testing.assert_allclose(fused_state.human, state.human, atol=1e-5)
         np.testing.assert_allclose(fused_state.robot, state.robot, atol=1e-5)
         np.testing.assert_allclose(fused_state.last_human, state.last_human)
+        if clock_s:
+            assert float(fused_state.clock[0, 0]) == float(state.clock[0, 0]) == max(0, t - 2)
     assert chain._fused is not None and fused_win.shape == (1, 5, 7)
     lstm = dataclasses.replace(v, model=dataclasses.replace(v.model, cell="lstm"))
     ml = build_models(lstm, 9, 7)
     other = Chain(*(lean(x) for x in (ml.human, ml.dynamics, ml.robot, ml.embodiment)), stage4_input=inp,
-                  relative=False, ops=NUMPY)
+                  relative=False, ops=NUMPY, clock=chain.clock)
     other.consume_window(other.initial_state(1), xh, xr)          # LSTM chains take the two calls
     assert other._fused is None
