@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .clock import clock_features
+from .clock import clock_features, tick as tick_clock
 
 MODES = ("mean", "sample", "paths")
 
@@ -159,7 +159,7 @@ class Chain:
         """
         u = self.robot_input(state, xh, hold=hold_human)
         robot = self.embodiment.step(state.robot, xr, u)
-        clock = state.clock if state.clock is None or not tick else state.clock + 1.0
+        clock = tick_clock(state.clock, tick)
         if hold_human:
             return ChainState(state.human, robot, state.last_human, xr, clock)
         return ChainState(self.dynamics.step(state.human, xh), robot, xh, xr, clock)

@@ -35,3 +35,9 @@ def clock_taus(clock_s: float, rate_hz: float) -> tuple[float, ...]:
 def clock_features(frames, taus: tuple[float, ...], ops):
     """``frames (..., 1)`` (array of the stages' library) -> ``(..., len(taus))`` features."""
     return ops.cat([ops.exp(frames * (-1.0 / tau)) for tau in taus])
+
+
+def tick(clock, advance: bool = True):
+    """The clock ``(B, 1)`` after one more consumed frame (``advance = False``: a priming frame,
+    not counted); ``None`` (a chain without a clock) stays ``None``."""
+    return clock if clock is None or not advance else clock + 1.0

@@ -138,7 +138,7 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
     human state before the frame, 1 ``human_raw``, 2 ``none``); ``relative``: the window is a
     displacement from ``xr``. ``*_cell``: ``(W_ih, W_hh, b_ih, b_hh)``; heads and decoder:
     ``(Ws, bs, acts)`` (:func:`pack`); ``extra (B, E)`` inputs of the robot cell after ``u``
-    (the interaction clock's features, :mod:`pgm.clock`; ``E = 0``: none). Returns ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``,
+    (the interaction clock's features, :mod:`pgm.clock`; ``E = 0``: none, of any number of rows). Returns ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``,
     float64."""
     B = xr.shape[0]
     dt = decoder[0][0].dtype

@@ -19,7 +19,7 @@ import torch
 
 from . import kernels
 from .chain import ChainState
-from .clock import clock_features
+from .clock import clock_features, tick as tick_clock
 from .dynamics import DynamicsSteps, TaskDynamics
 from .embedding import EmbeddingSteps, MotionEmbedding
 from .embodiment import EmbodimentMapping, EmbodimentSteps
@@ -258,17 +258,17 @@ def fused_step(chain):
     mode, relative, w, Dr = _MODES[chain.input], bool(chain.relative), dec.window, dec.channels
 
     taus = chain.clock
+    no_extra = np.zeros((1, 0))     # no clock: the kernel reads no extra column (of any row)
 
     def step(state, xh, xr, hold, tick=True):
         xh = np.ascontiguousarray(xh, np.float64)
         xr = np.ascontiguousarray(xr, np.float64)
-        extra = (np.ascontiguousarray(clock_features(state.clock, taus, NUMPY), np.float64) if taus
-                 else np.zeros((len(xr), 0)))
+        extra = np.ascontiguousarray(clock_features(state.clock, taus, NUMPY), np.float64) if taus else no_extra
         hh, hr, win = kernels.gru_chain_step(np.ascontiguousarray(state.human, np.float64),
                                              np.ascontiguousarray(state.robot, np.float64), xh, xr,
                                              np.ascontiguousarray(state.last_human, np.float64), bool(hold), mode,
                                              relative, *args, extra)
-        clock = state.clock if state.clock is None or not tick else state.clock + 1.0
+        clock = tick_clock(state.clock, tick)
         new = ChainState(state.human if hold else hh, hr, state.last_human if hold else xh, xr, clock)
         return new, win.reshape(len(win), w, Dr)
 
