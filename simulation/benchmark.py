@@ -22,7 +22,9 @@ pose beyond the limits, which it clips as any agent keeps to its action space); 
 tool point within 0.10 m of the person's wrist) and its time error against the recorded
 robot's own contact, replayed in the same scene -- counted over the trials where that
 replay makes contact itself; the jerk of the executed motion relative to the recorded
-one; the closest approach. Aggregated per method and start condition, and per gesture.
+one; the closest approach; and which way the timing errs: ``dtw_lag_s``, the mean offset of the
+DTW alignment (s; positive: the executed motion reaches the recorded poses late), and
+``contact_delay_s``, the signed contact time error. Aggregated per method and start condition, and per gesture.
 The recorded robot replayed through the filter is reported beside the methods
 (``reference.recorded``): its interventions are the yardstick of the trims.
 """
@@ -120,13 +122,27 @@ def nrmsd(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray) -> flo
     return float((np.sqrt(((executed - recorded) ** 2).mean(0)) / ranges).mean())
 
 
+def dtw_path(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int) -> np.ndarray:
+    """``(L, 2)`` DTW warping path ``(executed frame, recorded frame)`` of two ``(T, 7)`` joint
+    trajectories (range-normalised joints, warping at most ``window`` frames)."""
+    a = np.ascontiguousarray(executed / ranges, dtype=np.double)
+    b = np.ascontiguousarray(recorded / ranges, dtype=np.double)
+    return np.asarray(dtw_ndim.warping_path(a, b, window=int(window)))
+
+
 def nrmsd_dtw(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int) -> float:
     """NRMSD after aligning the executed to the recorded joints by DTW (on range-normalised
     joints, warping at most ``window`` frames: a little late is not wrong)."""
-    a = np.ascontiguousarray(executed / ranges, dtype=np.double)
-    b = np.ascontiguousarray(recorded / ranges, dtype=np.double)
-    path = np.asarray(dtw_ndim.warping_path(a, b, window=int(window)))
+    path = dtw_path(executed, recorded, ranges, window)
     return nrmsd(executed[path[:, 0]], recorded[path[:, 1]], ranges)
+
+
+def dtw_lag_s(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int, rate_hz: float) -> float:
+    """How late the executed motion runs behind the recorded one (s; negative: ahead), the mean
+    over the DTW path (:func:`dtw_path`, the same alignment as :func:`nrmsd_dtw`) of ``(executed
+    frame - recorded frame) / rate_hz``. Bounded by the warping window (``window / rate_hz``)."""
+    path = dtw_path(executed, recorded, ranges, window)
+    return float((path[:, 0] - path[:, 1]).mean() / rate_hz)
 
 
 def mean_jerk(x: np.ndarray) -> float:
@@ -144,8 +160,10 @@ def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_
     """The per-trial numbers of ``closed_loop.json`` (see the module doc)."""
     T = min(len(ep.executed), len(recorded))
     ex, rec = ep.executed[:T], recorded[:T]
+    path = dtw_path(ex, rec, ranges, int(rate_hz))      # one second of warping (nrmsd_dtw, dtw_lag_s)
     out = {"trial": ep.trial, "action": ep.action, "start": ep.start,
-           "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": nrmsd_dtw(ex, rec, ranges, int(rate_hz)),
+           "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": nrmsd(ex[path[:, 0]], rec[path[:, 1]], ranges),
+           "dtw_lag_s": float((path[:, 0] - path[:, 1]).mean() / rate_hz),
            "position_clamps": ep.safety.get("position", 0), "safety_interventions": int(sum(ep.safety.values())),
            "safety": ep.safety, "jerk_ratio": mean_jerk(ex) / max(mean_jerk(rec), 1e-12),
            "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0),
@@ -157,7 +175,8 @@ def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_
     counted = ep.action in CONTACT_GESTURES and ref is not None
     out["contact_counted"] = counted
     out["contact"] = bool(contact is not None) if counted else None
-    out["contact_time_error_s"] = (abs(contact - ref) if contact is not None else None) if counted else None
+    out["contact_delay_s"] = (contact - ref if contact is not None else None) if counted else None
+    out["contact_time_error_s"] = None if out["contact_delay_s"] is None else abs(out["contact_delay_s"])
     return out
 
 
@@ -176,6 +195,11 @@ def aggregate(rows: list[dict]) -> dict:
                 "contact_trials": len(counted),
                 "contact_rate": (float(np.mean([r["contact"] for r in counted])) if counted else None),
                 "contact_time_error_median_s": float(np.median(errs)) if errs else None,
+                "contact_delay_median_s": (float(np.median([r["contact_delay_s"] for r in counted
+                                                            if r.get("contact_delay_s") is not None]))
+                                           if errs else None),
+                "dtw_lag_mean_s": float(np.mean([r["dtw_lag_s"] for r in rs])) if all("dtw_lag_s" in r for r in rs)
+                else None,
                 "jerk_ratio": float(np.mean([r["jerk_ratio"] for r in rs])),
                 "closest_approach_mean_m": float(np.mean([r["closest_approach_m"] for r in rs])),
                 "imputed_human_frames": int(sum(r["imputed_human_frames"] for r in rs)),

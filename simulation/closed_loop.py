@@ -242,6 +242,10 @@ def _f(x, nd=3):
     return "-" if x is None else f"{x:.{nd}f}"
 
 
+def _signed(x, nd=2):
+    return "-" if x is None else f"{x:+.{nd}f}"
+
+
 def table(result: dict) -> str:
     """Markdown: one row per method and start."""
     starts = result["options"]["starts"]
@@ -251,8 +255,9 @@ def table(result: dict) -> str:
              "after alignment within 1 s. Contact: tool within 0.10 m of the wrist, over the shake and fist-bump "
              "trials where the replayed recorded robot makes contact. *Told the gesture*: only the gesture_mean floor.",
              "", "| method | told the gesture | start | NRMSD | NRMSD (DTW) | position clamps | interventions | "
-             "commands beyond limits (clipped by the policy) | contact | contact time error (median, s) | jerk ratio |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "commands beyond limits (clipped by the policy) | contact | contact time error (median, s) | "
+             "late by (DTW lag, mean s \\| contact delay, median s) | jerk ratio |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = result["reference"]["recorded"]
     labels = dict(LABELS)
     for name, k in (result.get("ensemble") or {}).items():
@@ -262,7 +267,7 @@ def table(result: dict) -> str:
         if name in labels:      # an engineering layer, not the method itself: say so in the row
             labels[name] = f"{labels[name]} + reach assist ({a['radius_m']:.2f} m)"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
-                 f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | 1.00 |")
+                 f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | - | 1.00 |")
     for name, by_start in result["methods"].items():
         for s in starts:
             a = by_start.get(s)
@@ -272,7 +277,8 @@ def table(result: dict) -> str:
             lines.append(f"| {labels.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
                          f"{a['position_clamps']} | {a['safety_interventions']} | {a['commands_beyond_limits']} | "
                          f"{_f(a['contact_rate'], 2)} | "
-                         f"{_f(a['contact_time_error_median_s'], 2)} | {_f(a['jerk_ratio'], 2)} |")
+                         f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a.get('dtw_lag_mean_s'))} \\| "
+                         f"{_signed(a.get('contact_delay_median_s'))} | {_f(a['jerk_ratio'], 2)} |")
     if result.get("predictive"):
         lines += ["", "## Posterior predictive in the loop", "",
                   "Every few frames each sampling method draws futures of the robot from its closed-loop state (its "

@@ -10,8 +10,8 @@ from inference.trained import load_run
 from recordings import InteractionDataset, save_hri
 from recordings.synthetic import synth_human_robot
 from robot import SafetyLimits
-from simulation.benchmark import (Episode, ReplayPolicy, episode_metrics, mean_jerk, nrmsd, nrmsd_dtw,
-                                  run_episode)
+from simulation.benchmark import (Episode, ReplayPolicy, aggregate, dtw_lag_s, episode_metrics, mean_jerk, nrmsd,
+                                  nrmsd_dtw, run_episode)
 from simulation.env import HumanRobotEnv
 from simulation.policies import MethodPolicy
 from simulation.sensor import HumanGuard, SensorFaults
@@ -249,7 +249,22 @@ def test_metrics_by_hand():
                   {}, np.ones(199))
     m = episode_metrics(ep, rec, ranges, 40.0, ref)
     assert m["contact"] and m["contact_time_error_s"] == pytest.approx(10 / 40)
+    assert m["contact_delay_s"] == pytest.approx(10 / 40)          # signed: the method touches late
+    assert m["dtw_lag_s"] == pytest.approx(dtw_lag_s(late, rec, ranges, 40, 40.0))
+    early = Episode("m", "recorded", "0", "hand_shake", rec, rec[1:], rec[1:], d, {}, np.ones(199))
+    ref_late = Episode("recorded", "recorded", "0", "hand_shake", rec, rec[1:], rec[1:],
+                       np.where(np.arange(200) < 60, 0.3, 0.05), {}, np.ones(199))
+    e = episode_metrics(early, rec, ranges, 40.0, ref_late)
+    assert e["contact_delay_s"] == pytest.approx(-10 / 40) and e["contact_time_error_s"] == pytest.approx(10 / 40)
+    agg = aggregate([m, e])
+    assert agg["contact_delay_median_s"] == pytest.approx(0.0) and agg["contact_time_error_median_s"] == pytest.approx(0.25)
+    assert agg["dtw_lag_mean_s"] == pytest.approx((m["dtw_lag_s"] + e["dtw_lag_s"]) / 2)
     assert m["safety_interventions"] == 2 and m["position_clamps"] == 0
+    # the DTW lag: the same motion 0.2 s late reads about +0.2 s, 0.2 s ahead about -0.2 s, itself 0
+    ahead = np.concatenate([rec[8:], np.repeat(rec[-1:], 8, 0)])
+    assert dtw_lag_s(rec, rec, ranges, 40, 40.0) == 0.0
+    assert 0.15 < dtw_lag_s(late, rec, ranges, 40, 40.0) <= 0.2 + 1e-9
+    assert -0.2 - 1e-9 <= dtw_lag_s(ahead, rec, ranges, 40, 40.0) < -0.15
     wave = Episode("m", "recorded", "0", "hand_wave", late, late[1:], late[1:], d, {}, np.ones(199))
     assert episode_metrics(wave, rec, ranges, 40.0, ref)["contact"] is None      # not a contact gesture
 
@@ -266,7 +281,8 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
         for s in ("recorded", "home"):
             e = data["methods"][m][s]
             assert {"nrmsd_mean", "nrmsd_dtw_mean", "position_clamps", "safety_interventions", "contact_rate",
-                    "contact_time_error_median_s", "jerk_ratio", "per_trial"} <= set(e)
+                    "contact_time_error_median_s", "contact_delay_median_s", "dtw_lag_mean_s", "jerk_ratio",
+                    "per_trial"} <= set(e)
             assert isinstance(e["position_clamps"], int) and len(e["per_trial"]) == 2
     assert data["told_gesture"] == {"hme": False, "hold_first": False, "gesture_mean": True}
     assert data["latency_ms"]["p50"] <= data["latency_ms"]["p99"]
