@@ -225,9 +225,17 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     by_hand, rep = run.predictor(backend="numpy"), run.online_representation()
     by_hand.reset()
     h = rep(obs["human"])
-    for _ in range(7):
-        by_hand.observe(h, obs["robot"])
+    # the 6 priming frames stand for the time before the interaction: the interaction clock (paper.toml's
+    # model.stage4_clock_s) does not tick on them; the first real frame then reads t = 0
+    by_hand.observe_many(np.repeat(h[None], 6, 0), np.repeat(obs["robot"][None], 6, 0), tick=False)
+    by_hand.observe(h, obs["robot"])
     np.testing.assert_allclose(cmd, by_hand.next_window()[0], atol=1e-9)
+    if run.variant.model.stage4_clock_s:       # with the clock, ticking on the priming frames would differ
+        ticked = run.predictor(backend="numpy")
+        ticked.reset()
+        for _ in range(7):
+            ticked.observe(h, obs["robot"])
+        assert not np.allclose(ticked.next_window()[0], cmd, atol=1e-9)
     plain = run_policy(run, prime_frames=0)
     plain.reset()
     assert not np.allclose(plain._command(obs), cmd)
