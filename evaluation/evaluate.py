@@ -198,13 +198,14 @@ class Setup:
     loaded: list = dataclasses.field(default_factory=list)    #: every run given, in order (the main run among them)
 
 
-def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress: bool = True) -> dict:
-    """Raw HR and Raw R not given: fitted from ``main``'s stored trials (its stage 1-3, its
-    stage-4 objective); returns ``{role: path}`` of the runs fitted here."""
+def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress: bool = True,
+                        roles=("raw_hr", "raw_r")) -> dict:
+    """Raw HR and Raw R (those of ``roles``) not given: fitted from ``main``'s stored trials (its
+    stage 1-3, its stage-4 objective); returns ``{role: path}`` of the runs fitted here."""
     say = print if progress else (lambda *a, **k: None)
     fitted = {}
     for role, inp in (("raw_hr", "human_raw"), ("raw_r", "none")):
-        if role not in by_role:
+        if role in roles and role not in by_role:
             say(f"fitting {role} (stage 4 with input {inp!r}) on the run's stored training trials ...")
             path = derive_stage4_variant(main.path, inp, out / "fitted" / role, name=role, progress=progress,
                                          workers="auto")          # an ensemble's members a core each

@@ -201,3 +201,27 @@ def test_a_fine_tuned_paper_run_plays_the_papers_method():
                      "hhi_hri_dynamics": "hhi_hri", "raw_hr": "raw_hr", "raw_r": "raw_r"}
     assert load_variant(ROOT / "configs" / "paper.toml").data.dynamics_data == "hhi_then_hri"
     assert set(DYNAMICS_KEYS) == {"hhi", "hri", "both", "hhi_then_hri"}
+
+
+def test_comparison_runs_fit_only_the_roles_asked_for(monkeypatch, tmp_path):
+    """``ibg closed-loop --methods hme,raw_r`` fits Raw R alone, not Raw HR as well; given runs are not refitted."""
+    import evaluation.evaluate as ev
+
+    calls = []
+
+    def derive(path, inp, out, **kw):
+        calls.append((inp, Path(out).name))
+        return out
+
+    monkeypatch.setattr(ev, "derive_stage4_variant", derive)
+    monkeypatch.setattr(ev, "load_run", lambda p: f"run at {p}")
+
+    class Main:
+        path = tmp_path / "main"
+
+    by_role = {}
+    got = ev.fit_comparison_runs(Main(), by_role, tmp_path, progress=False, roles=("raw_r",))
+    assert calls == [("none", "raw_r")] and set(got) == {"raw_r"} and set(by_role) == {"raw_r"}
+    calls.clear()
+    got = ev.fit_comparison_runs(Main(), by_role, tmp_path, progress=False)      # default: both; raw_r is given
+    assert calls == [("human_raw", "raw_hr")] and set(got) == {"raw_hr"}
