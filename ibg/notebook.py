@@ -36,10 +36,22 @@ def real_data() -> dict | None:
     return paths
 
 
+def configs_digest() -> str:
+    """8 hex digits of the contents of ``configs/*.toml``: changes whenever a variant file does."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for f in sorted(CONFIGS.glob("*.toml")):
+        h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:8]
+
+
 def workdir(name: str) -> Path:
-    """A folder for a notebook's runs and reports (``runs/notebooks/<name>/<smoke|full>``: the
-    two modes train different variants, so their runs never meet)."""
-    d = ROOT / "runs" / "notebooks" / name / ("smoke" if smoke() else "full")
+    """A folder for a notebook's runs and reports (``runs/notebooks/<name>/<smoke|full>-<digest>``:
+    the two modes train different variants, so their runs never meet; and the digest of the variant
+    files (:func:`configs_digest`) gives an edited or updated ``configs/`` a fresh folder, where a
+    stored run of the old variant would refuse to be resumed with the new one)."""
+    d = ROOT / "runs" / "notebooks" / name / f"{'smoke' if smoke() else 'full'}-{configs_digest()}"
     d.mkdir(parents=True, exist_ok=True)
     return d
 
