@@ -130,19 +130,26 @@ def dtw_path(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, win
     return np.asarray(dtw_ndim.warping_path(a, b, window=int(window)))
 
 
+def dtw_alignment(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int,
+                  rate_hz: float) -> tuple[float, float]:
+    """``(nrmsd_dtw, dtw_lag_s)`` from one DTW alignment (:func:`dtw_path`): the NRMSD of the aligned
+    frames, and how late the executed motion runs behind the recorded one (s; negative: ahead), the
+    mean over the path of ``(executed frame - recorded frame) / rate_hz`` (bounded by ``window / rate_hz``)."""
+    path = dtw_path(executed, recorded, ranges, window)
+    return (nrmsd(executed[path[:, 0]], recorded[path[:, 1]], ranges),
+            float((path[:, 0] - path[:, 1]).mean() / rate_hz))
+
+
 def nrmsd_dtw(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int) -> float:
     """NRMSD after aligning the executed to the recorded joints by DTW (on range-normalised
     joints, warping at most ``window`` frames: a little late is not wrong)."""
-    path = dtw_path(executed, recorded, ranges, window)
-    return nrmsd(executed[path[:, 0]], recorded[path[:, 1]], ranges)
+    return dtw_alignment(executed, recorded, ranges, window, 1.0)[0]
 
 
 def dtw_lag_s(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int, rate_hz: float) -> float:
-    """How late the executed motion runs behind the recorded one (s; negative: ahead), the mean
-    over the DTW path (:func:`dtw_path`, the same alignment as :func:`nrmsd_dtw`) of ``(executed
-    frame - recorded frame) / rate_hz``. Bounded by the warping window (``window / rate_hz``)."""
-    path = dtw_path(executed, recorded, ranges, window)
-    return float((path[:, 0] - path[:, 1]).mean() / rate_hz)
+    """How late the executed motion runs behind the recorded one (s; negative: ahead), on the same
+    alignment as :func:`nrmsd_dtw` (:func:`dtw_alignment`)."""
+    return dtw_alignment(executed, recorded, ranges, window, rate_hz)[1]
 
 
 def mean_jerk(x: np.ndarray) -> float:
@@ -160,10 +167,9 @@ def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_
     """The per-trial numbers of ``closed_loop.json`` (see the module doc)."""
     T = min(len(ep.executed), len(recorded))
     ex, rec = ep.executed[:T], recorded[:T]
-    path = dtw_path(ex, rec, ranges, int(rate_hz))      # one second of warping (nrmsd_dtw, dtw_lag_s)
+    aligned, lag = dtw_alignment(ex, rec, ranges, int(rate_hz), rate_hz)      # one second of warping, one DTW
     out = {"trial": ep.trial, "action": ep.action, "start": ep.start,
-           "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": nrmsd(ex[path[:, 0]], rec[path[:, 1]], ranges),
-           "dtw_lag_s": float((path[:, 0] - path[:, 1]).mean() / rate_hz),
+           "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": aligned, "dtw_lag_s": lag,
            "position_clamps": ep.safety.get("position", 0), "safety_interventions": int(sum(ep.safety.values())),
            "safety": ep.safety, "jerk_ratio": mean_jerk(ex) / max(mean_jerk(rec), 1e-12),
            "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0),
@@ -187,6 +193,7 @@ def aggregate(rows: list[dict]) -> dict:
             return {}
         counted = [r for r in rs if r["contact_counted"]]
         errs = [r["contact_time_error_s"] for r in counted if r["contact_time_error_s"] is not None]
+        delays = [r["contact_delay_s"] for r in counted if r["contact_delay_s"] is not None]
         return {"trials": len(rs),
                 "nrmsd_mean": float(np.mean([r["nrmsd"] for r in rs])),
                 "nrmsd_dtw_mean": float(np.mean([r["nrmsd_dtw"] for r in rs])),
@@ -195,11 +202,8 @@ def aggregate(rows: list[dict]) -> dict:
                 "contact_trials": len(counted),
                 "contact_rate": (float(np.mean([r["contact"] for r in counted])) if counted else None),
                 "contact_time_error_median_s": float(np.median(errs)) if errs else None,
-                "contact_delay_median_s": (float(np.median([r["contact_delay_s"] for r in counted
-                                                            if r.get("contact_delay_s") is not None]))
-                                           if errs else None),
-                "dtw_lag_mean_s": float(np.mean([r["dtw_lag_s"] for r in rs])) if all("dtw_lag_s" in r for r in rs)
-                else None,
+                "contact_delay_median_s": float(np.median(delays)) if delays else None,
+                "dtw_lag_mean_s": float(np.mean([r["dtw_lag_s"] for r in rs])),
                 "jerk_ratio": float(np.mean([r["jerk_ratio"] for r in rs])),
                 "closest_approach_mean_m": float(np.mean([r["closest_approach_m"] for r in rs])),
                 "imputed_human_frames": int(sum(r["imputed_human_frames"] for r in rs)),

@@ -277,8 +277,8 @@ def table(result: dict) -> str:
             lines.append(f"| {labels.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
                          f"{a['position_clamps']} | {a['safety_interventions']} | {a['commands_beyond_limits']} | "
                          f"{_f(a['contact_rate'], 2)} | "
-                         f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a.get('dtw_lag_mean_s'))} \\| "
-                         f"{_signed(a.get('contact_delay_median_s'))} | {_f(a['jerk_ratio'], 2)} |")
+                         f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a['dtw_lag_mean_s'])} \\| "
+                         f"{_signed(a['contact_delay_median_s'])} | {_f(a['jerk_ratio'], 2)} |")
     if result.get("predictive"):
         lines += ["", "## Posterior predictive in the loop", "",
                   "Every few frames each sampling method draws futures of the robot from its closed-loop state (its "
