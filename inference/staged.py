@@ -227,6 +227,8 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     emb = models.embodiment
     relative = origin == "previous_frame"
 
+    tool = _tool_map(data) if m.stage4_tool_scale_m and m.stage4_objective != "teacher_forced" else None
+
     def batch(ds):
         if len(ds) == 0:
             return None, 1
@@ -247,6 +249,9 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
             out["u_scale"] = u_scale * m.stage4_input_noise
         if m.stage4_objective != "teacher_forced":
             out["target"], out["target_mask"] = target_windows(ds, "robot", data.robot_norm, w)
+            if tool is not None:
+                with torch.no_grad():
+                    out["target_tool"] = tool(out["target"][:, :, 0])
         return out, int(mask.sum())
 
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
@@ -257,6 +262,8 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
                            f"model.free_running_stride ({m.free_running_stride})")
     fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent, stride=m.free_running_stride,
               segment=spec.rollout_segment)
+    if tool is not None:
+        fr.update(tool=tool, tool_scale=m.stage4_tool_scale_m)
     if m.stage4_objective != "teacher_forced" and m.rollout_home_fraction > 0:
         tr, va, nv = _home_starts(tr, va, nv, data, m.rollout_home_fraction)
     batch_size = spec.batch_size
@@ -307,6 +314,26 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         return out
     return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs, spec, chunk=False,
                              perturb=perturb)
+
+
+def _tool_map(data: Prepared):
+    """Normalised robot frames ``(..., 7)`` -> the YuMi's tool points ``(..., 3)`` m, differentiable
+    (``model.stage4_tool_scale_m``; :class:`robot.tool_torch.ToolPoint`). Refuses robot streams that
+    are not the YuMi's seven right-arm joints."""
+    from robot.model import RIGHT_ARM_JOINTS
+    from robot.tool_torch import ToolPoint
+
+    channels = tuple(data.robot_norm.channels["robot"])
+    if channels != RIGHT_ARM_JOINTS:
+        raise VariantError(f"model.stage4_tool_scale_m needs the YuMi's right-arm joints {RIGHT_ARM_JOINTS} (chain "
+                           f"order) as the robot stream, got {channels}")
+    fk = ToolPoint()
+    mean = torch.as_tensor(data.robot_norm.mean["robot"], dtype=torch.float32)
+    std = torch.as_tensor(data.robot_norm.std["robot"], dtype=torch.float32)
+
+    def tool(x: torch.Tensor) -> torch.Tensor:
+        return fk(x * std.to(x) + mean.to(x))
+    return tool
 
 
 def _perturbed(b: dict, feedback_noise: float) -> dict:

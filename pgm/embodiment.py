@@ -280,7 +280,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
 
     def free_running_model(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
                            idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1,
-                           segment: int = 0) -> None:
+                           segment: int = 0, tool=None, tool_scale: float = 0.0) -> None:
         """The robot chain's generative program, scored against the recorded windows.
 
         ``batch``: ``xr (B, T, R)``, ``u (B, T, U)``, optionally ``xr0 (B, R)`` the start pose
@@ -294,6 +294,12 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         stride); ``decoder`` the frozen stage-3 embedding; ``segment`` truncates the
         back-propagation through the rollout (:meth:`free_run`). Its plates are ``rollouts`` and
         ``steps`` (so that the ``both`` objective can run it beside the teacher-forced program).
+
+        ``tool`` (a differentiable map of normalised robot frames ``(..., R)`` to tool points
+        ``(..., 3)`` m) with ``tool_scale > 0`` and ``batch["target_tool"] (B, T, 3)`` (the recorded
+        frames' tool points): the first frame of every decoded window -- the one the receding loop
+        commands -- is also scored by where it puts the tool, ``Normal(tool(frame), tool_scale)`` at
+        the recorded point, a custom factor ``tool`` in the same plates (``model.stage4_tool_scale_m``).
         """
         pyro.module(self.name, self)
         sub = select(batch, idx)
@@ -311,10 +317,13 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                 fm = sub["target_mask"][:, at]
                 obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
                 pyro.sample("x_r", obs, obs=sub["target"][:, at])
+                if tool is not None and tool_scale > 0:
+                    where = dist.Normal(tool(wins[:, :, 0]), tool_scale).log_prob(sub["target_tool"][:, at])
+                    pyro.factor("tool", where.sum(-1) * fm[..., 0])
 
     def free_running_guide(self, batch: dict, *, decoder, relative: bool, latent: str = "mean",
                            idx: torch.Tensor | None = None, size: int | None = None, stride: int = 1,
-                           segment: int = 0) -> None:
+                           segment: int = 0, tool=None, tool_scale: float = 0.0) -> None:
         pyro.module(self.name, self)
         if latent != "sample":
             return

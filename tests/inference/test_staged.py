@@ -178,6 +178,29 @@ def test_stage4_objectives_train(tmp_path, run_dir, objective, home):
         assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_stage4_tool_term_trains_and_counts(tmp_path, run_dir):
+    """``model.stage4_tool_scale_m``: the free-running rollouts are also scored by their tool points
+    (the YuMi's forward kinematics); the loss falls and is not the loss without the term. A robot
+    stream that is not the YuMi's right arm is refused, naming the field."""
+    from types import SimpleNamespace
+
+    from inference.run import derive_stage4_variant
+    from inference.staged import _tool_map
+    from inference.variant import VariantError
+
+    run, _ = run_dir
+    changes = {"stage4_objective": "both", "rollout_home_fraction": 0.5}
+    plain = derive_stage4_variant(run, "dynamics", tmp_path / "plain", progress=False, changes=changes)
+    tool = derive_stage4_variant(run, "dynamics", tmp_path / "tool", progress=False,
+                                 changes={**changes, "stage4_tool_scale_m": 0.02})
+    a, b = _losses(plain, 4), _losses(tool, 4)
+    assert sum(b[-5:]) < sum(b[:5])
+    assert b[0] > a[0] + 1.0          # the same first step (same seed and data) plus the tool factor's cost
+    norm = SimpleNamespace(channels={"robot": ("a", "b")}, mean={"robot": None}, std={"robot": None})
+    with pytest.raises(VariantError, match="stage4_tool_scale_m"):
+        _tool_map(SimpleNamespace(robot_norm=norm))
+
+
 @pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hme")])
 def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; "hhi_then_hri":

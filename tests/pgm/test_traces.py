@@ -376,3 +376,34 @@ def test_functional_mlp_and_loc_only_heads_compute_the_modules_numbers():
     mean = m.next_window(state, emb, last)
     assert torch.equal(mean, emb.decoder(m.emit(state)[0]).reshape(2, 4, 7))
     assert torch.equal(m.next_window(state, emb, last, loc=m.emit_loc(state)), mean)
+
+
+def test_tool_factor_scores_the_commanded_frames_tool_point():
+    """``tool``/``tool_scale`` add a custom factor ``tool``: the first frame of every decoded window,
+    mapped to a tool point, scored as a Gaussian at the recorded frame's point, masked past the end."""
+    emb = MotionEmbedding(window=4, channels=7, z_dim=Z, hidden=8)
+    emb.requires_grad_(False)
+    m = EmbodimentMapping(robot_channels=7, input_dim=D_, z_dim=Z, rnn_hidden=8, hidden=8)
+    xr = torch.randn(B, T, 7)
+    tmask = torch.ones(B, T, 4, dtype=torch.bool)
+    tmask[0, -3:] = False
+    tool = lambda x: torch.stack([x[..., 0] + x[..., 1], x[..., 2] * 2, torch.sin(x[..., 3])], -1)  # noqa: E731
+    b = {"xr": xr, "u": torch.randn(B, T, D_), "target": torch.randn(B, T, 4, 7), "target_mask": tmask,
+         "mask": torch.ones(B, T, dtype=torch.bool), "target_tool": torch.randn(B, T, 3)}
+    kw = dict(decoder=emb, relative=False)
+    plain = poutine.trace(m.free_running_model).get_trace(b, **kw)
+    assert "tool" not in plain.nodes
+    tr = poutine.trace(m.free_running_model).get_trace(b, **kw, tool=tool, tool_scale=0.05)
+    tr.compute_log_prob()
+    wins = m.free_run(xr[:, 0], b["u"], emb, relative=False)
+    expected = torch.distributions.Normal(tool(wins[:, :, 0]), 0.05).log_prob(b["target_tool"][:, 1:]).sum(-1)
+    expected = expected * tmask[:, 1:, 0]
+    assert torch.allclose(tr.nodes["tool"]["log_prob"], expected, atol=1e-5)
+    # the joint-space likelihood is untouched, and a tool point past a trial's end does not count
+    assert torch.allclose(tr.nodes["x_r"]["log_prob_sum"], plain.nodes["x_r"]["fn"].log_prob(
+        plain.nodes["x_r"]["value"]).sum())
+    b2 = dict(b, target_tool=b["target_tool"].clone())
+    b2["target_tool"][0, -2:] += 100.0
+    tr2 = poutine.trace(m.free_running_model).get_trace(b2, **kw, tool=tool, tool_scale=0.05)
+    tr2.compute_log_prob()
+    assert torch.allclose(tr.nodes["tool"]["log_prob_sum"], tr2.nodes["tool"]["log_prob_sum"])
