@@ -47,7 +47,8 @@ class Models:
 
 def stage4_input_dim(v: Variant, human_channels: int) -> int:
     """Channels of stage 4's input ``u``: the stage-4 input's, plus the clock's (:mod:`pgm.clock`)."""
-    base = {"dynamics": v.model.d_dim, "human_raw": human_channels, "none": 0}[v.model.stage4_input]
+    base = {"dynamics": v.model.d_dim, "human_raw": human_channels, "none": 0,
+            "dynamics_pose": v.model.d_dim + human_channels}[v.model.stage4_input]
     return base + len(clock_taus(v.model.stage4_clock_s, v.rate_hz))
 
 
@@ -378,6 +379,9 @@ def human_input(v: Variant, models: Models, xh: torch.Tensor, *, scale: bool = F
         loc, sd = models.dynamics.dynamics(xh)
     elif kind == "human_raw":
         loc, sd = xh, torch.ones_like(xh)
+    elif kind == "dynamics_pose":
+        loc, sd = models.dynamics.dynamics(xh)
+        loc, sd = torch.cat([loc, xh], -1), torch.cat([sd, torch.ones_like(xh)], -1)
     else:
         loc = sd = xh.new_zeros(xh.shape[:2] + (0,))
     taus = clock_taus(v.model.stage4_clock_s, v.rate_hz)

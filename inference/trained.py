@@ -44,7 +44,8 @@ def role_of(v: Variant) -> str:
         return "hri_only"
     if v.data.dynamics_data == "both":
         return "hhi_hri"
-    return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r"}[v.model.stage4_input]
+    # dynamics_pose (ours: d and the raw pose) is a variant of the paper's method and plays its part
+    return {"dynamics": "hme", "human_raw": "raw_hr", "none": "raw_r", "dynamics_pose": "hme"}[v.model.stage4_input]
 
 
 class TrainedRun:

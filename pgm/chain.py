@@ -108,7 +108,7 @@ class Chain:
 
     Args:
         human, dynamics, robot, embodiment: the stages (torch modules or numpy mirrors).
-        stage4_input: ``dynamics``, ``human_raw`` or ``none``.
+        stage4_input: ``dynamics``, ``human_raw``, ``none`` or ``dynamics_pose`` (both of the first two).
         relative: windows measured from the previous frame (``window_origin``).
         human_relative: the same for the human's windows alone (default: ``relative``).
         ops: the array operations of the stages' library (:mod:`pgm.ops`).
@@ -127,7 +127,7 @@ class Chain:
 
     @property
     def predicts_human(self) -> bool:
-        return self.input == "dynamics"
+        return self.input in ("dynamics", "dynamics_pose")
 
     # ------------------------------------------------------------ filtering
     def initial_state(self, B: int = 1, like=None) -> ChainState:
@@ -143,6 +143,8 @@ class Chain:
             u = self.dynamics.emit_loc(state.human)
         elif self.input == "human_raw":
             u = state.last_human if hold else xh
+        elif self.input == "dynamics_pose":
+            u = self.ops.cat([self.dynamics.emit_loc(state.human), state.last_human if hold else xh])
         else:
             u = self.ops.zeros(xh.shape[0], 0, like=xh)
         if not self.clock:

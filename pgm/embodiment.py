@@ -11,7 +11,9 @@ The input ``u`` is a declared variant:
 * ``dynamics``  -- the mean of ``p(d_t | h^{s1}_t)`` of the frozen stage-2 model run on the
   human of the human-robot trial (the paper's method, "Human Motion Embedding");
 * ``human_raw`` -- the raw (normalised) human pose ("Raw Data HR");
-* ``none``      -- no input: the robot's own past only ("Raw Data R").
+* ``none``      -- no input: the robot's own past only ("Raw Data R");
+* ``dynamics_pose`` -- ours: the ``dynamics`` mean and the raw pose side by side (``d`` tells the
+  gesture and its phase, the pose where the person's arm is).
 
 Two objectives (``stage4_objective``), as two Pyro programs:
 
@@ -39,7 +41,7 @@ from .dynamics import KL_DIRECTIONS, check_sequence_batch, select
 from .nets import GaussianHead, Recurrent, shift_right
 from .ops import TORCH
 
-STAGE4_INPUTS = ("dynamics", "human_raw", "none")
+STAGE4_INPUTS = ("dynamics", "human_raw", "none", "dynamics_pose")
 STAGE4_OBJECTIVES = ("teacher_forced", "free_running", "both")
 ROLLOUT_LATENTS = ("mean", "sample")
 

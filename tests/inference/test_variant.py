@@ -35,7 +35,7 @@ def test_stage_overrides_and_round_trip():
 
 @pytest.mark.parametrize("raw,message", [
     ({"model": {"cell": "rnn"}}, r"field 'model.cell': 'rnn' is not allowed; allowed values: 'gru', 'lstm'"),
-    ({"model": {"stage4_input": "raw"}}, r"allowed values: 'dynamics', 'human_raw', 'none'"),
+    ({"model": {"stage4_input": "raw"}}, r"allowed values: 'dynamics', 'human_raw', 'none', 'dynamics_pose'"),
     ({"model": {"kl_direction": "sym"}}, r"field 'model.kl_direction'.*'pq', 'qp'"),
     ({"model": {"zdim": 3}}, r"unknown field 'model.zdim'; allowed fields: z_dim"),
     ({"train": {"lr": -1}}, r"field 'train.lr': -1.0 must be > 0"),

@@ -18,7 +18,7 @@ from pgm.chain import Chain, Draws
 from pgm.lean import lean
 from pgm.ops import NUMPY, TORCH, standard_noise
 
-GRID = [(cell, inp, origin) for cell in ("gru", "lstm") for inp in ("dynamics", "human_raw", "none")
+GRID = [(cell, inp, origin) for cell in ("gru", "lstm") for inp in ("dynamics", "human_raw", "none", "dynamics_pose")
         for origin in ("absolute", "previous_frame")]
 
 
@@ -68,7 +68,7 @@ def test_rollout_is_the_sequence_pass_over_its_own_predictions(cell, inp, origin
     if robot_stride is not None:
         np.testing.assert_allclose(ph, tc.rollout(state, 12, stride=stride)[0], atol=1e-6)
     stride = robot_stride or stride
-    hold = inp != "dynamics"
+    hold = inp not in ("dynamics", "dynamics_pose")
     all_h = torch.cat([xh, ph], 1)
     all_r = torch.cat([xr, pr], 1)
     z_seq, _ = m.embodiment.prior(all_r, human_input(v, m, all_h))
