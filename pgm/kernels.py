@@ -135,7 +135,8 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
     chains: ``hh, hr (B, H)`` the human and robot cells' states, ``xh (B, Dh)``, ``xr (B, Dr)``
     the frame (normalised), ``last_h (B, Dh)`` the last human frame consumed, ``hold``: the
     human frame is not new; ``mode`` the robot's input (0 ``dynamics``: the mean ``d`` of the
-    human state before the frame, 1 ``human_raw``, 2 ``none``); ``relative``: the window is a
+    human state before the frame, 1 ``human_raw``, 2 ``none``, 3 ``dynamics_pose``: the
+    mean ``d`` and the human frame side by side); ``relative``: the window is a
     displacement from ``xr``. ``*_cell``: ``(W_ih, W_hh, b_ih, b_hh)``; heads and decoder:
     ``(Ws, bs, acts)`` (:func:`pack`); ``extra (B, E)`` inputs of the robot cell after ``u``
     (the interaction clock's features, :mod:`pgm.clock`; ``E = 0``: none, of any number of rows). Returns ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``,
@@ -150,6 +151,16 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
         u = _mlp32(hh32, d_head[0], d_head[1], d_head[2])[:, :d_dim]
     elif mode == 1:
         u = last_h.astype(dt) if hold else xh32
+    elif mode == 3:
+        d = _mlp32(hh32, d_head[0], d_head[1], d_head[2])
+        pose = last_h.astype(dt) if hold else xh32
+        Dh = pose.shape[1]
+        u = np.empty((B, d_dim + Dh), dtype=dt)
+        for r in range(B):
+            for j in range(d_dim):
+                u[r, j] = d[r, j]
+            for j in range(Dh):
+                u[r, d_dim + j] = pose[r, j]
     else:
         u = np.empty((B, 0), dtype=dt)
     U = u.shape[1]

@@ -236,7 +236,7 @@ def stack(mirrors):
 
 
 # ------------------------------------------------------------------ the fused loop step
-_MODES = {"dynamics": 0, "human_raw": 1, "none": 2}
+_MODES = {"dynamics": 0, "human_raw": 1, "none": 2, "dynamics_pose": 3}
 
 
 def fused_step(chain):

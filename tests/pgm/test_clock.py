@@ -57,7 +57,7 @@ def test_the_variant_field_declares_the_clock_and_its_inputs():
         variant_from_dict({"model": {"stage4_clock_s": -1.0}})
 
 
-@pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none"])
+@pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none", "dynamics_pose"])
 def test_filtering_matches_the_sequence_pass_with_the_clock(inp):
     """The chain's robot cell reads, at frame t, the clock of the t frames before it -- as the
     Pyro model's sequence pass does with ``human_input``'s clock features."""

@@ -100,7 +100,7 @@ def test_a_stacked_chain_rollout_is_the_same_with_and_without_kernels():
     np.testing.assert_allclose(wa, wb, atol=1e-5)
 
 
-@pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none"])
+@pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none", "dynamics_pose"])
 @pytest.mark.parametrize("origin,clock_s", [("absolute", 0.0), ("previous_frame", 0.0), ("absolute", 0.5)])
 def test_the_fused_loop_step_is_consume_then_the_mean_window(inp, origin, clock_s):
     """The one-call step equals consume + the mean window, an interaction clock (ticking, and not
@@ -115,6 +115,9 @@ def test_the_fused_loop_step_is_consume_then_the_mean_window(inp, origin, clock_
     m = build_models(v, 9, 7)
     chain = Chain(*(lean(x) for x in (m.human, m.dynamics, m.robot, m.embodiment)), stage4_input=inp,
                   relative=origin == "previous_frame", ops=NUMPY, clock=clock_taus(clock_s, v.rate_hz))
+    from pgm.lean import fused_step
+
+    assert fused_step(chain) is not None          # the compiled step is the one under test
     rng = np.random.default_rng(5)
     state = chain.initial_state(1)
     fused_state = state
