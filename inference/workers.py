@@ -6,8 +6,11 @@ about N times faster than the same fits one after another (`benchmarks/train.py 
 :func:`run_in_workers` runs module-level functions in spawned processes (not forked: a forked
 torch process can hang in its thread pool), each with ``cores / N`` torch, OpenMP and BLAS
 threads, reports each result as it arrives, and stops the workers that have not started
-when one fails. A worker exits as soon as the process that started it is gone (a killed
-``ibg train``), instead of fitting on as an orphan.
+when one fails. Every call gets a fresh process (``max_tasks_per_child = 1``): a worker that fitted
+one member and then a second peaked ~100 MB higher with the second (944 -> 1051-1064 MB resident,
+`configs/paper.toml` on the real data), over the 1 GB a fit may take; a fresh process costs
+its imports (a few seconds) instead. A worker exits as soon as the process that started it is
+gone (a killed ``ibg train``), instead of fitting on as an orphan.
 """
 from __future__ import annotations
 
@@ -91,7 +94,8 @@ def run_in_workers(fn: Callable, calls: Sequence[tuple], n_workers: int, *,
     """``fn(*args)`` for every ``args`` of ``calls`` in ``n_workers`` spawned processes; the
     results in the order of ``calls``. ``on_done(i, result, seconds, peak_mb)`` is called as
     call ``i`` finishes. The first exception is raised once the running calls have finished
-    (those not started are dropped). ``fn`` must be importable (a module-level function)."""
+    (those not started are dropped). ``fn`` must be importable (a module-level function). Each
+    call runs in a process of its own, started for it (see the module doc)."""
     import multiprocessing
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
@@ -101,7 +105,7 @@ def run_in_workers(fn: Callable, calls: Sequence[tuple], n_workers: int, *,
     results: dict[int, Any] = {}
     try:
         with ProcessPoolExecutor(max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
+                                 initializer=_watch_parent, initargs=(os.getpid(),), max_tasks_per_child=1) as pool:
             futures = {pool.submit(_call, fn, tuple(args), threads): i for i, args in enumerate(calls)}
             pending = set(futures)
             while pending:

@@ -20,6 +20,12 @@ def test_results_come_back_in_call_order_with_their_timings_and_the_environment_
     assert {k: os.environ.get(k) for k in THREAD_VARIABLES} == before
 
 
+def test_every_call_runs_in_a_fresh_process():
+    # one member's memory must not carry into the next one's fit (a worker's peak is the fit's own)
+    pids = run_in_workers(os.getpid, [(), ()], 1)
+    assert len(set(pids)) == 2 and os.getpid() not in pids
+
+
 def test_a_failing_call_raises_its_own_error():
     with pytest.raises(ValueError, match="negative"):
         run_in_workers(math.factorial, [(3,), (-1,)], 2)
