@@ -129,7 +129,7 @@ def _mlp32(x, Ws, bs, acts):
 
 @njit(cache=True, nogil=True, fastmath=_FAST)
 def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
-                   dyn_cell, emb_cell, d_head, z_head, decoder, d_dim, z_dim, extra):
+                   dyn_cell, emb_cell, d_head, z_head, decoder, d_dim, z_dim, clock, rates):
     """One frame of :meth:`pgm.chain.Chain.consume` and the robot's mean window of the new
     state (:meth:`pgm.chain.Chain.robot_window`, ``Draws("mean")``) in one call, for GRU
     chains: ``hh, hr (B, H)`` the human and robot cells' states, ``xh (B, Dh)``, ``xr (B, Dr)``
@@ -138,9 +138,10 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
     human state before the frame, 1 ``human_raw``, 2 ``none``, 3 ``dynamics_pose``: the
     mean ``d`` and the human frame side by side); ``relative``: the window is a
     displacement from ``xr``. ``*_cell``: ``(W_ih, W_hh, b_ih, b_hh)``; heads and decoder:
-    ``(Ws, bs, acts)`` (:func:`pack`); ``extra (B, E)`` inputs of the robot cell after ``u``
-    (the interaction clock's features, :mod:`pgm.clock`; ``E = 0``: none, of any number of rows). Returns ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``,
-    float64."""
+    ``(Ws, bs, acts)`` (:func:`pack`); the interaction clock (:mod:`pgm.clock`) enters as the
+    robot cell's inputs after ``u``, ``exp(clock[r] * rates[e])`` for ``clock (B, 1)`` frames and
+    ``rates (E,) = -1 / tau`` (``E = 0``: no clock; ``clock`` is then not read). Returns
+    ``hh', hr' (B, H)`` and the window ``(B, w * Dr)``, float64."""
     B = xr.shape[0]
     dt = decoder[0][0].dtype
     hh32 = hh.astype(dt)
@@ -164,14 +165,15 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
     else:
         u = np.empty((B, 0), dtype=dt)
     U = u.shape[1]
-    inp = np.empty((B, Dr + U + extra.shape[1]), dtype=dt)
+    E = rates.shape[0]
+    inp = np.empty((B, Dr + U + E), dtype=dt)
     for r in range(B):
         for j in range(Dr):
             inp[r, j] = xr[r, j]
         for j in range(U):
             inp[r, Dr + j] = u[r, j]
-        for j in range(extra.shape[1]):
-            inp[r, Dr + U + j] = extra[r, j]
+        for j in range(E):      # float64, as pgm.clock.clock_features computes them, then the cell's dtype
+            inp[r, Dr + U + j] = np.exp(clock[r, 0] * rates[j])
     hr2 = np.empty(hr32.shape, dtype=dt)
     _gru_into(inp, hr32, emb_cell[0], emb_cell[1], emb_cell[2], emb_cell[3], hr2)
     if hold:

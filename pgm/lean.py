@@ -19,7 +19,7 @@ import torch
 
 from . import kernels
 from .chain import ChainState
-from .clock import clock_features, tick as tick_clock
+from .clock import tick as tick_clock
 from .dynamics import DynamicsSteps, TaskDynamics
 from .embedding import EmbeddingSteps, MotionEmbedding
 from .embodiment import EmbodimentMapping, EmbodimentSteps
@@ -258,16 +258,17 @@ def fused_step(chain):
     mode, relative, w, Dr = _MODES[chain.input], bool(chain.relative), dec.window, dec.channels
 
     taus = chain.clock
-    no_extra = np.zeros((1, 0))     # no clock: the kernel reads no extra column (of any row)
+    rates = np.array([-1.0 / tau for tau in taus], np.float64)     # the clock's features, computed in the kernel
+    no_clock = np.zeros((1, 1))      # no clock (rates empty): not read
 
     def step(state, xh, xr, hold, tick=True):
         xh = np.ascontiguousarray(xh, np.float64)
         xr = np.ascontiguousarray(xr, np.float64)
-        extra = np.ascontiguousarray(clock_features(state.clock, taus, NUMPY), np.float64) if taus else no_extra
+        clock = np.ascontiguousarray(state.clock, np.float64) if taus else no_clock
         hh, hr, win = kernels.gru_chain_step(np.ascontiguousarray(state.human, np.float64),
                                              np.ascontiguousarray(state.robot, np.float64), xh, xr,
                                              np.ascontiguousarray(state.last_human, np.float64), bool(hold), mode,
-                                             relative, *args, extra)
+                                             relative, *args, clock, rates)
         clock = tick_clock(state.clock, tick)
         new = ChainState(state.human if hold else hh, hr, state.last_human if hold else xh, xr, clock)
         return new, win.reshape(len(win), w, Dr)
