@@ -117,8 +117,8 @@ class MethodPolicy:
         cmd = self._command(obs)
         if self.assist is not None:
             cmd = self.assist(obs["human"], cmd)
-        out = np.clip(cmd, self.lower, self.upper)
-        self.beyond_limits += int(np.any(out != cmd))
+        out = np.minimum(np.maximum(cmd, self.lower), self.upper)     # np.clip's values, without its wrapper's cost
+        self.beyond_limits += int((out != cmd).any())
         return out
 
     def _command(self, obs: dict) -> np.ndarray:
