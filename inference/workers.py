@@ -97,7 +97,7 @@ def run_in_workers(fn: Callable, calls: Sequence[tuple], n_workers: int, *,
     (those not started are dropped). ``fn`` must be importable (a module-level function). Each
     call runs in a process of its own, started for it (see the module doc)."""
     import multiprocessing
-    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     threads = worker_threads(n_workers)
     saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
@@ -109,7 +109,7 @@ def run_in_workers(fn: Callable, calls: Sequence[tuple], n_workers: int, *,
             futures = {pool.submit(_call, fn, tuple(args), threads): i for i, args in enumerate(calls)}
             pending = set(futures)
             while pending:
-                done, pending = wait(pending, return_when=FIRST_EXCEPTION)
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)     # reported as each one finishes
                 for f in done:
                     if f.exception() is not None:
                         pool.shutdown(wait=True, cancel_futures=True)

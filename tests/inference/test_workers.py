@@ -20,6 +20,14 @@ def test_results_come_back_in_call_order_with_their_timings_and_the_environment_
     assert {k: os.environ.get(k) for k in THREAD_VARIABLES} == before
 
 
+def test_each_result_is_reported_as_its_call_finishes():
+    import time
+
+    seen = []
+    run_in_workers(time.sleep, [(3.0,), (0.0,)], 2, on_done=lambda i, r, s, peak: seen.append(i))
+    assert seen == [1, 0]      # the short call is reported first, not after the long one
+
+
 def test_every_call_runs_in_a_fresh_process():
     # one member's memory must not carry into the next one's fit (a worker's peak is the fit's own)
     pids = run_in_workers(os.getpid, [(), ()], 1)
