@@ -69,12 +69,56 @@ def inference_data(c, trials: list, *, horizon: int):
                         dims={**dims, **cdims})
 
 
-def pit_values(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """``samples (S, N, H, J)``, ``truth (N, H, J)`` -> PIT values of the unmasked truths (flat)."""
-    pit = (samples <= truth[None]).mean(0)
+def pit_values(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
+               seed: int = 0) -> np.ndarray:
+    """``samples (S, N, H, J)``, ``truth (N, H, J)`` -> randomised PIT values of the unmasked truths (flat).
+
+    With ``k`` of the ``S`` samples below the truth, the PIT is ``(k + u) / (S + 1)``, ``u ~ U(0, 1)``
+    (seeded): for a calibrated predictive ``k`` is uniform on ``0..S``, so this is exactly uniform on
+    ``[0, 1]``. The plain fraction ``k / S`` is not: it is off the uniform CDF by up to ``1 / (S + 1)``
+    (0.0099 at S = 100), more than ArviZ's band is wide for ~10^5 values (about +-0.003), so a
+    calibrated model would leave the band."""
+    samples = np.asarray(samples, float)
+    k = (samples < np.asarray(truth, float)[None]).sum(0)
+    pit = (k + np.random.default_rng(seed).uniform(size=k.shape)) / (samples.shape[0] + 1)
     if mask is not None:
         pit = pit[np.broadcast_to(mask[..., None], pit.shape)]
     return pit.reshape(-1)
+
+
+#: PIT ECDF check: evaluation points on [0, 1], and ArviZ's simultaneous band (cached per sample size)
+PIT_POINTS = np.linspace(0.0, 1.0, 101)
+_BANDS: dict = {}
+
+
+def pit_band(n: int, *, prob: float = 0.95, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """ArviZ's simultaneous ``prob`` band ``(lower, upper)`` of the ECDF of ``n`` iid uniform values at
+    :data:`PIT_POINTS` (``arviz.stats.ecdf_utils.ecdf_confidence_band``, simulated, seeded): what
+    ``pit_ecdf.png`` draws."""
+    key = (int(n), float(prob), int(seed))
+    if key not in _BANDS:
+        from arviz.stats.ecdf_utils import ecdf_confidence_band
+
+        rng = np.random.default_rng(seed)
+        _BANDS[key] = ecdf_confidence_band(int(n), PIT_POINTS, PIT_POINTS, prob=prob, method="simulated",
+                                           rvs=lambda size, random_state=None: rng.uniform(size=size))
+    return _BANDS[key]
+
+
+def pit_check(pit: np.ndarray, *, prob: float = 0.95) -> dict:
+    """``pit (n,)`` -> ``pit_ecdf_max_deviation`` (the largest ``|ECDF(x) - x|`` over
+    :data:`PIT_POINTS`), ``pit_ecdf_band_95`` (the band's largest half-width there) and
+    ``pit_ecdf_in_band_95`` (the ECDF inside the band at every point). The band assumes independent
+    values; the PIT values of one anchor's steps and joints are not, so it is a strict test."""
+    pit = np.sort(np.asarray(pit, float))
+    if len(pit) < 2:
+        return {}
+    ecdf = np.searchsorted(pit, PIT_POINTS, side="right") / len(pit)
+    lo, hi = pit_band(len(pit), prob=prob)
+    tag = f"{round(prob * 100):d}"
+    return {"pit_ecdf_max_deviation": float(np.abs(ecdf - PIT_POINTS).max()),
+            f"pit_ecdf_band_{tag}": float(np.maximum(PIT_POINTS - lo, hi - PIT_POINTS).max()),
+            f"pit_ecdf_in_band_{tag}": bool(np.all((ecdf >= lo) & (ecdf <= hi)))}
 
 
 def finite_sample_coverage(level: float, samples: int) -> float:
@@ -99,6 +143,7 @@ def _calibration_entry(c, *, raw: bool = False) -> dict | None:
     for lv in (50, 90):
         e[f"expected_if_calibrated_{lv}"] = finite_sample_coverage(lv / 100, int(S.shape[0]))
     e.update(c.scores(raw=raw) or {})
+    e.update(pit_check(pit_values(S, c.cat("robot_true"), c.cat("robot_mask"))))
     return e
 
 
@@ -184,17 +229,21 @@ def figure_crps(cal: dict, horizon: int, rate_hz: float):
 
 def figure_pit(collected: dict, cal: dict):
     """PIT ECDF minus the uniform, with ArviZ's simultaneous band, one panel per method."""
-    import arviz as az
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(cal), figsize=(3.2 * len(cal), 3), squeeze=False)
     for ax, name in zip(axes[0], cal):
         c = collected[name]
-        pit = pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
-        az.plot_ecdf(pit, eval_points=np.linspace(0, 1, 101), cdf=lambda x: np.clip(x, 0, 1), difference=True,
-                     confidence_bands=True, rvs=lambda n, random_state=None: np.random.default_rng(0).uniform(size=n),
-                     ax=ax)
+        pit = np.sort(pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")))
+        lo, hi = pit_band(len(pit))           # the band pit_check tests against
+        ecdf = np.searchsorted(pit, PIT_POINTS, side="right") / len(pit)
+        ax.fill_between(PIT_POINTS, lo - PIT_POINTS, hi - PIT_POINTS, color="0.85", label="95 % band (ArviZ)")
+        ax.plot(PIT_POINTS, ecdf - PIT_POINTS, color="C0", label="PIT ECDF - uniform")
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set(xlabel="PIT", ylim=(min(-0.05, float((ecdf - PIT_POINTS).min()) * 1.2),
+                                   max(0.05, float((ecdf - PIT_POINTS).max()) * 1.2)))
         ax.set_title(f"{name}: PIT ECDF - uniform", fontsize=8)
+        ax.legend(fontsize=6)
     return fig
 
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from evaluation.ppc import finite_sample_coverage, inference_data, write_ppc
+from evaluation.ppc import PIT_POINTS, finite_sample_coverage, inference_data, pit_band, pit_check, pit_values, write_ppc
 from evaluation.protocol import ProtocolSpec, run_protocols
 from evaluation import metrics as M
 from inference.trained import load_run
@@ -45,6 +45,8 @@ def test_arviz_data_dims_coords_and_calibration(collected, tmp_path):
     assert e["expected_if_calibrated_90"] == pytest.approx(0.9 * 5 / 7)
     assert e["crps_mean"] > 0 and len(e["crps_per_step"]) == 40 and e["energy_score_mean"] > 0
     assert e["roughness_ratio"] > 0 and "raw" not in e
+    assert 0 <= e["pit_ecdf_max_deviation"] <= 1 and isinstance(e["pit_ecdf_in_band_95"], bool)
+    assert 0 < e["pit_ecdf_band_95"] < 0.5
     import arviz as az
 
     back = az.from_netcdf(tmp_path / "ppc_hme.nc")
@@ -61,3 +63,23 @@ def test_finite_sample_coverage_is_what_a_perfect_model_gets(S):
     truth = rng.standard_normal((4000, 1, 1))
     cov = M.central_interval_coverage(samples, truth, 0.9)["overall"]
     assert abs(cov - finite_sample_coverage(0.9, S)) < 0.02
+
+
+def test_randomised_pit_of_a_calibrated_predictive_stays_in_the_band_and_the_plain_fraction_does_not():
+    rng = np.random.default_rng(3)
+    S, N = 20, 3000
+    samples, truth = rng.standard_normal((S, N, 1, 2)), rng.standard_normal((N, 1, 2))
+    chk = pit_check(pit_values(samples, truth))
+    assert chk["pit_ecdf_in_band_95"] and chk["pit_ecdf_max_deviation"] < chk["pit_ecdf_band_95"]
+    # k / S is off the uniform CDF by up to 1 / (S + 1): more than the band is wide for 6000 values
+    plain = np.sort((samples <= truth[None]).mean(0).reshape(-1))
+    lo, hi = pit_band(len(plain))
+    ecdf = np.searchsorted(plain, PIT_POINTS, side="right") / len(plain)
+    assert not np.all((ecdf >= lo) & (ecdf <= hi))
+
+
+@pytest.mark.parametrize("spread, inside", [(1.0, True), (1.6, False), (0.6, False)])
+def test_pit_check_flags_an_over_or_under_dispersed_predictive(spread, inside):
+    rng = np.random.default_rng(4)
+    samples, truth = spread * rng.standard_normal((50, 2000, 1, 1)), rng.standard_normal((2000, 1, 1))
+    assert pit_check(pit_values(samples, truth))["pit_ecdf_in_band_95"] is inside
