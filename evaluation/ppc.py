@@ -105,16 +105,21 @@ def pit_band(n: int, *, prob: float = 0.95, seed: int = 0) -> tuple[np.ndarray, 
     return _BANDS[key]
 
 
+def pit_ecdf(pit: np.ndarray, *, prob: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``pit (n,)`` -> its ECDF at :data:`PIT_POINTS` and :func:`pit_band`'s ``(lower, upper)`` for ``n`` values."""
+    pit = np.sort(np.asarray(pit, float))
+    lo, hi = pit_band(len(pit), prob=prob)
+    return np.searchsorted(pit, PIT_POINTS, side="right") / len(pit), lo, hi
+
+
 def pit_check(pit: np.ndarray, *, prob: float = 0.95) -> dict:
     """``pit (n,)`` -> ``pit_ecdf_max_deviation`` (the largest ``|ECDF(x) - x|`` over
     :data:`PIT_POINTS`), ``pit_ecdf_band_95`` (the band's largest half-width there) and
     ``pit_ecdf_in_band_95`` (the ECDF inside the band at every point). The band assumes independent
     values; the PIT values of one anchor's steps and joints are not, so it is a strict test."""
-    pit = np.sort(np.asarray(pit, float))
     if len(pit) < 2:
         return {}
-    ecdf = np.searchsorted(pit, PIT_POINTS, side="right") / len(pit)
-    lo, hi = pit_band(len(pit), prob=prob)
+    ecdf, lo, hi = pit_ecdf(pit, prob=prob)
     tag = f"{round(prob * 100):d}"
     return {"pit_ecdf_max_deviation": float(np.abs(ecdf - PIT_POINTS).max()),
             f"pit_ecdf_band_{tag}": float(np.maximum(PIT_POINTS - lo, hi - PIT_POINTS).max()),
@@ -234,9 +239,7 @@ def figure_pit(collected: dict, cal: dict):
     fig, axes = plt.subplots(1, len(cal), figsize=(3.2 * len(cal), 3), squeeze=False)
     for ax, name in zip(axes[0], cal):
         c = collected[name]
-        pit = np.sort(pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")))
-        lo, hi = pit_band(len(pit))           # the band pit_check tests against
-        ecdf = np.searchsorted(pit, PIT_POINTS, side="right") / len(pit)
+        ecdf, lo, hi = pit_ecdf(pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")))
         ax.fill_between(PIT_POINTS, lo - PIT_POINTS, hi - PIT_POINTS, color="0.85", label="95 % band (ArviZ)")
         ax.plot(PIT_POINTS, ecdf - PIT_POINTS, color="C0", label="PIT ECDF - uniform")
         ax.axhline(0, color="k", lw=0.6)

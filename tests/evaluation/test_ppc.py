@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from evaluation.ppc import PIT_POINTS, finite_sample_coverage, inference_data, pit_band, pit_check, pit_values, write_ppc
+from evaluation.ppc import finite_sample_coverage, inference_data, pit_check, pit_values, write_ppc
 from evaluation.protocol import ProtocolSpec, run_protocols
 from evaluation import metrics as M
 from inference.trained import load_run
@@ -72,10 +72,7 @@ def test_randomised_pit_of_a_calibrated_predictive_stays_in_the_band_and_the_pla
     chk = pit_check(pit_values(samples, truth))
     assert chk["pit_ecdf_in_band_95"] and chk["pit_ecdf_max_deviation"] < chk["pit_ecdf_band_95"]
     # k / S is off the uniform CDF by up to 1 / (S + 1): more than the band is wide for 6000 values
-    plain = np.sort((samples <= truth[None]).mean(0).reshape(-1))
-    lo, hi = pit_band(len(plain))
-    ecdf = np.searchsorted(plain, PIT_POINTS, side="right") / len(plain)
-    assert not np.all((ecdf >= lo) & (ecdf <= hi))
+    assert not pit_check((samples <= truth[None]).mean(0).reshape(-1))["pit_ecdf_in_band_95"]
 
 
 @pytest.mark.parametrize("spread, inside", [(1.0, True), (1.6, False), (0.6, False)])
