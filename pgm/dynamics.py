@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from .divergences import jsd_mc
-from .nets import GaussianHead, Recurrent, shift_right
+from .nets import GaussianHead, Recurrent, gather_time, scored_positions, shift_right
 from .ops import TORCH
 
 KL_DIRECTIONS = ("pq", "qp")
@@ -106,33 +106,45 @@ class TaskDynamics(DynamicsSteps, nn.Module):
         self.d_head = GaussianHead(rnn_hidden, d_dim, hidden)
         self.z_head = GaussianHead(d_dim, z_dim, hidden)
 
-    def dynamics(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``x (B, T, D) -> loc, scale (B, T, d)`` of ``p(d_t | h_t)``, ``h_t`` from ``x_{<t}``."""
+    def dynamics(self, x: torch.Tensor, at: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``x (B, T, D) -> loc, scale (B, T, d)`` of ``p(d_t | h_t)``, ``h_t`` from ``x_{<t}``;
+        with ``at (B, C)`` only at those frames (:func:`~pgm.nets.gather_time`): ``(B, C, d)``."""
         assert x.shape[-1] == self.channels, x.shape
-        return self.d_head(self.rnn(shift_right(x)))
+        h = self.rnn(shift_right(x))
+        return self.d_head(h if at is None else gather_time(h, at))
 
     @staticmethod
     def humans(batch: dict) -> tuple[int, ...]:
         """The humans present in ``batch``: (1, 2), or (1,) for single-human data (no JSD term)."""
         return (1, 2) if "x2" in batch else (1,)
 
-    def recurrent_pass(self, batch: dict) -> dict:
-        """``{s: (loc, scale) (b, T, d)}`` of ``p(d_t | h^s_t)`` for every human, in one pass."""
+    def recurrent_pass(self, batch: dict, at: torch.Tensor | None = None) -> dict:
+        """``{s: (loc, scale) (b, T, d)}`` of ``p(d_t | h^s_t)`` for every human, in one pass
+        (``(b, C, d)`` at the frames ``at (b, C)`` only, when given)."""
         humans = self.humans(batch)
         b = batch["mask"].shape[0]
         if "pair" in batch:      # a single human's "partner" is its own copy (never scored): not run twice
             pair = batch["pair"].nonzero()[:, 0]
-            loc, scale = self.dynamics(torch.cat([batch["x1"], batch["x2"][pair]], 0))
+            loc, scale = self.dynamics(torch.cat([batch["x1"], batch["x2"][pair]], 0),
+                                       None if at is None else torch.cat([at, at[pair]], 0))
             l1, s1 = loc[:b], scale[:b]
             return {1: (l1, s1), 2: (l1.index_put((pair,), loc[b:]), s1.index_put((pair,), scale[b:]))}
         x = torch.cat([batch[f"x{s}"] for s in humans], 0)
-        loc, scale = self.dynamics(x)
+        loc, scale = self.dynamics(x, None if at is None else torch.cat([at] * len(humans), 0))
         return {s: (loc[k * b:(k + 1) * b], scale[k * b:(k + 1) * b]) for k, s in enumerate(humans)}
 
     def svi_inputs(self, batch: dict, idx: torch.Tensor | None = None) -> tuple[tuple, dict]:
-        """Arguments of one SVI step on the trials ``idx``: the sub-batch and its recurrent pass."""
+        """Arguments of one SVI step on the trials ``idx``: the sub-batch and its recurrent pass.
+        The recurrent pass runs over every frame; the heads, the KL and the JSD only over the
+        scored ones (:func:`~pgm.nets.scored_positions`: a chunk's burn-in and a trial's padding are
+        never scored), so the sub-batch handed on holds those frames alone -- the same loss and
+        gradient as the whole sub-batch's, whose other frames are masked out."""
         sub = select(batch, idx)
-        return (sub,), {"pass_": self.recurrent_pass(sub), "size": batch["mask"].shape[0]}
+        at = scored_positions(sub["mask"])
+        pass_ = self.recurrent_pass(sub, at)
+        if at is not None:
+            sub = {k: gather_time(v, at) if v.dim() >= 2 else v for k, v in sub.items()}
+        return (sub,), {"pass_": pass_, "size": batch["mask"].shape[0]}
 
     @staticmethod
     def _masks(batch: dict):

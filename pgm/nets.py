@@ -1,8 +1,9 @@
 """Small neural building blocks shared by the models (plain ``torch.nn``), and their one-step API.
 
 Every recurrent block runs in two ways that compute the same thing: over whole sequences
-(``nn.GRU``/``nn.LSTM``, for training) and one step at a time (:meth:`Recurrent.step`,
-for rollouts, the closed loop and free-running training). A recurrent *state* is a
+(``nn.GRU``/``nn.LSTM``, for training; a GRU on the CPU runs its sequence in the compiled
+kernels of :mod:`pgm.fused_gru`, the same equations and parameters) and one step at a time
+(:meth:`Recurrent.step`, for rollouts, the closed loop and free-running training). A recurrent *state* is a
 ``(B, H)`` tensor for a GRU and a pair ``((B, H), (B, H))`` for an LSTM.
 """
 from __future__ import annotations
@@ -10,6 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from .fused_gru import applies as fused_applies, gru_sequence
 
 MIN_SCALE = 1e-3
 CELLS = ("gru", "lstm")
@@ -79,12 +82,16 @@ class Recurrent(nn.Module):
         self.in_dim = in_dim
 
     def forward(self, u: torch.Tensor, state=None) -> torch.Tensor:
-        out, _ = self.rnn(u, self._batch_first_state(state))
-        return out
+        return self.run(u, state)[0]
 
     def run(self, u: torch.Tensor, state=None):
         """``(B, T, in)`` from ``state`` (default zeros) -> outputs ``(B, T, H)`` and the final state."""
-        out, last = self.rnn(u, self._batch_first_state(state))
+        r = self.rnn
+        if self.cell == "gru" and u.shape[1] > 0 and fused_applies(u, r.weight_ih_l0) and (
+                state is None or fused_applies(state)):
+            out = gru_sequence(u, state, r.weight_ih_l0, r.bias_ih_l0, r.weight_hh_l0, r.bias_hh_l0)
+            return out, out[:, -1]
+        out, last = r(u, self._batch_first_state(state))
         if self.cell == "lstm":
             return out, (last[0][0], last[1][0])
         return out, last[0]
@@ -117,3 +124,23 @@ class Recurrent(nn.Module):
 def shift_right(x: torch.Tensor) -> torch.Tensor:
     """``(B, T, D) -> (B, T, D)`` with ``out[:, t] = x[:, t-1]`` and zeros at ``t = 0``."""
     return torch.cat([torch.zeros_like(x[:, :1]), x[:, :-1]], dim=1)
+
+
+def scored_positions(mask: torch.Tensor) -> torch.Tensor | None:
+    """``mask (B, T)`` -> ``idx (B, C)``: each row's scored frames (mask True) first, in time order,
+    then unscored ones, ``C`` the most scored frames of any row; ``None`` where nothing would be
+    dropped (``C == T``). Gathering a
+    batch's frames at ``idx`` (:func:`gather_time`) keeps every scored frame and drops frames
+    that only warm a recurrent state up (a chunk's burn-in) or pad a sequence."""
+    counts = mask.sum(1)
+    C = int(counts.max()) if mask.numel() else 0
+    if C == mask.shape[1]:
+        return None
+    order = torch.sort((~mask).to(torch.int8), dim=1, stable=True).indices
+    return order[:, :max(C, 1)]
+
+
+def gather_time(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``x (B, T, ...)`` at the frames ``idx (B, C)`` -> ``(B, C, ...)``."""
+    index = idx.reshape(idx.shape + (1,) * (x.dim() - 2)).expand(idx.shape + x.shape[2:])
+    return torch.gather(x, 1, index)

@@ -398,3 +398,50 @@ def test_the_canonical_arm_holds_for_every_augmented_copy():
         np.testing.assert_allclose(up, CANONICAL_SEGMENTS_M[0], atol=1e-4)
         np.testing.assert_allclose(fo, CANONICAL_SEGMENTS_M[1], atol=1e-4)
     assert np.ptp(lengths(plain.hri_fit, "human")[0]) > 0.01          # the copies' arms differ without it
+
+
+def test_a_chunked_step_scores_only_its_scored_frames_with_the_same_loss_and_gradient(monkeypatch):
+    """``TaskDynamics.svi_inputs`` runs the heads, KL and JSD on the scored frames alone (the burn-in
+    and padding are dropped): the log density and its gradient equal the whole chunk batch's."""
+    import pyro
+    from pyro import poutine
+
+    from pgm import dynamics as dyn_mod
+    from pgm.nets import scored_positions
+
+    # deterministic stand-ins for the Monte-Carlo parts: the JSD by a symmetric KL, d at its mean
+    monkeypatch.setattr(dyn_mod, "jsd_mc", lambda p, q, n: torch.distributions.kl_divergence(p, q)
+                        + torch.distributions.kl_divergence(q, p))
+    torch.manual_seed(0)
+    m = TaskDynamics(channels=4, z_dim=3, d_dim=2, rnn_hidden=8, hidden=8)
+    B, T = 3, 41
+    mask = torch.ones(B, T, dtype=torch.bool)
+    mask[2, 30:] = False
+    batch = {"x1": torch.randn(B, T, 4), "x2": torch.randn(B, T, 4), "mask": mask}
+    for s in (1, 2):
+        batch[f"q{s}_loc"], batch[f"q{s}_scale"] = torch.randn(B, T, 3), torch.rand(B, T, 3) + 0.5
+    chunks = chunk_sequences(batch, chunk=10, burn_in=6)
+    at = scored_positions(chunks["mask"])
+    assert at is not None and at.shape[1] == 10 < chunks["mask"].shape[1]
+
+    def log_density(args, kwargs):
+        pyro.clear_param_store()
+        d = {f"d_{s}": kwargs["pass_"][s][0] for s in (1, 2)}
+        tr = poutine.trace(poutine.condition(m.model, data=d)).get_trace(*args, **kwargs)
+        tr.compute_log_prob()
+        return sum(site["log_prob_sum"] for site in tr.nodes.values() if site["type"] == "sample")
+
+    def value_and_grad(args, kwargs):
+        m.zero_grad()
+        lp = log_density(args, kwargs)
+        lp.backward()
+        return float(lp), [p.grad.clone() for p in m.parameters()]
+
+    (full_b,), full_kw = (chunks,), {"pass_": m.recurrent_pass(chunks), "size": chunks["mask"].shape[0]}
+    lp_full, g_full = value_and_grad((full_b,), full_kw)
+    (sub,), kw = m.svi_inputs(chunks)
+    assert sub["mask"].shape == at.shape and int(sub["mask"].sum()) == int(chunks["mask"].sum())
+    lp, g = value_and_grad((sub,), kw)
+    assert abs(lp - lp_full) <= 1e-4 * abs(lp_full)
+    for a, b in zip(g, g_full):
+        assert torch.allclose(a, b, atol=1e-5 * float(b.abs().max()) + 1e-7)

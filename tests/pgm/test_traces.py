@@ -55,7 +55,7 @@ def test_model_and_guide_share_one_recurrent_pass():
     m = TaskDynamics(channels=9, z_dim=Z, d_dim=D_, rnn_hidden=8, hidden=8)
     calls = []
     original = m.dynamics
-    m.dynamics = lambda x: (calls.append(x.shape), original(x))[1]
+    m.dynamics = lambda x, at=None: (calls.append(x.shape), original(x, at))[1]
     args, kwargs = m.svi_inputs(_seq_batch(), torch.tensor([1, 3]))
     assert len(calls) == 1 and calls[0][0] == 4          # both humans of 2 trials in one pass
     g = poutine.trace(m.guide).get_trace(*args, **kwargs)
@@ -227,7 +227,7 @@ def test_mixed_sources_score_no_jsd_or_partner_kl_for_single_humans_and_weight_t
     # the singles' copies are not run through the recurrence again, and the pass is the same
     calls = []
     original = m.dynamics
-    m.dynamics = lambda x: (calls.append(x.shape[0]), original(x))[1]
+    m.dynamics = lambda x, at=None: (calls.append(x.shape[0]), original(x, at))[1]
     fast = m.recurrent_pass(batch)
     full = m.recurrent_pass({k: v for k, v in batch.items() if k not in ("pair", "weight")})
     m.dynamics = original

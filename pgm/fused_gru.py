@@ -1,0 +1,165 @@
+"""A GRU over whole sequences, forward and backward in compiled kernels, for training on the CPU.
+
+Stages 2 and 4 run their recurrent networks over chunks of 60-160 frames with gradients. On this
+project's 2-core machines PyTorch's CPU GRU (``torch.nn.GRU``) spends most of such a pass on the
+per-time-step cost of its small operations (~100 us forward and ~300 us backward per frame for 64
+sequences of 64 units) rather than on arithmetic. Here the recurrence runs in one compiled call
+(`numba <https://numba.pydata.org>`_) for the whole sequence, forward and backward:
+
+    gi_t = W_ih u_t + b_ih                       (one matrix product for all frames, in torch)
+    r_t = sigmoid(gi^r_t + W_hr h_{t-1} + b_hr)
+    z_t = sigmoid(gi^z_t + W_hz h_{t-1} + b_hz)
+    n_t = tanh(gi^n_t + r_t * (W_hn h_{t-1} + b_hn))
+    h_t = (1 - z_t) * n_t + z_t * h_{t-1}
+
+PyTorch's equations and gate layout (``r, z, n``), so that the module's parameters are those of its
+``nn.GRU``. The kernels evaluate ``tanh`` by a rational function (the form Eigen uses for float32;
+absolute error <= 3e-7, tested) that the compiler vectorises, and ``sigmoid(v) = (1 + tanh(v / 2)) / 2``;
+the backward pass is the exact derivative of the equations above at the stored gates. What it computes
+agrees with ``nn.GRU`` to float32 rounding, outputs and every gradient (``tests/pgm/test_fused_gru.py``).
+
+:func:`gru_sequence` is used by :class:`pgm.nets.Recurrent` for GRU cells where it applies
+(:func:`applies`: float32 tensors on the CPU, the kernels importable, ``IBG_NO_KERNELS`` unset);
+elsewhere (a GPU, float64, an LSTM) ``nn.GRU`` runs as before. Shapes: ``u (B, T, in)``,
+``h0 (B, H)``, output ``(B, T, H)``. Double backward is not supported.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .kernels import AVAILABLE, njit
+
+_F32 = np.float32
+# tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= 7.905 (beyond it tanh is 1 in float32): Eigen's float32 coefficients
+_CLAMP = _F32(7.90531110763549805)
+_A1, _A3, _A5, _A7 = _F32(4.89352455891786e-03), _F32(6.37261928875436e-04), _F32(1.48572235717979e-05), \
+    _F32(5.12229709037114e-08)
+_A9, _A11, _A13 = _F32(-8.60467152213735e-11), _F32(2.00018790482477e-13), _F32(-2.76076847742355e-16)
+_B0, _B2, _B4, _B6 = _F32(4.89352518554385e-03), _F32(2.26843463243900e-03), _F32(1.18534705686654e-04), \
+    _F32(1.19825839466702e-06)
+_HALF, _ONE = _F32(0.5), _F32(1.0)
+
+# "numpy" error model: a division is not checked for zero (Python's rule), so that the loops vectorise
+_OPTS = dict(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
+
+
+@njit(inline="always", **_OPTS)
+def tanh32(x):
+    """float32 ``tanh`` (absolute error <= 3e-7)."""
+    x = min(max(x, -_CLAMP), _CLAMP)
+    x2 = x * x
+    p = x2 * _A13 + _A11
+    p = x2 * p + _A9
+    p = x2 * p + _A7
+    p = x2 * p + _A5
+    p = x2 * p + _A3
+    p = x2 * p + _A1
+    q = x2 * _B6 + _B4
+    q = x2 * q + _B2
+    q = x2 * q + _B0
+    return x * p / q
+
+
+@njit(**_OPTS)
+def tanh_array(x):
+    """:func:`tanh32` of every element of a 1-d float32 array (for the tests)."""
+    out = np.empty_like(x)
+    for i in range(x.shape[0]):
+        out[i] = tanh32(x[i])
+    return out
+
+
+@njit(**_OPTS)
+def _forward(gi, h0, w_hh_t, b_hh, out, r_s, z_s, n_s, ghn_s):
+    """The recurrence over ``gi (T, B, 3H)`` (time-major) from ``h0 (B, H)``; ``w_hh_t (H, 3H)`` is
+    ``W_hh`` transposed. Writes ``out (T, B, H)`` and, for the backward pass, the gates ``r, z, n``
+    and ``W_hn h + b_hn`` (each ``(T, B, H)``)."""
+    T, B, G = gi.shape
+    H = G // 3
+    h = h0.copy()
+    for t in range(T):
+        gh = np.dot(h, w_hh_t)
+        g, o, rt, zt, nt, ct = gi[t], out[t], r_s[t], z_s[t], n_s[t], ghn_s[t]
+        for b in range(B):
+            for j in range(H):
+                r = _HALF + _HALF * tanh32(_HALF * (g[b, j] + gh[b, j] + b_hh[j]))
+                z = _HALF + _HALF * tanh32(_HALF * (g[b, H + j] + gh[b, H + j] + b_hh[H + j]))
+                c = gh[b, 2 * H + j] + b_hh[2 * H + j]
+                n = tanh32(g[b, 2 * H + j] + r * c)
+                rt[b, j], zt[b, j], nt[b, j], ct[b, j] = r, z, n, c
+                o[b, j] = (_ONE - z) * n + z * h[b, j]
+        h[:] = o
+
+
+@njit(**_OPTS)
+def _backward(d_out, h_prev, w_hh, r_s, z_s, n_s, ghn_s, d_gi, d_gh):
+    """Back-propagate ``d_out (T, B, H)`` through the stored pass (time-major; ``h_prev (T, B, H)``:
+    the state each frame started from): writes ``d_gi (T, B, 3H)`` (the gradient of the gates'
+    input part) and ``d_gh (T, B, 3H)`` (that of ``W_hh h_{t-1} + b_hh``); returns that of ``h0``."""
+    T, B, H = d_out.shape
+    dh = np.zeros((B, H), dtype=d_out.dtype)
+    for t in range(T - 1, -1, -1):
+        do, hp, rt, zt, nt, ct, dgi, dgh = d_out[t], h_prev[t], r_s[t], z_s[t], n_s[t], ghn_s[t], d_gi[t], d_gh[t]
+        for b in range(B):
+            for j in range(H):
+                g = do[b, j] + dh[b, j]
+                r, z, n = rt[b, j], zt[b, j], nt[b, j]
+                da_n = g * (_ONE - z) * (_ONE - n * n)
+                da_r = da_n * ct[b, j] * r * (_ONE - r)
+                da_z = g * (hp[b, j] - n) * z * (_ONE - z)
+                dgh[b, j], dgh[b, H + j], dgh[b, 2 * H + j] = da_r, da_z, da_n * r
+                dgi[b, j], dgi[b, H + j], dgi[b, 2 * H + j] = da_r, da_z, da_n
+                dh[b, j] = g * z
+        dh += np.dot(dgh, w_hh)
+    return dh
+
+
+class _GRURecurrence(torch.autograd.Function):
+    """``gi (B, T, 3H), h0 (B, H), W_hh (3H, H), b_hh (3H) -> h (B, T, H)`` (the kernels run time-major)."""
+
+    @staticmethod
+    def forward(ctx, gi, h0, w_hh, b_hh):
+        g = gi.detach().transpose(0, 1).contiguous().numpy()
+        h = h0.detach().contiguous().numpy()
+        w = w_hh.detach().contiguous().numpy()
+        T, B, G = g.shape
+        H = G // 3
+        out, r_s, z_s, n_s, ghn_s = (np.empty((T, B, H), np.float32) for _ in range(5))
+        _forward(g, h, np.ascontiguousarray(w.T), b_hh.detach().contiguous().numpy(), out, r_s, z_s, n_s, ghn_s)
+        ctx.saved = (h, out, w, r_s, z_s, n_s, ghn_s)
+        return torch.from_numpy(out).transpose(0, 1).contiguous()
+
+    @staticmethod
+    def backward(ctx, d_out):
+        h0, out, w, r_s, z_s, n_s, ghn_s = ctx.saved
+        T, B, H = out.shape
+        h_prev = np.concatenate([h0[None], out[:-1]], 0)
+        d_gi, d_gh = np.empty((T, B, 3 * H), np.float32), np.empty((T, B, 3 * H), np.float32)
+        d_h0 = _backward(d_out.detach().transpose(0, 1).contiguous().numpy(), h_prev, w, r_s, z_s, n_s, ghn_s,
+                         d_gi, d_gh)
+        dgh = torch.from_numpy(d_gh).reshape(T * B, 3 * H)
+        return (torch.from_numpy(d_gi).transpose(0, 1), torch.from_numpy(d_h0),
+                dgh.T @ torch.from_numpy(h_prev).reshape(T * B, H), dgh.sum(0))
+
+
+def applies(*tensors: torch.Tensor) -> bool:
+    """Whether :func:`gru_sequence` runs on these tensors (float32, CPU, kernels available)."""
+    return AVAILABLE and all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+
+
+def gru_sequence(u: torch.Tensor, h0: torch.Tensor | None, weight_ih: torch.Tensor, bias_ih: torch.Tensor,
+                 weight_hh: torch.Tensor, bias_hh: torch.Tensor) -> torch.Tensor:
+    """``u (B, T, in)`` from ``h0 (B, H)`` (zeros for ``None``) -> ``h (B, T, H)``, as ``nn.GRU``
+    (batch first, one layer) computes it, differentiable in every argument."""
+    if u.dim() != 3 or u.shape[-1] != weight_ih.shape[1]:
+        raise ValueError(f"u must be (B, T, {weight_ih.shape[1]}), got {tuple(u.shape)}")
+    B, H = u.shape[0], weight_hh.shape[1]
+    if h0 is None:
+        h0 = u.new_zeros(B, H)
+    if not applies(u, h0, weight_ih, weight_hh):
+        raise ValueError("gru_sequence needs float32 CPU tensors and the numba kernels (see applies())")
+    if u.shape[1] == 0:
+        return u.new_zeros(B, 0, H)
+    gi = torch.nn.functional.linear(u, weight_ih, bias_ih)
+    return _GRURecurrence.apply(gi, h0, weight_hh, bias_hh)

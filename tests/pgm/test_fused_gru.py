@@ -1,0 +1,90 @@
+"""The compiled sequence GRU computes what ``torch.nn.GRU`` computes: outputs and every gradient."""
+import numpy as np
+import pytest
+import torch
+
+from pgm import fused_gru
+from pgm.fused_gru import gru_sequence, tanh_array
+from pgm.nets import Recurrent
+
+pytestmark = pytest.mark.skipif(not fused_gru.AVAILABLE, reason="numba is not importable: the kernels are off")
+
+
+def test_tanh_within_3e7_of_the_exact_function():
+    x = np.linspace(-30.0, 30.0, 400_001).astype(np.float32)
+    err = np.abs(tanh_array(x).astype(np.float64) - np.tanh(x.astype(np.float64)))
+    assert err.max() <= 3e-7
+    assert np.abs(tanh_array(np.array([100.0, -100.0, 7.9, -7.9], np.float32))).max() <= 1.0   # gates stay bounded
+
+
+def _grads(f, params, inputs):
+    for p in params + inputs:
+        p.grad = None
+    out = f()
+    torch.manual_seed(1)
+    (out * torch.randn(out.shape)).sum().backward()      # not randn_like: nn.GRU's output is strided
+    return out.detach(), [p.grad.clone() for p in params + inputs]
+
+
+@pytest.mark.parametrize("B,T,D,H,with_h0", [(5, 37, 6, 16, True), (3, 1, 4, 8, False), (64, 160, 12, 64, True)])
+def test_outputs_and_gradients_match_nn_gru(B, T, D, H, with_h0):
+    torch.manual_seed(0)
+    rnn = torch.nn.GRU(D, H, batch_first=True)
+    with torch.no_grad():                      # biases away from zero, so that every term is exercised
+        for p in rnn.parameters():
+            p.mul_(3.0)
+    u = torch.randn(B, T, D, requires_grad=True)
+    h0 = (0.5 * torch.randn(B, H)).requires_grad_(True) if with_h0 else None
+    params = list(rnn.parameters())
+    inputs = [u] + ([h0] if with_h0 else [])
+    ref, g_ref = _grads(lambda: rnn(u, None if h0 is None else h0[None])[0], params, inputs)
+    out, g = _grads(lambda: gru_sequence(u, h0, rnn.weight_ih_l0, rnn.bias_ih_l0, rnn.weight_hh_l0,
+                                         rnn.bias_hh_l0), params, inputs)
+    assert out.shape == ref.shape == (B, T, H)
+    assert torch.allclose(out, ref, atol=2e-6, rtol=0)
+    names = ["weight_ih", "weight_hh", "bias_ih", "bias_hh", "u", "h0"]
+    for name, a, b in zip(names, g, g_ref):
+        assert torch.allclose(a, b, atol=2e-5 * float(b.abs().max()), rtol=0), name
+
+
+def test_gradient_matches_finite_differences_of_its_own_forward():
+    """The backward pass is the derivative of the forward pass (not only close to torch's)."""
+    torch.manual_seed(2)
+    rnn = torch.nn.GRU(3, 4, batch_first=True)
+    u = torch.randn(2, 6, 3, requires_grad=True)
+    w = torch.randn(2, 6, 4)
+
+    def loss():
+        return (gru_sequence(u, None, rnn.weight_ih_l0, rnn.bias_ih_l0, rnn.weight_hh_l0, rnn.bias_hh_l0) * w).sum()
+    loss().backward()
+    eps, k = 1e-2, (1, 3, 2)
+    with torch.no_grad():
+        u[k] += eps
+        up = float(loss())
+        u[k] -= 2 * eps
+        down = float(loss())
+        u[k] += eps
+    assert abs((up - down) / (2 * eps) - float(u.grad[k])) < 1e-3
+
+
+def test_recurrent_uses_it_on_cpu_float32_and_falls_back_elsewhere(monkeypatch):
+    torch.manual_seed(3)
+    rec = Recurrent(5, 8, "gru")
+    u = torch.randn(4, 12, 5)
+    calls = []
+    real = fused_gru.gru_sequence
+    monkeypatch.setattr("pgm.nets.gru_sequence", lambda *a: calls.append(1) or real(*a))
+    out, last = rec.run(u)
+    assert calls and out.shape == (4, 12, 8) and torch.equal(last, out[:, -1])
+    ref, _ = rec.rnn(u)
+    assert torch.allclose(out, ref, atol=2e-6)
+    n = len(calls)
+    out64 = rec.double().run(u.double())[0]                    # float64: nn.GRU, not the kernels
+    assert len(calls) == n and out64.dtype == torch.float64
+    assert torch.allclose(out64.float(), out, atol=2e-6)
+
+
+def test_bad_shapes_are_refused():
+    rnn = torch.nn.GRU(3, 4, batch_first=True)
+    with pytest.raises(ValueError, match=r"u must be \(B, T, 3\)"):
+        gru_sequence(torch.zeros(2, 5, 4), None, rnn.weight_ih_l0, rnn.bias_ih_l0, rnn.weight_hh_l0, rnn.bias_hh_l0)
