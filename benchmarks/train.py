@@ -5,7 +5,10 @@ trials (``../shared/data/buetepage_hri/train.npz``), with ``configs/paper.toml``
 ``--config``). ``--compare FILE`` fits a second variant on the same data in the same run
 and prints the ratios, since these machines are noisy: ``benchmarks/whole_trials.toml`` is
 the previous code path (stages 2 and 4 back-propagating through whole trials),
-``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers. Peak memory
+``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers.
+``--compare-previous`` fits the same variant a second time on the code path before 2026-12-21
+(``nn.GRU``'s sequence pass instead of :mod:`pgm.fused_gru`'s kernels, stage 2's heads on every
+frame instead of the scored ones: the same model and loss). Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
 (paper.toml: 4) fits K of them, which the output states.
 
@@ -14,6 +17,7 @@ its K members one after another (``workers = 1``, the previous code path) and N 
 worker processes, in the same run, with the ratio and the largest worker's peak memory.
 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
+    python benchmarks/train.py --compare-previous
     python benchmarks/train.py --workers 2 [--config configs/paper.toml]
 """
 from __future__ import annotations
@@ -35,6 +39,20 @@ DATA = ROOT.parent / "shared" / "data"
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+@contextlib.contextmanager
+def previous_code_path():
+    """The training code path before 2026-12-21: ``nn.GRU`` and stage 2's heads on every frame."""
+    from pgm import fused_gru
+    from pgm.dynamics import TaskDynamics
+
+    saved = fused_gru.ENABLED, TaskDynamics.score_frames_only
+    fused_gru.ENABLED, TaskDynamics.score_frames_only = False, False
+    try:
+        yield
+    finally:
+        fused_gru.ENABLED, TaskDynamics.score_frames_only = saved
 
 
 def fit(config: str, hhi: str, hri: str, stages: list[int], label: str) -> dict:
@@ -106,6 +124,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default=str(ROOT / "configs" / "paper.toml"))
     ap.add_argument("--compare", default=None, help="a second variant file, fitted in the same run")
+    ap.add_argument("--compare-previous", action="store_true",
+                    help="fit the variant again on the code path before 2026-12-21 (nn.GRU, heads on every frame)")
     ap.add_argument("--hhi", default=str(DATA / "nuisi" / "hhi.npz"))
     ap.add_argument("--hri", default=str(DATA / "buetepage_hri" / "train.npz"))
     ap.add_argument("--stages", default="1,2,3,4")
@@ -121,8 +141,14 @@ def main() -> int:
         return 0
     stages = [int(s) for s in args.stages.split(",")]
     res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
-    if args.compare:
+    if args.compare and args.compare_previous:
+        ap.error("--compare and --compare-previous: choose one")
+    if args.compare_previous:
+        with previous_code_path():
+            res["compare"] = fit(args.config, args.hhi, args.hri, stages, "previous")
+    elif args.compare:
         res["compare"] = fit(args.compare, args.hhi, args.hri, stages, "compare")
+    if "compare" in res:
         print("ratios compare / config (time; > 1: the config is faster):")
         for k in ["data"] + [s for s in (1, 2, 3, 4) if s in res["config"]]:
             a, b = res["config"][k]["seconds"], res["compare"][k]["seconds"]

@@ -93,6 +93,10 @@ class TaskDynamics(DynamicsSteps, nn.Module):
     the frozen encoder's ``q(z_t | x_{t:t+w})`` and ``mask (B, T)`` (complete windows).
     """
 
+    #: :meth:`svi_inputs` hands on the scored frames only (False: every frame, the code path before
+    #: 2026-12-21, the same loss; ``benchmarks/train.py --compare-previous``)
+    score_frames_only = True
+
     def __init__(self, *, channels: int, z_dim: int, d_dim: int, rnn_hidden: int = 64, hidden: int = 64,
                  cell: str = "gru", kl_direction: str = "pq", jsd_weight: float = 1.0, jsd_samples: int = 8,
                  name: str = "task_dynamics"):
@@ -140,7 +144,7 @@ class TaskDynamics(DynamicsSteps, nn.Module):
         never scored), so the sub-batch handed on holds those frames alone -- the same loss and
         gradient as the whole sub-batch's, whose other frames are masked out."""
         sub = select(batch, idx)
-        at = scored_positions(sub["mask"])
+        at = scored_positions(sub["mask"]) if self.score_frames_only else None
         pass_ = self.recurrent_pass(sub, at)
         if at is not None:
             sub = {k: gather_time(v, at) if v.dim() >= 2 else v for k, v in sub.items()}

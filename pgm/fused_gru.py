@@ -30,6 +30,10 @@ import torch
 
 from .kernels import AVAILABLE, njit
 
+#: set False to run ``nn.GRU`` everywhere (the code path before these kernels:
+#: ``python benchmarks/train.py --compare-previous`` times both in one run)
+ENABLED = True
+
 _F32 = np.float32
 # tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= 7.905 (beyond it tanh is 1 in float32): Eigen's float32 coefficients
 _CLAMP = _F32(7.90531110763549805)
@@ -145,7 +149,7 @@ class _GRURecurrence(torch.autograd.Function):
 
 def applies(*tensors: torch.Tensor) -> bool:
     """Whether :func:`gru_sequence` runs on these tensors (float32, CPU, kernels available)."""
-    return AVAILABLE and all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
+    return ENABLED and AVAILABLE and all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
 
 
 def gru_sequence(u: torch.Tensor, h0: torch.Tensor | None, weight_ih: torch.Tensor, bias_ih: torch.Tensor,

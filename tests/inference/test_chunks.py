@@ -445,3 +445,8 @@ def test_a_chunked_step_scores_only_its_scored_frames_with_the_same_loss_and_gra
     assert abs(lp - lp_full) <= 1e-4 * abs(lp_full)
     for a, b in zip(g, g_full):
         assert torch.allclose(a, b, atol=1e-5 * float(b.abs().max()) + 1e-7)
+
+    # switched off (the previous code path), every frame is handed on
+    monkeypatch.setattr(TaskDynamics, "score_frames_only", False)
+    (whole,), _ = m.svi_inputs(chunks)
+    assert whole["mask"].shape == chunks["mask"].shape

@@ -88,3 +88,10 @@ def test_bad_shapes_are_refused():
     rnn = torch.nn.GRU(3, 4, batch_first=True)
     with pytest.raises(ValueError, match=r"u must be \(B, T, 3\)"):
         gru_sequence(torch.zeros(2, 5, 4), None, rnn.weight_ih_l0, rnn.bias_ih_l0, rnn.weight_hh_l0, rnn.bias_hh_l0)
+
+
+def test_switched_off_recurrent_runs_nn_gru(monkeypatch):
+    monkeypatch.setattr(fused_gru, "ENABLED", False)
+    rec = Recurrent(3, 4, "gru")
+    out = rec(torch.randn(2, 5, 3))
+    assert out.grad_fn is not None and "Recurrence" not in type(out.grad_fn).__name__
