@@ -13,8 +13,8 @@ sequences of 64 units) rather than on arithmetic. Here the recurrence runs in on
     h_t = (1 - z_t) * n_t + z_t * h_{t-1}
 
 PyTorch's equations and gate layout (``r, z, n``), so that the module's parameters are those of its
-``nn.GRU``. The kernels evaluate ``tanh`` by a rational function (the form Eigen uses for float32;
-absolute error <= 3e-7, tested) that the compiler vectorises, and ``sigmoid(v) = (1 + tanh(v / 2)) / 2``;
+``nn.GRU``. The kernels evaluate ``tanh`` by :func:`pgm.kernels.tanh32`, a rational function (the form
+Eigen uses for float32; absolute error <= 3e-7, tested) that the compiler vectorises, and ``sigmoid(v) = (1 + tanh(v / 2)) / 2``;
 the backward pass is the exact derivative of the equations above at the stored gates. What it computes
 agrees with ``nn.GRU`` to float32 rounding, outputs and every gradient (``tests/pgm/test_fused_gru.py``).
 
@@ -28,41 +28,16 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .kernels import AVAILABLE, njit
+from .kernels import AVAILABLE, njit, tanh32
 
 #: set False to run ``nn.GRU`` everywhere (the code path before these kernels:
 #: ``python benchmarks/train.py --compare-previous`` times both in one run)
 ENABLED = True
 
-_F32 = np.float32
-# tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= 7.905 (beyond it tanh is 1 in float32): Eigen's float32 coefficients
-_CLAMP = _F32(7.90531110763549805)
-_A1, _A3, _A5, _A7 = _F32(4.89352455891786e-03), _F32(6.37261928875436e-04), _F32(1.48572235717979e-05), \
-    _F32(5.12229709037114e-08)
-_A9, _A11, _A13 = _F32(-8.60467152213735e-11), _F32(2.00018790482477e-13), _F32(-2.76076847742355e-16)
-_B0, _B2, _B4, _B6 = _F32(4.89352518554385e-03), _F32(2.26843463243900e-03), _F32(1.18534705686654e-04), \
-    _F32(1.19825839466702e-06)
-_HALF, _ONE = _F32(0.5), _F32(1.0)
+_ONE, _HALF = np.float32(1.0), np.float32(0.5)
 
 # "numpy" error model: a division is not checked for zero (Python's rule), so that the loops vectorise
 _OPTS = dict(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
-
-
-@njit(inline="always", **_OPTS)
-def tanh32(x):
-    """float32 ``tanh`` (absolute error <= 3e-7)."""
-    x = min(max(x, -_CLAMP), _CLAMP)
-    x2 = x * x
-    p = x2 * _A13 + _A11
-    p = x2 * p + _A9
-    p = x2 * p + _A7
-    p = x2 * p + _A5
-    p = x2 * p + _A3
-    p = x2 * p + _A1
-    q = x2 * _B6 + _B4
-    q = x2 * q + _B2
-    q = x2 * q + _B0
-    return x * p / q
 
 
 @njit(**_OPTS)

@@ -38,7 +38,7 @@ except ImportError:                    # pragma: no cover
 _FAST = {"contract"}
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def _affine_into(x, W, b, y, elu):
     """``y = x @ W[k] + b[k]`` per member block (see the module doc), ELU after if ``elu``."""
     K, _, n_out = W.shape
@@ -48,30 +48,87 @@ def _affine_into(x, W, b, y, elu):
         for r in range(k * m, (k + 1) * m):                            # row, several times for many (samples)
             for o in range(n_out):
                 y[r, o] += b[k, o]
-            if elu:
+            if elu:                 # both sides computed, then chosen: no branch, so that the loop vectorises
+                row = y[r]
                 for o in range(n_out):
-                    if y[r, o] <= 0.0:
-                        y[r, o] = np.exp(y[r, o]) - 1.0     # expm1 is ~3x dearer; float32 absolute error ~1e-7
+                    v = row[o]
+                    e = _expm1_neg(v)
+                    row[o] = v if v > 0.0 else e
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def mlp(x, Ws, bs, acts):
     """An MLP of ``len(Ws)`` layers (``acts[l]``: ELU after layer ``l``): ``x (B, in) -> (B, out)`` float64."""
     return _mlp32(x.astype(Ws[0].dtype), Ws, bs, acts).astype(np.float64)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+# tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= 7.905 (beyond it tanh is 1 in float32): Eigen's float32 coefficients
+_F32 = np.float32
+_CLAMP = _F32(7.90531110763549805)
+_A1, _A3, _A5, _A7 = _F32(4.89352455891786e-03), _F32(6.37261928875436e-04), _F32(1.48572235717979e-05), \
+    _F32(5.12229709037114e-08)
+_A9, _A11, _A13 = _F32(-8.60467152213735e-11), _F32(2.00018790482477e-13), _F32(-2.76076847742355e-16)
+_B0, _B2, _B4, _B6 = _F32(4.89352518554385e-03), _F32(2.26843463243900e-03), _F32(1.18534705686654e-04), \
+    _F32(1.19825839466702e-06)
+_HALF = _F32(0.5)
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
+def tanh32(x):
+    """``tanh`` as a rational function (absolute error <= 3e-7 in float32, tested): unlike a call of
+    ``exp`` it vectorises, four to eight gates per instruction."""
+    x = min(max(x, -_CLAMP), _CLAMP)
+    x2 = x * x
+    p = x2 * _A13 + _A11
+    p = x2 * p + _A9
+    p = x2 * p + _A7
+    p = x2 * p + _A5
+    p = x2 * p + _A3
+    p = x2 * p + _A1
+    q = x2 * _B6 + _B4
+    q = x2 * q + _B2
+    q = x2 * q + _B0
+    return x * p / q
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
 def _sigmoid(v):
-    return 1.0 / (1.0 + np.exp(-v))
+    return _HALF + _HALF * tanh32(_HALF * v)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
 def _tanh(v):
-    # 1 - 2 / (exp(2v) + 1): one exp, ~3x faster than libm's tanh here; agrees with it to ~1e-16 in float64
-    return 1.0 - 2.0 / (np.exp(2.0 * v) + 1.0)
+    return tanh32(v)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
+def _expm1_neg(v):
+    """``exp(v) - 1`` for ``v <= 0``, vectorisable: ``exp(v / 64)`` by its Taylor series (degree 13,
+    float64, Horner), squared six times (relative error ~1e-12; below -40 it is -1 in float32 anyway)."""
+    x = min(max(float(v), -40.0), 0.0) * 0.015625
+    p = 1.0 + x * (1.0 / 13.0)
+    p = 1.0 + x * (1.0 / 12.0) * p
+    p = 1.0 + x * (1.0 / 11.0) * p
+    p = 1.0 + x * (1.0 / 10.0) * p
+    p = 1.0 + x * (1.0 / 9.0) * p
+    p = 1.0 + x * (1.0 / 8.0) * p
+    p = 1.0 + x * (1.0 / 7.0) * p
+    p = 1.0 + x * (1.0 / 6.0) * p
+    p = 1.0 + x * (1.0 / 5.0) * p
+    p = 1.0 + x * 0.25 * p
+    p = 1.0 + x * (1.0 / 3.0) * p
+    p = 1.0 + x * 0.5 * p
+    p = 1.0 + x * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    return p - 1.0
+
+
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def gru(x, h, W_ih, W_hh, b_ih, b_hh):
     """One GRU step (PyTorch's ``r, z, n`` layout): ``x (B, in), h (B, H) -> h' (B, H)`` float64."""
     out = np.empty(h.shape, dtype=W_ih.dtype)
@@ -79,7 +136,7 @@ def gru(x, h, W_ih, W_hh, b_ih, b_hh):
     return out.astype(np.float64)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def lstm(x, h, c, W_ih, W_hh, b_ih, b_hh):
     """One LSTM step (PyTorch's ``i, f, g, o`` layout): returns ``h', c' (B, H)`` float64."""
     B, H = h.shape
@@ -100,7 +157,7 @@ def lstm(x, h, c, W_ih, W_hh, b_ih, b_hh):
     return h2, c2
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def _gru_into(x, h, W_ih, W_hh, b_ih, b_hh, out):
     """:func:`gru` on float32 arrays, into ``out``."""
     B, H = h.shape
@@ -116,7 +173,7 @@ def _gru_into(x, h, W_ih, W_hh, b_ih, b_hh, out):
             out[r, j] = (1.0 - zg) * n + zg * h[r, j]
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def _mlp32(x, Ws, bs, acts):
     h = x
     for layer in range(len(Ws)):
@@ -127,7 +184,7 @@ def _mlp32(x, Ws, bs, acts):
     return h
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
 def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
                    dyn_cell, emb_cell, d_head, z_head, decoder, d_dim, z_dim, clock, rates):
     """One frame of :meth:`pgm.chain.Chain.consume` and the robot's mean window of the new
