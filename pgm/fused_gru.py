@@ -14,7 +14,7 @@ sequences of 64 units) rather than on arithmetic. Here the recurrence runs in on
 
 PyTorch's equations and gate layout (``r, z, n``), so that the module's parameters are those of its
 ``nn.GRU``. The kernels evaluate ``tanh`` by :func:`pgm.kernels.tanh32`, a rational function (the form
-Eigen uses for float32; absolute error <= 3e-7, tested) that the compiler vectorises, and ``sigmoid(v) = (1 + tanh(v / 2)) / 2``;
+Eigen uses for float32; absolute error <= 3e-7, tested) that the compiler vectorises, and ``sigmoid(v) = (1 + tanh(v / 2)) / 2`` (:func:`pgm.kernels.sigmoid32`);
 the backward pass is the exact derivative of the equations above at the stored gates. What it computes
 agrees with ``nn.GRU`` to float32 rounding, outputs and every gradient (``tests/pgm/test_fused_gru.py``).
 
@@ -28,25 +28,16 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .kernels import AVAILABLE, njit, tanh32
+from .kernels import AVAILABLE, njit, sigmoid32, tanh32
 
 #: set False to run ``nn.GRU`` everywhere (the code path before these kernels:
 #: ``python benchmarks/train.py --compare-previous`` times both in one run)
 ENABLED = True
 
-_ONE, _HALF = np.float32(1.0), np.float32(0.5)
+_ONE = np.float32(1.0)
 
 # "numpy" error model: a division is not checked for zero (Python's rule), so that the loops vectorise
 _OPTS = dict(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
-
-
-@njit(**_OPTS)
-def tanh_array(x):
-    """:func:`tanh32` of every element of a 1-d float32 array (for the tests)."""
-    out = np.empty_like(x)
-    for i in range(x.shape[0]):
-        out[i] = tanh32(x[i])
-    return out
 
 
 @njit(**_OPTS)
@@ -62,8 +53,8 @@ def _forward(gi, h0, w_hh_t, b_hh, out, r_s, z_s, n_s, ghn_s):
         g, o, rt, zt, nt, ct = gi[t], out[t], r_s[t], z_s[t], n_s[t], ghn_s[t]
         for b in range(B):
             for j in range(H):
-                r = _HALF + _HALF * tanh32(_HALF * (g[b, j] + gh[b, j] + b_hh[j]))
-                z = _HALF + _HALF * tanh32(_HALF * (g[b, H + j] + gh[b, H + j] + b_hh[H + j]))
+                r = sigmoid32(g[b, j] + gh[b, j] + b_hh[j])
+                z = sigmoid32(g[b, H + j] + gh[b, H + j] + b_hh[H + j])
                 c = gh[b, 2 * H + j] + b_hh[2 * H + j]
                 n = tanh32(g[b, 2 * H + j] + r * c)
                 rt[b, j], zt[b, j], nt[b, j], ct[b, j] = r, z, n, c

@@ -92,13 +92,18 @@ def tanh32(x):
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
-def _sigmoid(v):
+def sigmoid32(v):
+    """``sigmoid(v) = (1 + tanh(v / 2)) / 2`` by :func:`tanh32` (vectorisable)."""
     return _HALF + _HALF * tanh32(_HALF * v)
 
 
-@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
-def _tanh(v):
-    return tanh32(v)
+@njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy")
+def tanh_array(x):
+    """:func:`tanh32` of every element of a 1-d float32 array (for the tests)."""
+    out = np.empty_like(x)
+    for i in range(x.shape[0]):
+        out[i] = tanh32(x[i])
+    return out
 
 
 @njit(cache=True, nogil=True, fastmath=_FAST, error_model="numpy", inline="always")
@@ -148,12 +153,12 @@ def lstm(x, h, c, W_ih, W_hh, b_ih, b_hh):
     c2 = np.empty((B, H))
     for r in range(B):
         for j in range(H):
-            ig = _sigmoid(gi[r, j] + gh[r, j])
-            fg = _sigmoid(gi[r, H + j] + gh[r, H + j])
-            g = _tanh(gi[r, 2 * H + j] + gh[r, 2 * H + j])
-            og = _sigmoid(gi[r, 3 * H + j] + gh[r, 3 * H + j])
+            ig = sigmoid32(gi[r, j] + gh[r, j])
+            fg = sigmoid32(gi[r, H + j] + gh[r, H + j])
+            g = tanh32(gi[r, 2 * H + j] + gh[r, 2 * H + j])
+            og = sigmoid32(gi[r, 3 * H + j] + gh[r, 3 * H + j])
             c2[r, j] = fg * c[r, j] + ig * g
-            h2[r, j] = og * _tanh(c2[r, j])
+            h2[r, j] = og * tanh32(c2[r, j])
     return h2, c2
 
 
@@ -167,9 +172,9 @@ def _gru_into(x, h, W_ih, W_hh, b_ih, b_hh, out):
     _affine_into(h, W_hh, b_hh, gh, False)
     for r in range(B):
         for j in range(H):
-            rg = _sigmoid(gi[r, j] + gh[r, j])
-            zg = _sigmoid(gi[r, H + j] + gh[r, H + j])
-            n = _tanh(gi[r, 2 * H + j] + rg * gh[r, 2 * H + j])
+            rg = sigmoid32(gi[r, j] + gh[r, j])
+            zg = sigmoid32(gi[r, H + j] + gh[r, H + j])
+            n = tanh32(gi[r, 2 * H + j] + rg * gh[r, 2 * H + j])
             out[r, j] = (1.0 - zg) * n + zg * h[r, j]
 
 

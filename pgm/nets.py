@@ -129,9 +129,9 @@ def shift_right(x: torch.Tensor) -> torch.Tensor:
 def scored_positions(mask: torch.Tensor) -> torch.Tensor | None:
     """``mask (B, T)`` -> ``idx (B, C)``: each row's scored frames (mask True) first, in time order,
     then unscored ones, ``C`` the most scored frames of any row; ``None`` where nothing would be
-    dropped (``C == T``). Gathering a
-    batch's frames at ``idx`` (:func:`gather_time`) keeps every scored frame and drops frames
-    that only warm a recurrent state up (a chunk's burn-in) or pad a sequence."""
+    dropped (``C == T``). Gathering a batch's frames at ``idx`` (:func:`gather_time`) keeps every
+    scored frame and drops frames that only warm a recurrent state up (a chunk's burn-in) or pad a
+    sequence."""
     counts = mask.sum(1)
     C = int(counts.max()) if mask.numel() else 0
     if C == mask.shape[1]:

@@ -1,20 +1,12 @@
 """The compiled sequence GRU computes what ``torch.nn.GRU`` computes: outputs and every gradient."""
-import numpy as np
 import pytest
 import torch
 
 from pgm import fused_gru
-from pgm.fused_gru import gru_sequence, tanh_array
+from pgm.fused_gru import gru_sequence
 from pgm.nets import Recurrent
 
 pytestmark = pytest.mark.skipif(not fused_gru.AVAILABLE, reason="numba is not importable: the kernels are off")
-
-
-def test_tanh_within_3e7_of_the_exact_function():
-    x = np.linspace(-30.0, 30.0, 400_001).astype(np.float32)
-    err = np.abs(tanh_array(x).astype(np.float64) - np.tanh(x.astype(np.float64)))
-    assert err.max() <= 3e-7
-    assert np.abs(tanh_array(np.array([100.0, -100.0, 7.9, -7.9], np.float32))).max() <= 1.0   # gates stay bounded
 
 
 def _grads(f, params, inputs):

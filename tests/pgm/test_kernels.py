@@ -149,10 +149,9 @@ def test_vectorised_transcendentals_are_within_float32_rounding():
     """The kernels' ``tanh`` (rational) and ELU's ``exp(v) - 1`` (Taylor series, squared) against libm's."""
     if not kernels.AVAILABLE:
         pytest.skip("numba is not importable: the kernels are off")
-    from pgm.fused_gru import tanh_array
-
-    x = np.linspace(-30.0, 30.0, 200_001).astype(np.float32)
-    assert np.abs(tanh_array(x).astype(np.float64) - np.tanh(x.astype(np.float64))).max() <= 3e-7
+    x = np.linspace(-30.0, 30.0, 400_001).astype(np.float32)
+    assert np.abs(kernels.tanh_array(x).astype(np.float64) - np.tanh(x.astype(np.float64))).max() <= 3e-7
+    assert np.abs(kernels.tanh_array(np.array([100.0, -100.0, 7.9, -7.9], np.float32))).max() <= 1.0  # gates bounded
     neg = np.concatenate([np.linspace(-50.0, 0.0, 100_001), -np.logspace(-12, 0, 1000)])
     got = np.array([kernels._expm1_neg(v) for v in neg[::97]])
     np.testing.assert_allclose(got, np.expm1(neg[::97]), rtol=1e-9, atol=1e-14)   # near 0: exp(v) - 1 cancels to ~1e-15
