@@ -8,7 +8,9 @@ the previous code path (stages 2 and 4 back-propagating through whole trials),
 ``benchmarks/before_regularisers.toml`` paper.toml without its stage-4 regularisers.
 ``--compare-previous`` fits the same variant a second time on the code path before 2026-12-21
 (``nn.GRU``'s sequence pass instead of :mod:`pgm.fused_gru`'s kernels, stage 2's heads on every
-frame instead of the scored ones: the same model and loss). Peak memory
+frame instead of the scored ones, torch's ``linear`` backward instead of :mod:`pgm.linear`'s, the JSD
+through ``log_prob`` instead of :func:`pgm.divergences.jsd_mc`'s short form, stage 4's segment starts
+on the numpy mirrors instead of :mod:`pgm.segment_starts`' loop: the same model and loss). Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
 (paper.toml: 4) fits K of them, which the output states.
 
@@ -41,18 +43,34 @@ def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+#: the switches of the code paths added on 2026-12-21 (module, attribute): the previous path sets them False
+SWITCHES = (("pgm.fused_gru", "ENABLED"), ("pgm.dynamics", "TaskDynamics.score_frames_only"), ("pgm.linear", "ENABLED"),
+            ("pgm.divergences", "FAST_JSD"), ("pgm.segment_starts", "ENABLED"))
+
+
 @contextlib.contextmanager
 def previous_code_path():
-    """The training code path before 2026-12-21: ``nn.GRU`` and stage 2's heads on every frame."""
-    from pgm import fused_gru
-    from pgm.dynamics import TaskDynamics
+    """The training code path before 2026-12-21: ``nn.GRU``, stage 2's heads on every frame, torch's own
+    ``linear`` backward, the JSD through ``log_prob`` and stage 4's segment starts on the numpy mirrors
+    (the same model, loss and random draws)."""
+    import importlib
 
-    saved = fused_gru.ENABLED, TaskDynamics.score_frames_only
-    fused_gru.ENABLED, TaskDynamics.score_frames_only = False, False
+    def owner(module, attr):
+        obj = importlib.import_module(module)
+        *path, name = attr.split(".")
+        for p in path:
+            obj = getattr(obj, p)
+        return obj, name
+
+    targets = [owner(m, a) for m, a in SWITCHES]
+    saved = [getattr(o, n) for o, n in targets]
+    for o, n in targets:
+        setattr(o, n, False)
     try:
         yield
     finally:
-        fused_gru.ENABLED, TaskDynamics.score_frames_only = saved
+        for (o, n), v in zip(targets, saved):
+            setattr(o, n, v)
 
 
 def fit(config: str, hhi: str, hri: str, stages: list[int], label: str) -> dict:

@@ -263,6 +263,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
     def _segment_starts_lean(self, state, xr0, u, decoder, n, *, relative, eps, stride, every, noise=None):
         from threadpoolctl import threadpool_limits
 
+        from . import segment_starts as compiled
         from .lean import lean
 
         def arr(t):
@@ -271,11 +272,18 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         def back(a):
             return torch.as_tensor(a, dtype=xr0.dtype)
 
-        mirror = lean(self)
+        mirror, dec = lean(self), lean(decoder)
+        if compiled.ENABLED and compiled.applies(mirror, dec) and not isinstance(state, tuple):
+            # the whole pass in one compiled loop, the trials split over torch's threads (pgm.segment_starts)
+            with threadpool_limits(1, user_api="blas"):
+                marks = compiled.segment_starts(mirror, dec, arr(state), arr(xr0), arr(u[:, 1:]), n, relative=relative,
+                                                stride=stride, every=every, noise=arr(noise), eps=arr(eps),
+                                                threads=torch.get_num_threads())
+            return [(back(st), back(last)) for st, last in marks]
         # one BLAS thread: the kernels' products are small (B x 192), and a second OpenBLAS thread fights
         # torch's OpenMP pool for the cores (a stage-4 step 0.42 s with it, 0.34 s without, torch alone 0.38 s)
         with threadpool_limits(1, user_api="blas"):
-            marks = mirror.roll(_map_state(arr, state), arr(xr0), arr(u[:, 1:]), lean(decoder), n,
+            marks = mirror.roll(_map_state(arr, state), arr(xr0), arr(u[:, 1:]), dec, n,
                                 relative=relative, eps=arr(eps), stride=stride, keep_every=every,
                                 noise=arr(noise))[1]
         return [(_map_state(back, st), back(last)) for st, last in marks]

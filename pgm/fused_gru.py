@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from .kernels import AVAILABLE, njit, sigmoid32, tanh32
+from .linear import linear
 
 #: set False to run ``nn.GRU`` everywhere (the code path before these kernels:
 #: ``python benchmarks/train.py --compare-previous`` times both in one run)
@@ -131,5 +132,5 @@ def gru_sequence(u: torch.Tensor, h0: torch.Tensor | None, weight_ih: torch.Tens
         raise ValueError("gru_sequence needs float32 CPU tensors and the numba kernels (see applies())")
     if u.shape[1] == 0:
         return u.new_zeros(B, 0, H)
-    gi = torch.nn.functional.linear(u, weight_ih, bias_ih)
+    gi = linear(u, weight_ih, bias_ih)
     return _GRURecurrence.apply(gi, h0, weight_hh, bias_hh)

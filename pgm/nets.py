@@ -13,6 +13,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from .fused_gru import applies as fused_applies, gru_sequence
+from .linear import linear
 
 MIN_SCALE = 1e-3
 CELLS = ("gru", "lstm")
@@ -21,11 +22,12 @@ CELLS = ("gru", "lstm")
 def run_mlp(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """``seq(x)`` for an :func:`mlp`, calling the functional ops directly (the same numbers):
     rollouts call these nets tens of thousands of times a step, and ``nn.Module.__call__``'s
-    hook machinery costs more than a small layer's arithmetic. Other layers go through their module."""
+    hook machinery costs more than a small layer's arithmetic (:func:`pgm.linear.linear` is
+    ``F.linear`` with a faster backward for narrow inputs). Other layers go through their module."""
     for layer in seq:
         kind = type(layer)
         if kind is nn.Linear:
-            x = F.linear(x, layer.weight, layer.bias)
+            x = linear(x, layer.weight, layer.bias)
         elif kind is nn.ELU:
             x = F.elu(x, layer.alpha, layer.inplace)
         else:

@@ -65,3 +65,32 @@ def test_kl_closed_form():
     q = diag_normal(torch.tensor([1.0, 1.0]), torch.tensor([1.0, 1.0]))
     expected = 0.5 + (np.log(1 / 2) + (4 + 0) / 2 - 0.5)
     assert kl_diag(p, q).item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_jsd_fast_form_is_the_log_prob_estimator_on_the_same_draws():
+    import pyro.distributions as dist
+
+    from pgm.divergences import jsd_mc_reference
+
+    torch.manual_seed(0)
+    loc = torch.randn(6, 20, 5, requires_grad=True)
+    scale = (torch.rand(6, 20, 5) + 0.05).requires_grad_()
+    p = dist.Normal(loc, scale).to_event(1)
+    q = dist.Normal(torch.randn(6, 20, 5) * 2.0, torch.rand(6, 20, 5) + 0.05).to_event(1)
+    torch.manual_seed(7)
+    fast = jsd_mc(p, q, 8)
+    g_fast = torch.autograd.grad(fast.sum(), [loc, scale])
+    torch.manual_seed(7)
+    ref = jsd_mc_reference(p, q, 8)
+    g_ref = torch.autograd.grad(ref.sum(), [loc, scale])
+    assert fast.shape == ref.shape == (6, 20)
+    assert torch.allclose(fast, ref, atol=2e-6)
+    for a, b in zip(g_fast, g_ref):
+        assert torch.allclose(a, b, atol=2e-5, rtol=1e-4)
+    # another distribution family goes through the reference estimator
+    lap = torch.distributions.Independent(torch.distributions.Laplace(torch.zeros(3, 2), torch.ones(3, 2)), 1)
+    torch.manual_seed(1)
+    a = jsd_mc(lap, diag_normal(torch.ones(3, 2), torch.ones(3, 2)), 4)
+    torch.manual_seed(1)
+    b = jsd_mc_reference(lap, diag_normal(torch.ones(3, 2), torch.ones(3, 2)), 4)
+    assert torch.equal(a, b)
