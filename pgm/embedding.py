@@ -24,6 +24,33 @@ from .nets import GaussianHead, mlp, run_mlp
 from .ops import TORCH, standard_noise
 
 LIKELIHOODS = ("normal", "laplace", "student_t")
+_LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+#: set False for ``dist.Normal`` over the expanded scale (the code path before 2026-12-21's third session;
+#: ``benchmarks/train.py --compare-previous``): the same distribution
+CHANNEL_NORMAL = True
+
+
+class ChannelNormal(dist.Normal):
+    """``Normal(loc, scale)`` whose ``scale (D,)`` is one per channel (the last dimension), broadcast
+    over ``loc (..., D)``: the same distribution, with ``log_prob`` taking ``log scale`` of the ``D``
+    channels once instead of over every element of the expanded scale (stage 4 scores ~1.4e6 window
+    values a step: ``Normal.log_prob``'s ``log`` and ``pow`` on them were ~5 % of it)."""
+
+    def __init__(self, loc: torch.Tensor, channel_scale: torch.Tensor, validate_args=None):
+        if channel_scale.dim() != 1 or channel_scale.shape[0] != loc.shape[-1]:
+            raise ValueError(f"channel_scale must be ({loc.shape[-1]},), one per channel of loc "
+                             f"{tuple(loc.shape)}, got {tuple(channel_scale.shape)}")
+        self.channel_scale = channel_scale
+        super().__init__(loc, channel_scale.expand_as(loc), validate_args=validate_args)
+
+    def expand(self, batch_shape, _instance=None):
+        return ChannelNormal(self.loc.expand(batch_shape), self.channel_scale, validate_args=False)
+
+    def log_prob(self, value: torch.Tensor) -> torch.Tensor:
+        if self._validate_args:
+            self._validate_sample(value)
+        z = (value - self.loc) / self.channel_scale
+        return -0.5 * z.square() - (self.channel_scale.log() + _LOG_SQRT_2PI)
 
 
 class EmbeddingSteps:
@@ -91,6 +118,8 @@ class MotionEmbedding(EmbeddingSteps, nn.Module):
 
     def obs_dist(self, loc: torch.Tensor) -> dist.Distribution:
         """The likelihood ``L(x | loc, sigma)`` with batch shape of ``loc`` (..., w, D)."""
+        if self.likelihood == "normal" and CHANNEL_NORMAL:
+            return ChannelNormal(loc, self.log_obs_scale.exp())
         scale = self.log_obs_scale.exp().expand_as(loc)
         if self.likelihood == "normal":
             return dist.Normal(loc, scale)
