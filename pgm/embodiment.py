@@ -261,9 +261,8 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         return [(_map_state(torch.Tensor.clone, st), last.clone()) for st, last in marks]
 
     def _segment_starts_lean(self, state, xr0, u, decoder, n, *, relative, eps, stride, every, noise=None):
-        from threadpoolctl import threadpool_limits
-
         from . import segment_starts as compiled
+        from .kernels import one_blas_thread
         from .lean import lean
 
         def arr(t):
@@ -275,14 +274,14 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         mirror, dec = lean(self), lean(decoder)
         if compiled.ENABLED and compiled.applies(mirror, dec) and not isinstance(state, tuple):
             # the whole pass in one compiled loop, the trials split over torch's threads (pgm.segment_starts)
-            with threadpool_limits(1, user_api="blas"):
+            with one_blas_thread():
                 marks = compiled.segment_starts(mirror, dec, arr(state), arr(xr0), arr(u[:, 1:]), n, relative=relative,
                                                 stride=stride, every=every, noise=arr(noise), eps=arr(eps),
                                                 threads=torch.get_num_threads())
             return [(back(st), back(last)) for st, last in marks]
         # one BLAS thread: the kernels' products are small (B x 192), and a second OpenBLAS thread fights
         # torch's OpenMP pool for the cores (a stage-4 step 0.42 s with it, 0.34 s without, torch alone 0.38 s)
-        with threadpool_limits(1, user_api="blas"):
+        with one_blas_thread():
             marks = mirror.roll(_map_state(arr, state), arr(xr0), arr(u[:, 1:]), dec, n,
                                 relative=relative, eps=arr(eps), stride=stride, keep_every=every,
                                 noise=arr(noise))[1]

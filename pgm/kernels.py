@@ -253,6 +253,47 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
                     win[r, k * Dr + j] += xr[r, j]
     return hh2.astype(np.float64), hr2.astype(np.float64), win
 
+_POOL = None
+_CONTROLLER = None
+
+
+def one_blas_thread():
+    """A context manager limiting the BLAS libraries (the one numba's ``np.dot`` calls) to one thread,
+    for kernels that run in several threads of their own. ``threadpoolctl.threadpool_limits`` finds
+    the libraries anew on every call (~1.3 ms here); the controller found once costs ~30 us."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
+
+
+def thread_pool(threads: int):
+    """A process-wide ``ThreadPoolExecutor`` of at least ``threads`` workers, for kernels that split
+    their batch between threads (they release the GIL: ``nogil=True``)."""
+    global _POOL
+    from concurrent.futures import ThreadPoolExecutor
+
+    if _POOL is None or _POOL._max_workers < threads:
+        _POOL = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ibg-kernels")
+    return _POOL
+
+
+def split_rows(B: int, threads: int, *, min_rows: int = 4) -> list[tuple[int, int]]:
+    """``[(lo, hi)]``: ``B`` rows in at most ``threads`` contiguous parts of at least ``min_rows`` each."""
+    parts = max(1, min(int(threads), B // min_rows))
+    bounds = [round(B * p / parts) for p in range(parts + 1)]
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def run_split(fn, parts: list[tuple[int, int]]) -> list:
+    """``[fn(lo, hi) for (lo, hi) in parts]``, the parts in :func:`thread_pool`'s threads (one: inline)."""
+    if len(parts) == 1:
+        return [fn(*parts[0])]
+    return [f.result() for f in [thread_pool(len(parts)).submit(fn, lo, hi) for lo, hi in parts]]
+
+
 #: the kernels' arithmetic: float32, as the torch modules compute (half the bytes of float64 to read per step)
 DTYPE = np.float32
 

@@ -23,11 +23,9 @@ cover the rest. What it computes agrees with the mirrors' ``roll`` to float32 ro
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 
-from .kernels import AVAILABLE, _affine_into, _gru_into, _mlp32, njit
+from .kernels import AVAILABLE, _affine_into, _gru_into, _mlp32, njit, run_split, split_rows
 from .nets import MIN_SCALE
 
 #: set False for the numpy mirrors' ``roll`` (the code path before 2026-12-21's third session;
@@ -96,16 +94,6 @@ def _roll_marks(h, last, u_next, noise, eps, W_ih, W_hh, b_ih, b_hh, zWs, zbs, z
             last[:] = inp[:, :R]
 
 
-_POOL: ThreadPoolExecutor | None = None
-
-
-def _pool(threads: int) -> ThreadPoolExecutor:
-    global _POOL
-    if _POOL is None or _POOL._max_workers < threads:
-        _POOL = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ibg-segment-starts")
-    return _POOL
-
-
 def applies(embodiment_mirror, decoder_mirror) -> bool:
     """Whether :func:`segment_starts` runs for these numpy mirrors (:func:`pgm.lean.lean`)."""
     return AVAILABLE and embodiment_mirror.rnn.cell == "gru" and len(decoder_mirror.decoder.layers) >= 2
@@ -147,11 +135,5 @@ def segment_starts(emb, dec, h, last, u_next, n: int, *, relative: bool, stride:
                     use_eps, oh, ol)
         out_h[:, lo:hi], out_last[:, lo:hi] = oh, ol
 
-    parts = max(1, min(int(threads), B // 4))
-    bounds = [round(B * p / parts) for p in range(parts + 1)]
-    if parts == 1:
-        run(0, B)
-    else:
-        for f in [_pool(parts).submit(run, a, b) for a, b in zip(bounds[:-1], bounds[1:])]:
-            f.result()
+    run_split(run, split_rows(B, threads))
     return [(out_h[i], out_last[i]) for i in range(k)]
