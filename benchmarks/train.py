@@ -144,7 +144,7 @@ def main() -> int:
     ap.add_argument("--config", default=str(ROOT / "configs" / "paper.toml"))
     ap.add_argument("--compare", default=None, help="a second variant file, fitted in the same run")
     ap.add_argument("--compare-previous", action="store_true",
-                    help="fit the variant again on the code path before 2026-12-21 (nn.GRU, heads on every frame)")
+                    help="fit the variant again on the code path before 2026-12-21 (every switch of SWITCHES off)")
     ap.add_argument("--hhi", default=str(DATA / "nuisi" / "hhi.npz"))
     ap.add_argument("--hri", default=str(DATA / "buetepage_hri" / "train.npz"))
     ap.add_argument("--stages", default="1,2,3,4")
