@@ -87,11 +87,11 @@ def _backward(d_out, h_prev, w_hh, r_s, z_s, n_s, ghn_s, d_gi, d_gh):
 
 
 class _GRURecurrence(torch.autograd.Function):
-    """``gi (B, T, 3H), h0 (B, H), W_hh (3H, H), b_hh (3H) -> h (B, T, H)`` (the kernels run time-major)."""
+    """``gi (T, B, 3H)`` time-major (as the kernels run), ``h0 (B, H), W_hh (3H, H), b_hh (3H) -> h (B, T, H)``."""
 
     @staticmethod
     def forward(ctx, gi, h0, w_hh, b_hh):
-        g = gi.detach().transpose(0, 1).contiguous().numpy()
+        g = gi.detach().contiguous().numpy()
         h = h0.detach().contiguous().numpy()
         w = w_hh.detach().contiguous().numpy()
         T, B, G = g.shape
@@ -110,7 +110,7 @@ class _GRURecurrence(torch.autograd.Function):
         d_h0 = _backward(d_out.detach().transpose(0, 1).contiguous().numpy(), h_prev, w, r_s, z_s, n_s, ghn_s,
                          d_gi, d_gh)
         dgh = torch.from_numpy(d_gh).reshape(T * B, 3 * H)
-        return (torch.from_numpy(d_gi).transpose(0, 1), torch.from_numpy(d_h0),
+        return (torch.from_numpy(d_gi), torch.from_numpy(d_h0),
                 dgh.T @ torch.from_numpy(h_prev).reshape(T * B, H), dgh.sum(0))
 
 
@@ -132,5 +132,6 @@ def gru_sequence(u: torch.Tensor, h0: torch.Tensor | None, weight_ih: torch.Tens
         raise ValueError("gru_sequence needs float32 CPU tensors and the numba kernels (see applies())")
     if u.shape[1] == 0:
         return u.new_zeros(B, 0, H)
-    gi = linear(u, weight_ih, bias_ih)
+    # the input projection computed time-major (the small input transposed, not the 3H-wide product)
+    gi = linear(u.transpose(0, 1), weight_ih, bias_ih)
     return _GRURecurrence.apply(gi, h0, weight_hh, bias_hh)
