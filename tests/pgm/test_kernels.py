@@ -155,3 +155,29 @@ def test_vectorised_transcendentals_are_within_float32_rounding():
     neg = np.concatenate([np.linspace(-50.0, 0.0, 100_001), -np.logspace(-12, 0, 1000)])
     got = np.array([kernels._expm1_neg(v) for v in neg[::97]])
     np.testing.assert_allclose(got, np.expm1(neg[::97]), rtol=1e-9, atol=1e-14)   # near 0: exp(v) - 1 cancels to ~1e-15
+
+
+def test_split_rows_and_run_split_cover_every_row_in_order():
+    from pgm.kernels import run_split, split_rows
+
+    for B, threads, min_rows in [(32, 2, 4), (9, 3, 4), (3, 4, 4), (100, 7, 8), (1, 1, 1)]:
+        parts = split_rows(B, threads, min_rows=min_rows)
+        assert parts[0][0] == 0 and parts[-1][1] == B
+        assert all(a[1] == b[0] for a, b in zip(parts[:-1], parts[1:]))      # contiguous, no gap, no overlap
+        assert len(parts) == max(1, min(threads, B // min_rows))
+        assert all(hi - lo >= min(min_rows, B) for lo, hi in parts)
+        assert run_split(lambda lo, hi: list(range(lo, hi)), parts) == [list(range(lo, hi)) for lo, hi in parts]
+
+
+def test_one_blas_thread_limits_and_restores():
+    from threadpoolctl import threadpool_info
+
+    from pgm.kernels import one_blas_thread
+
+    def blas():
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = blas()
+    with one_blas_thread():
+        assert all(n == 1 for n in blas())
+    assert blas() == before
