@@ -10,7 +10,8 @@ the previous code path (stages 2 and 4 back-propagating through whole trials),
 (``nn.GRU``'s sequence pass instead of :mod:`pgm.fused_gru`'s kernels, stage 2's heads on every
 frame instead of the scored ones, torch's ``linear`` backward instead of :mod:`pgm.linear`'s, the JSD
 through ``log_prob`` instead of :func:`pgm.divergences.jsd_mc`'s short form, stage 4's segment starts
-on the numpy mirrors instead of :mod:`pgm.segment_starts`' loop, ``dist.Normal`` instead of
+on the numpy mirrors instead of :mod:`pgm.segment_starts`' loop, the segments with gradients in eager
+torch instead of :mod:`pgm.segment_roll`'s kernels, ``dist.Normal`` instead of
 :class:`pgm.embedding.ChannelNormal`: the same model and loss). Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
 (paper.toml: 4) fits K of them, which the output states.
@@ -46,14 +47,16 @@ def peak_rss_mb() -> float:
 
 #: the switches of the code paths added on 2026-12-21 (module, attribute): the previous path sets them False
 SWITCHES = (("pgm.fused_gru", "ENABLED"), ("pgm.dynamics", "TaskDynamics.score_frames_only"), ("pgm.linear", "ENABLED"),
-            ("pgm.divergences", "FAST_JSD"), ("pgm.segment_starts", "ENABLED"), ("pgm.embedding", "CHANNEL_NORMAL"))
+            ("pgm.divergences", "FAST_JSD"), ("pgm.segment_starts", "ENABLED"), ("pgm.embedding", "CHANNEL_NORMAL"),
+            ("pgm.segment_roll", "ENABLED"))
 
 
 @contextlib.contextmanager
 def previous_code_path():
     """The training code path before 2026-12-21: ``nn.GRU``, stage 2's heads on every frame, torch's own
-    ``linear`` backward, the JSD through ``log_prob``, stage 4's segment starts on the numpy mirrors and
-    the normal likelihood over its expanded scale (the same model, loss and random draws)."""
+    ``linear`` backward, the JSD through ``log_prob``, stage 4's segment starts on the numpy mirrors, its
+    segments with gradients in eager torch and the normal likelihood over its expanded scale (the same
+    model, loss and random draws)."""
     import importlib
 
     def owner(module, attr):

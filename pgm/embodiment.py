@@ -37,6 +37,7 @@ import pyro.distributions as dist
 import torch
 from torch import nn
 
+from . import segment_roll
 from .dynamics import KL_DIRECTIONS, check_sequence_batch, select
 from .nets import GaussianHead, Recurrent, shift_right
 from .ops import TORCH
@@ -238,8 +239,12 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         if eps is not None:
             e = torch.cat([eps, eps.new_zeros(B, k * per - n, eps.shape[-1])], 1) if k * per > n else eps
             e_seg = e.reshape(B, k, per, -1).transpose(0, 1).reshape(k * B, per, -1)
-        wins, _ = self.roll(states, lasts, u_seg, decoder, per, relative=relative, eps=e_seg, stride=stride,
-                            noise=None if nz is None else by_segment(nz))
+        n_seg = None if nz is None else by_segment(nz)
+        if segment_roll.applies(self, decoder, states, lasts, u_seg, n_seg, stride=stride, eps=e_seg):
+            wins = segment_roll.segment_roll(self, decoder, states, lasts, u_seg, per, relative=relative, noise=n_seg)
+        else:       # (the compiled forward and backward of pgm.segment_roll where they apply)
+            wins, _ = self.roll(states, lasts, u_seg, decoder, per, relative=relative, eps=e_seg, stride=stride,
+                                noise=n_seg)
         wins = wins.reshape(k, B, *wins.shape[1:]).transpose(0, 1).reshape(B, k * per, *wins.shape[2:])
         return wins[:, :n]
 

@@ -1,0 +1,284 @@
+"""Stage 4's free-running rollout segments with gradients, forward and backward in compiled loops.
+
+Each stage-4 step rolls the robot chain through every trial in 40-frame segments with gradients
+(:meth:`pgm.embodiment.EmbodimentMapping.free_run`, ``segment``): 512 rows a frame of the GRU
+cell, the z head and the frozen decoder, frame after frame, then back. In eager torch that is
+~40 small operations a frame forward and as many backward. Here one numba loop runs the
+segment forward (keeping what the backward needs) and one runs it backward, exactly the
+derivative of :meth:`pgm.embodiment.EmbodimentSteps.roll` with ``stride = 1`` and the mean
+latent (``z^r = loc``)::
+
+    for i in 0 .. n-1:  win_i = decoder(loc(h_i)) [+ last_i]            (w * R values)
+                        last_{i+1} = win_i[frame 0] + noise_i
+                        h_{i+1} = GRU([last_{i+1}, u_i], h_i)
+
+Gradients flow to the GRU cell's and the z head's parameters and to the segments' start states;
+the decoder is frozen (stage 3) and the inputs ``u`` and ``noise`` are data, so neither gets one
+(:func:`applies` checks that nothing asks for them). float32, as the torch modules compute; outputs
+and gradients agree with the torch roll to float32 rounding (``tests/pgm/test_segment_roll.py``).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .kernels import AVAILABLE, _expm1_neg, njit, one_blas_thread, sigmoid32, tanh32
+
+#: set False for the torch roll (the code path before; ``benchmarks/train.py --compare-previous``)
+ENABLED = True
+
+_OPTS = dict(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
+_ONE = np.float32(1.0)
+
+
+@njit(**_OPTS)
+def _elu_into(a, out):
+    for r in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            v = a[r, j]
+            e = np.float32(_expm1_neg(v))
+            out[r, j] = v if v > 0 else e
+
+
+@njit(**_OPTS)
+def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, zW2_t, zb2,
+             D1_t, d1, D2_t, d2, D3_t, d3, wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, zz, c1s, f1s, c2s, f2s):
+    """The forward loop (module doc). ``*_t``: weights transposed ``(in, out)``; ``zW2_t``/``zb2`` the
+    z head's loc part only. Writes ``wins (n, N, wR)`` and the stored activations (time-major)."""
+    n = wins.shape[0]
+    N, H = h0.shape
+    R = last0.shape[1]
+    U = u.shape[2]
+    h = h0.copy()
+    last = last0.copy()
+    x = np.empty((N, R + U), dtype=h0.dtype)
+    for i in range(n):
+        hs[i] = h
+        a1 = np.dot(h, zW1_t)
+        for r in range(N):
+            for j in range(a1.shape[1]):
+                a1[r, j] += zb1[j]
+        a1s[i] = a1
+        _elu_into(a1, e1s[i])
+        z = np.dot(e1s[i], zW2_t)
+        for r in range(N):
+            for j in range(z.shape[1]):
+                z[r, j] += zb2[j]
+        zz[i] = z
+        c1 = np.dot(z, D1_t)
+        for r in range(N):
+            for j in range(c1.shape[1]):
+                c1[r, j] += d1[j]
+        c1s[i] = c1
+        _elu_into(c1, f1s[i])
+        c2 = np.dot(f1s[i], D2_t)
+        for r in range(N):
+            for j in range(c2.shape[1]):
+                c2[r, j] += d2[j]
+        c2s[i] = c2
+        _elu_into(c2, f2s[i])
+        win = np.dot(f2s[i], D3_t)
+        W = win.shape[1]
+        for r in range(N):
+            for j in range(W):
+                v = win[r, j] + d3[j]
+                if relative:
+                    v += last[r, j % R]
+                win[r, j] = v
+        wins[i] = win
+        if i == n - 1:
+            break
+        for r in range(N):
+            for j in range(R):
+                v = win[r, j] + noise[r, i, j]
+                last[r, j] = v
+                x[r, j] = v
+            for j in range(U):
+                x[r, R + j] = u[r, i, j]
+        xs[i] = x
+        gi = np.dot(x, Wih_t)
+        gh = np.dot(h, Whh_t)
+        rt, zt, nt, ct = rs[i], zs[i], ns[i], ghns[i]
+        for r in range(N):
+            for j in range(H):
+                rg = sigmoid32(gi[r, j] + bih[j] + gh[r, j] + bhh[j])
+                zg = sigmoid32(gi[r, H + j] + bih[H + j] + gh[r, H + j] + bhh[H + j])
+                c = gh[r, 2 * H + j] + bhh[2 * H + j]
+                ng = tanh32(gi[r, 2 * H + j] + bih[2 * H + j] + rg * c)
+                rt[r, j], zt[r, j], nt[r, j], ct[r, j] = rg, zg, ng, c
+                h[r, j] = (_ONE - zg) * ng + zg * h[r, j]
+
+
+@njit(**_OPTS)
+def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s,
+              f1s, c2s, f2s, dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2):
+    """The derivative of :func:`_forward` for ``dwins (n, N, wR)``; weights in torch's ``(out, in)``
+    layout. Accumulates into the ``d*`` arrays (zeroed by the caller); returns ``d h0 (N, H)``."""
+    n, N, W = dwins.shape
+    H = hs.shape[2]
+    dh = np.zeros((N, H), dtype=dwins.dtype)
+    dlast_next = np.zeros((N, R), dtype=dwins.dtype)     # d last_{i+1} (its feedback and its windows' base)
+    dgi = np.empty((N, 3 * H), dtype=dwins.dtype)
+    dgh = np.empty((N, 3 * H), dtype=dwins.dtype)
+    dwin = np.empty((N, W), dtype=dwins.dtype)
+    for i in range(n - 1, -1, -1):
+        dwin[:] = dwins[i]
+        if i < n - 1:          # the GRU step that consumed last_{i+1} (frame 0 of window i): h_i -> h_{i+1}
+            hp, rt, zt, nt, ct = hs[i], rs[i], zs[i], ns[i], ghns[i]
+            for r in range(N):
+                for j in range(H):
+                    g = dh[r, j]
+                    rg, zg, ng = rt[r, j], zt[r, j], nt[r, j]
+                    da_n = g * (_ONE - zg) * (_ONE - ng * ng)
+                    da_r = da_n * ct[r, j] * rg * (_ONE - rg)
+                    da_z = g * (hp[r, j] - ng) * zg * (_ONE - zg)
+                    dgi[r, j], dgi[r, H + j], dgi[r, 2 * H + j] = da_r, da_z, da_n
+                    dgh[r, j], dgh[r, H + j], dgh[r, 2 * H + j] = da_r, da_z, da_n * rg
+                    dh[r, j] = g * zg
+            dx = np.dot(dgi, Wih)                       # (N, R + U)
+            dh += np.dot(dgh, Whh)
+            dWih += np.dot(dgi.T, xs[i])
+            dWhh += np.dot(dgh.T, hp)
+            for r in range(N):
+                for k in range(3 * H):
+                    dbih[k] += dgi[r, k]
+                    dbhh[k] += dgh[r, k]
+            for r in range(N):
+                for j in range(R):
+                    dwin[r, j] += dx[r, j] + dlast_next[r, j]
+        dlast_next[:] = 0
+        if relative:           # window i is measured from last_i
+            for r in range(N):
+                for j in range(W):
+                    dlast_next[r, j % R] += dwin[r, j]
+        # the frozen decoder: gradients through it only
+        df2 = np.dot(dwin, D3)
+        c2, f2 = c2s[i], f2s[i]
+        for r in range(N):
+            for j in range(df2.shape[1]):
+                if c2[r, j] <= 0:
+                    df2[r, j] *= f2[r, j] + _ONE
+        df1 = np.dot(df2, D2)
+        c1, f1 = c1s[i], f1s[i]
+        for r in range(N):
+            for j in range(df1.shape[1]):
+                if c1[r, j] <= 0:
+                    df1[r, j] *= f1[r, j] + _ONE
+        dz = np.dot(df1, D1)                            # (N, Z)
+        # the z head (loc part of its last layer)
+        e1, a1 = e1s[i], a1s[i]
+        dzW2 += np.dot(dz.T, e1)
+        for r in range(N):
+            for k in range(dz.shape[1]):
+                dzb2[k] += dz[r, k]
+        de1 = np.dot(dz, zW2)
+        for r in range(N):
+            for j in range(de1.shape[1]):
+                if a1[r, j] <= 0:
+                    de1[r, j] *= e1[r, j] + _ONE
+        dzW1 += np.dot(de1.T, hs[i])
+        for r in range(N):
+            for k in range(de1.shape[1]):
+                dzb1[k] += de1[r, k]
+        dh += np.dot(de1, zW1)
+    return dh
+
+
+def _c(t: torch.Tensor) -> np.ndarray:
+    return np.ascontiguousarray(t.detach().numpy())
+
+
+class _SegmentRoll(torch.autograd.Function):
+    """``h0 (N, H), last0 (N, R), u (N, n-1, U), noise (N, n-1, R)`` and the weights -> ``wins (N, n, wR)``."""
+
+    @staticmethod
+    def forward(ctx, h0, last0, u, noise, relative, n, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
+                dw1, db1, dw2, db2, dw3, db3):
+        f32 = np.float32
+        Z = zw2.shape[0] // 2
+        N, H = h0.shape
+        R, U, W = last0.shape[1], u.shape[2], dw3.shape[0]
+        Hz, Hd = zw1.shape[0], dw1.shape[0]
+        steps = max(n - 1, 1)
+        uu = _c(u) if u.shape[1] else np.zeros((N, steps, U), f32)
+        nn_ = _c(noise) if noise is not None and noise.shape[1] else np.zeros((N, steps, R), f32)
+        Wih, Whh, zW1, zW2 = _c(w_ih), _c(w_hh), _c(zw1), _c(zw2)[:Z].copy()
+        D1, D2, D3 = _c(dw1), _c(dw2), _c(dw3)
+        wins = np.empty((n, N, W), f32)
+        hs = np.empty((n, N, H), f32)
+        xs, rs, zs, ns, ghns = np.empty((steps, N, R + U), f32), *(np.empty((steps, N, H), f32) for _ in range(4))
+        a1s, e1s = np.empty((n, N, Hz), f32), np.empty((n, N, Hz), f32)
+        zz = np.empty((n, N, Z), f32)
+        c1s, f1s, c2s, f2s = (np.empty((n, N, Hd), f32) for _ in range(4))
+        with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
+            _forward(_c(h0), _c(last0), uu, nn_, bool(relative), np.ascontiguousarray(Wih.T), np.ascontiguousarray(Whh.T),
+                     _c(b_ih), _c(b_hh), np.ascontiguousarray(zW1.T), _c(zb1), np.ascontiguousarray(zW2.T),
+                     _c(zb2)[:Z].copy(), np.ascontiguousarray(D1.T), _c(db1), np.ascontiguousarray(D2.T), _c(db2),
+                     np.ascontiguousarray(D3.T), _c(db3), wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, zz, c1s, f1s, c2s, f2s)
+        ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s,
+                     c2s, f2s)
+        ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, Z)
+        return torch.from_numpy(wins).transpose(0, 1)
+
+    @staticmethod
+    def backward(ctx, dwins):
+        (relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s,
+         f2s) = ctx.saved
+        s_ih, s_hh, s_z1, s_z2, Z = ctx.shapes
+        f32 = np.float32
+        dWih, dWhh = np.zeros(s_ih, f32), np.zeros(s_hh, f32)
+        dbih, dbhh = np.zeros(s_ih[0], f32), np.zeros(s_hh[0], f32)
+        dzW1, dzb1 = np.zeros(s_z1, f32), np.zeros(s_z1[0], f32)
+        dzW2, dzb2 = np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32)
+        with one_blas_thread():
+            dh0 = _backward(np.ascontiguousarray(dwins.detach().transpose(0, 1).numpy()), relative, R, Wih, Whh, zW1,
+                            zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s, dWih, dWhh, dbih,
+                            dbhh, dzW1, dzb1, dzW2, dzb2)
+        gzw2 = torch.cat([torch.from_numpy(dzW2), torch.zeros(s_z2[0] - Z, s_z2[1])], 0)
+        gzb2 = torch.cat([torch.from_numpy(dzb2), torch.zeros(s_z2[0] - Z)], 0)
+        return (torch.from_numpy(dh0), None, None, None, None, None, torch.from_numpy(dWih), torch.from_numpy(dWhh),
+                torch.from_numpy(dbih), torch.from_numpy(dbhh), torch.from_numpy(dzW1), torch.from_numpy(dzb1), gzw2, gzb2,
+                None, None, None, None, None, None)
+
+
+def _decoder_layers(decoder):
+    """The frozen decoder's three ``nn.Linear`` (ELU between), or None where it is not that MLP."""
+    seq = getattr(decoder, "decoder", None)
+    if not isinstance(seq, torch.nn.Sequential):
+        return None
+    lin = [m for m in seq if isinstance(m, torch.nn.Linear)]
+    elu = [m for m in seq if isinstance(m, torch.nn.ELU)]
+    if len(lin) != 3 or len(elu) != 2 or len(seq) != 5 or any(e.alpha != 1.0 for e in elu):
+        return None
+    return lin
+
+
+def applies(emb, decoder, *tensors, stride: int, eps) -> bool:
+    """Whether :func:`segment_roll` computes ``emb.roll`` here for ``tensors = (h0, last0, u, noise)``: the
+    kernels on, float32 CPU tensors, a GRU cell, stride 1, the mean latent, a 3-layer ELU decoder and a z
+    head of one hidden layer, and no gradient wanted for the decoder, ``last0``, the inputs or the noise."""
+    if not (ENABLED and AVAILABLE and stride == 1 and eps is None and emb.rnn.cell == "gru"):
+        return False
+    lin = _decoder_layers(decoder)
+    zl = [m for m in emb.z_head.net if isinstance(m, torch.nn.Linear)]
+    if lin is None or len(zl) != 2 or len(emb.z_head.net) != 3:
+        return False
+    if any(p.requires_grad for m in lin for p in m.parameters()):
+        return False
+    ts = [t for t in tensors if t is not None]
+    return all(t.device.type == "cpu" and t.dtype == torch.float32 for t in ts) and \
+        not any(t.requires_grad for t in tensors[1:] if t is not None)
+
+
+def segment_roll(emb, decoder, h0, last0, u, n: int, *, relative: bool, noise=None) -> torch.Tensor:
+    """``emb.roll(h0, last0, u, decoder, n, relative=..., noise=noise)[0]`` (stride 1, mean latent):
+    ``h0 (N, H)``, ``last0 (N, R)``, ``u (N, >= n - 1, U)``, ``noise`` like ``u`` with ``R`` channels ->
+    the windows ``(N, n, w, R)``, differentiable in ``h0`` and the GRU cell's and z head's parameters."""
+    r = emb.rnn.rnn
+    (z1, _, z2), (l1, _, l2, _, l3) = emb.z_head.net, decoder.decoder
+    m = max(n - 1, 0)
+    wins = _SegmentRoll.apply(h0.contiguous(), last0.contiguous(), u[:, :m], None if noise is None else noise[:, :m],
+                              relative, n, r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0,
+                              z1.weight, z1.bias, z2.weight, z2.bias, l1.weight, l1.bias, l2.weight, l2.bias,
+                              l3.weight, l3.bias)
+    return wins.reshape(wins.shape[0], n, decoder.window, decoder.channels)

@@ -1,0 +1,78 @@
+"""pgm.segment_roll: the rollout segments' compiled forward and backward against the torch roll."""
+import pytest
+import torch
+
+from pgm import kernels, segment_roll as compiled
+from pgm.embedding import MotionEmbedding
+from pgm.embodiment import EmbodimentMapping
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed: no compiled kernels")
+
+
+def _modules(seed=0, R=7, U=8, Z=5, w=6):
+    torch.manual_seed(seed)
+    emb = EmbodimentMapping(robot_channels=R, input_dim=U, z_dim=Z, rnn_hidden=16, hidden=32)
+    dec = MotionEmbedding(window=w, channels=R, z_dim=Z, hidden=32)
+    with torch.no_grad():
+        for p in list(emb.parameters()) + list(dec.parameters()):
+            p.normal_(0.0, 0.3)
+    dec.requires_grad_(False)            # frozen, as in stage 4
+    return emb, dec
+
+
+@pytest.mark.parametrize("relative,noisy,n", [(False, True, 9), (True, True, 9), (False, False, 1), (True, False, 2)])
+def test_segment_roll_is_the_torch_roll_values_and_gradients(relative, noisy, n):
+    emb, dec = _modules()
+    torch.manual_seed(1)
+    N = 11
+    h0 = (0.5 * torch.randn(N, 16)).requires_grad_()
+    last0 = torch.randn(N, 7)
+    u = torch.randn(N, max(n - 1, 0) + 2, 8)       # longer than needed, as the segments' inputs are
+    noise = 0.1 * torch.randn(N, u.shape[1], 7) if noisy else None
+    g = torch.randn(N, n, 6, 7)
+    assert compiled.applies(emb, dec, h0, last0, u, noise, stride=1, eps=None)
+    params = list(emb.parameters())
+
+    def grads(wins):
+        return torch.autograd.grad((wins * g).sum(), [h0] + params, allow_unused=True)
+
+    ref = emb.roll(h0, last0, u, dec, n, relative=relative, noise=noise)[0]
+    g_ref = grads(ref)
+    got = compiled.segment_roll(emb, dec, h0, last0, u, n, relative=relative, noise=noise)
+    g_got = grads(got)
+    assert got.shape == ref.shape == (N, n, 6, 7)
+    assert torch.allclose(got, ref, atol=2e-5), (got - ref).abs().max()
+    names = ["h0"] + [name for name, _ in emb.named_parameters()]
+    for name, a, b in zip(names, g_got, g_ref):
+        b = torch.zeros_like(a) if b is None else b
+        assert torch.allclose(a, b, atol=1e-4 * max(1.0, float(b.abs().max())), rtol=1e-4), (name, (a - b).abs().max())
+
+
+def test_applies_only_where_it_computes_the_roll():
+    emb, dec = _modules()
+    h0, last0, u = torch.randn(4, 16), torch.randn(4, 7), torch.randn(4, 3, 8)
+    assert compiled.applies(emb, dec, h0, last0, u, None, stride=1, eps=None)
+    assert not compiled.applies(emb, dec, h0, last0, u, None, stride=2, eps=None)
+    assert not compiled.applies(emb, dec, h0, last0, u, None, stride=1, eps=torch.zeros(4, 3, 5))
+    assert not compiled.applies(emb, dec, h0, last0, u.requires_grad_(), None, stride=1, eps=None)
+    dec.requires_grad_(True)
+    assert not compiled.applies(emb, dec, h0, last0, torch.randn(4, 3, 8), None, stride=1, eps=None)
+
+
+def test_segmented_free_run_uses_it_and_keeps_the_windows_and_gradients():
+    emb, dec = _modules(seed=3)
+    torch.manual_seed(4)
+    B, T = 5, 41
+    xr0, u, noise = torch.randn(B, 7), torch.randn(B, T, 8), torch.randn(B, T, 7) * 0.1
+    params = list(emb.parameters())
+    out = {}
+    for flag in (True, False):
+        compiled.ENABLED = flag
+        try:
+            wins = emb.free_run(xr0, u, dec, relative=False, segment=8, noise=noise)
+            out[flag] = (wins, torch.autograd.grad(wins.square().sum(), params))
+        finally:
+            compiled.ENABLED = True
+    assert torch.allclose(out[True][0], out[False][0], atol=1e-4)
+    for a, b in zip(out[True][1], out[False][1]):
+        assert torch.allclose(a, b, atol=1e-3 * max(1.0, float(b.abs().max())), rtol=1e-3)
