@@ -42,7 +42,7 @@ def _elu_into(a, out):
 
 @njit(**_OPTS)
 def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, zW2_t, zb2,
-             D1_t, d1, D2_t, d2, D3_t, d3, wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, zz, c1s, f1s, c2s, f2s):
+             D1_t, d1, D2_t, d2, D3_t, d3, wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s):
     """The forward loop (module doc). ``*_t``: weights transposed ``(in, out)``; ``zW2_t``/``zb2`` the
     z head's loc part only. Writes ``wins (n, N, wR)`` and the stored activations (time-major)."""
     n = wins.shape[0]
@@ -64,7 +64,6 @@ def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, 
         for r in range(N):
             for j in range(z.shape[1]):
                 z[r, j] += zb2[j]
-        zz[i] = z
         c1 = np.dot(z, D1_t)
         for r in range(N):
             for j in range(c1.shape[1]):
@@ -208,13 +207,12 @@ class _SegmentRoll(torch.autograd.Function):
         hs = np.empty((n, N, H), f32)
         xs, rs, zs, ns, ghns = np.empty((steps, N, R + U), f32), *(np.empty((steps, N, H), f32) for _ in range(4))
         a1s, e1s = np.empty((n, N, Hz), f32), np.empty((n, N, Hz), f32)
-        zz = np.empty((n, N, Z), f32)
         c1s, f1s, c2s, f2s = (np.empty((n, N, Hd), f32) for _ in range(4))
         with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
             _forward(_c(h0), _c(last0), uu, nn_, bool(relative), np.ascontiguousarray(Wih.T), np.ascontiguousarray(Whh.T),
                      _c(b_ih), _c(b_hh), np.ascontiguousarray(zW1.T), _c(zb1), np.ascontiguousarray(zW2.T),
                      _c(zb2)[:Z].copy(), np.ascontiguousarray(D1.T), _c(db1), np.ascontiguousarray(D2.T), _c(db2),
-                     np.ascontiguousarray(D3.T), _c(db3), wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, zz, c1s, f1s, c2s, f2s)
+                     np.ascontiguousarray(D3.T), _c(db3), wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s)
         ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s,
                      c2s, f2s)
         ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, Z)
