@@ -41,6 +41,39 @@ def _elu_into(a, out):
 
 
 @njit(**_OPTS)
+def _elu_back(g, pre, post):
+    """``g`` times ELU's derivative at ``pre`` (``post + 1 = exp(pre)`` where ``pre <= 0``), in place; returns ``g``."""
+    for r in range(g.shape[0]):
+        for j in range(g.shape[1]):
+            if pre[r, j] <= 0:
+                g[r, j] *= post[r, j] + _ONE
+    return g
+
+
+@njit(**_OPTS)
+def _dense_into(x, W_t, b, out):
+    """``out = x @ W_t + b`` (``W_t (in, out)``)."""
+    np.dot(x, W_t, out)
+    for r in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[r, j] += b[j]
+
+
+@njit(**_OPTS)
+def _dense(x, W_t, b):
+    y = np.empty((x.shape[0], W_t.shape[1]), dtype=x.dtype)
+    _dense_into(x, W_t, b, y)
+    return y
+
+
+@njit(**_OPTS)
+def _dense_elu(x, W_t, b, pre, post):
+    """``pre = x @ W_t + b``, ``post = elu(pre)``, into the given arrays."""
+    _dense_into(x, W_t, b, pre)
+    _elu_into(pre, post)
+
+
+@njit(**_OPTS)
 def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, zW2_t, zb2,
              D1_t, d1, D2_t, d2, D3_t, d3, wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s):
     """The forward loop (module doc). ``*_t``: weights transposed ``(in, out)``; ``zW2_t``/``zb2`` the
@@ -54,28 +87,10 @@ def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, 
     x = np.empty((N, R + U), dtype=h0.dtype)
     for i in range(n):
         hs[i] = h
-        a1 = np.dot(h, zW1_t)
-        for r in range(N):
-            for j in range(a1.shape[1]):
-                a1[r, j] += zb1[j]
-        a1s[i] = a1
-        _elu_into(a1, e1s[i])
-        z = np.dot(e1s[i], zW2_t)
-        for r in range(N):
-            for j in range(z.shape[1]):
-                z[r, j] += zb2[j]
-        c1 = np.dot(z, D1_t)
-        for r in range(N):
-            for j in range(c1.shape[1]):
-                c1[r, j] += d1[j]
-        c1s[i] = c1
-        _elu_into(c1, f1s[i])
-        c2 = np.dot(f1s[i], D2_t)
-        for r in range(N):
-            for j in range(c2.shape[1]):
-                c2[r, j] += d2[j]
-        c2s[i] = c2
-        _elu_into(c2, f2s[i])
+        _dense_elu(h, zW1_t, zb1, a1s[i], e1s[i])           # the z head's hidden layer
+        z = _dense(e1s[i], zW2_t, zb2)                      # its loc
+        _dense_elu(z, D1_t, d1, c1s[i], f1s[i])             # the frozen decoder
+        _dense_elu(f1s[i], D2_t, d2, c2s[i], f2s[i])
         win = np.dot(f2s[i], D3_t)
         W = win.shape[1]
         for r in range(N):
@@ -151,18 +166,8 @@ def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs
                 for j in range(W):
                     dlast_next[r, j % R] += dwin[r, j]
         # the frozen decoder: gradients through it only
-        df2 = np.dot(dwin, D3)
-        c2, f2 = c2s[i], f2s[i]
-        for r in range(N):
-            for j in range(df2.shape[1]):
-                if c2[r, j] <= 0:
-                    df2[r, j] *= f2[r, j] + _ONE
-        df1 = np.dot(df2, D2)
-        c1, f1 = c1s[i], f1s[i]
-        for r in range(N):
-            for j in range(df1.shape[1]):
-                if c1[r, j] <= 0:
-                    df1[r, j] *= f1[r, j] + _ONE
+        df2 = _elu_back(np.dot(dwin, D3), c2s[i], f2s[i])
+        df1 = _elu_back(np.dot(df2, D2), c1s[i], f1s[i])
         dz = np.dot(df1, D1)                            # (N, Z)
         # the z head (loc part of its last layer)
         e1, a1 = e1s[i], a1s[i]
@@ -170,11 +175,7 @@ def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs
         for r in range(N):
             for k in range(dz.shape[1]):
                 dzb2[k] += dz[r, k]
-        de1 = np.dot(dz, zW2)
-        for r in range(N):
-            for j in range(de1.shape[1]):
-                if a1[r, j] <= 0:
-                    de1[r, j] *= e1[r, j] + _ONE
+        de1 = _elu_back(np.dot(dz, zW2), a1, e1)
         dzW1 += np.dot(de1.T, hs[i])
         for r in range(N):
             for k in range(de1.shape[1]):
