@@ -42,25 +42,50 @@ _OPTS = dict(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
 
 
 @njit(**_OPTS)
+def gates_forward(g, gh, b_hh, h, out, rt, zt, nt, ct):
+    """One GRU step for ``B`` rows: ``g (B, 3H)`` the gates' input part (``W_ih x + b_ih``), ``gh (B, 3H)``
+    ``W_hh h`` (without ``b_hh``), ``h (B, H)`` the state. Writes ``out (B, H)`` the next state (an array of
+    its own: with ``out`` the same as ``h`` the loop does not vectorise, ~1.5x slower) and, for
+    :func:`gates_backward`, ``r, z, n`` and ``W_hn h + b_hn`` (each ``(B, H)``)."""
+    B, H = h.shape
+    for b in range(B):
+        for j in range(H):
+            r = sigmoid32(g[b, j] + gh[b, j] + b_hh[j])
+            z = sigmoid32(g[b, H + j] + gh[b, H + j] + b_hh[H + j])
+            c = gh[b, 2 * H + j] + b_hh[2 * H + j]
+            n = tanh32(g[b, 2 * H + j] + r * c)
+            rt[b, j], zt[b, j], nt[b, j], ct[b, j] = r, z, n, c
+            out[b, j] = (_ONE - z) * n + z * h[b, j]
+
+
+@njit(**_OPTS)
+def gates_backward(dh, hp, rt, zt, nt, ct, dgi, dgh):
+    """The derivative of :func:`gates_forward` at its stored gates: ``dh (B, H)`` the gradient of the
+    next state in, the part that flows straight to ``h`` (``z * dh``) out (in place); ``hp (B, H)`` the
+    state the step started from. Writes ``dgi, dgh (B, 3H)``, the gradients of ``g`` and of
+    ``W_hh h + b_hh``; the caller adds ``dgh @ W_hh`` to ``dh``."""
+    B, H = dh.shape
+    for b in range(B):
+        for j in range(H):
+            g = dh[b, j]
+            r, z, n = rt[b, j], zt[b, j], nt[b, j]
+            da_n = g * (_ONE - z) * (_ONE - n * n)
+            da_r = da_n * ct[b, j] * r * (_ONE - r)
+            da_z = g * (hp[b, j] - n) * z * (_ONE - z)
+            dgh[b, j], dgh[b, H + j], dgh[b, 2 * H + j] = da_r, da_z, da_n * r
+            dgi[b, j], dgi[b, H + j], dgi[b, 2 * H + j] = da_r, da_z, da_n
+            dh[b, j] = g * z
+
+
+@njit(**_OPTS)
 def _forward(gi, h0, w_hh_t, b_hh, out, r_s, z_s, n_s, ghn_s):
     """The recurrence over ``gi (T, B, 3H)`` (time-major) from ``h0 (B, H)``; ``w_hh_t (H, 3H)`` is
     ``W_hh`` transposed. Writes ``out (T, B, H)`` and, for the backward pass, the gates ``r, z, n``
     and ``W_hn h + b_hn`` (each ``(T, B, H)``)."""
-    T, B, G = gi.shape
-    H = G // 3
     h = h0.copy()
-    for t in range(T):
-        gh = np.dot(h, w_hh_t)
-        g, o, rt, zt, nt, ct = gi[t], out[t], r_s[t], z_s[t], n_s[t], ghn_s[t]
-        for b in range(B):
-            for j in range(H):
-                r = sigmoid32(g[b, j] + gh[b, j] + b_hh[j])
-                z = sigmoid32(g[b, H + j] + gh[b, H + j] + b_hh[H + j])
-                c = gh[b, 2 * H + j] + b_hh[2 * H + j]
-                n = tanh32(g[b, 2 * H + j] + r * c)
-                rt[b, j], zt[b, j], nt[b, j], ct[b, j] = r, z, n, c
-                o[b, j] = (_ONE - z) * n + z * h[b, j]
-        h[:] = o
+    for t in range(gi.shape[0]):
+        gates_forward(gi[t], np.dot(h, w_hh_t), b_hh, h, out[t], r_s[t], z_s[t], n_s[t], ghn_s[t])
+        h[:] = out[t]
 
 
 @njit(**_OPTS)
@@ -71,18 +96,9 @@ def _backward(d_out, h_prev, w_hh, r_s, z_s, n_s, ghn_s, d_gi, d_gh):
     T, B, H = d_out.shape
     dh = np.zeros((B, H), dtype=d_out.dtype)
     for t in range(T - 1, -1, -1):
-        do, hp, rt, zt, nt, ct, dgi, dgh = d_out[t], h_prev[t], r_s[t], z_s[t], n_s[t], ghn_s[t], d_gi[t], d_gh[t]
-        for b in range(B):
-            for j in range(H):
-                g = do[b, j] + dh[b, j]
-                r, z, n = rt[b, j], zt[b, j], nt[b, j]
-                da_n = g * (_ONE - z) * (_ONE - n * n)
-                da_r = da_n * ct[b, j] * r * (_ONE - r)
-                da_z = g * (hp[b, j] - n) * z * (_ONE - z)
-                dgh[b, j], dgh[b, H + j], dgh[b, 2 * H + j] = da_r, da_z, da_n * r
-                dgi[b, j], dgi[b, H + j], dgi[b, 2 * H + j] = da_r, da_z, da_n
-                dh[b, j] = g * z
-        dh += np.dot(dgh, w_hh)
+        dh += d_out[t]
+        gates_backward(dh, h_prev[t], r_s[t], z_s[t], n_s[t], ghn_s[t], d_gi[t], d_gh[t])
+        dh += np.dot(d_gh[t], w_hh)
     return dh
 
 

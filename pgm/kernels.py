@@ -44,15 +44,16 @@ def _affine_into(x, W, b, y, elu):
     K, _, n_out = W.shape
     m = x.shape[0] // K
     for k in range(K):
-        y[k * m:(k + 1) * m] = np.dot(x[k * m:(k + 1) * m], W[k])     # BLAS: ~1.3x the plain loops for one
-        for r in range(k * m, (k + 1) * m):                            # row, several times for many (samples)
+        np.dot(x[k * m:(k + 1) * m], W[k], y[k * m:(k + 1) * m])   # BLAS, into y: ~1.3x the plain loops for one
+        bk = b[k]                                                      # row, several times for many (samples)
+        for r in range(k * m, (k + 1) * m):
+            row = y[r]
             for o in range(n_out):
-                y[r, o] += b[k, o]
+                row[o] += bk[o]
             if elu:                 # both sides computed, then chosen: no branch, so that the loop vectorises
-                row = y[r]
                 for o in range(n_out):
                     v = row[o]
-                    e = _expm1_neg(v)
+                    e = np.float32(_expm1_neg(v))     # (the kernels' arrays are float32: stored as such anyway)
                     row[o] = v if v > 0.0 else e
 
 

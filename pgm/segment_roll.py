@@ -22,7 +22,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .kernels import AVAILABLE, _expm1_neg, njit, one_blas_thread, sigmoid32, tanh32
+from .fused_gru import gates_backward, gates_forward
+from .kernels import AVAILABLE, _affine_into, njit, one_blas_thread
 
 #: set False for the torch roll (the code path before; ``benchmarks/train.py --compare-previous``)
 ENABLED = True
@@ -32,52 +33,31 @@ _ONE = np.float32(1.0)
 
 
 @njit(**_OPTS)
-def _elu_into(a, out):
-    for r in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            v = a[r, j]
-            e = np.float32(_expm1_neg(v))
-            out[r, j] = v if v > 0 else e
-
-
-@njit(**_OPTS)
-def _elu_back(g, pre, post):
-    """``g`` times ELU's derivative at ``pre`` (``post + 1 = exp(pre)`` where ``pre <= 0``), in place; returns ``g``."""
+def _elu_back(g, post):
+    """``g`` times ELU's derivative, in place, from the ELU's output ``post``: 1 where ``post > 0``
+    (there the input was positive), else ``exp(input) = post + 1``; returns ``g``."""
     for r in range(g.shape[0]):
         for j in range(g.shape[1]):
-            if pre[r, j] <= 0:
+            if post[r, j] <= 0:
                 g[r, j] *= post[r, j] + _ONE
     return g
 
 
 @njit(**_OPTS)
-def _dense_into(x, W_t, b, out):
-    """``out = x @ W_t + b`` (``W_t (in, out)``)."""
-    np.dot(x, W_t, out)
-    for r in range(out.shape[0]):
-        for j in range(out.shape[1]):
-            out[r, j] += b[j]
+def _add_column_sums(acc, g):
+    """``acc += g.sum(0)`` (a bias's gradient)."""
+    for r in range(g.shape[0]):
+        for k in range(g.shape[1]):
+            acc[k] += g[r, k]
 
 
 @njit(**_OPTS)
-def _dense(x, W_t, b):
-    y = np.empty((x.shape[0], W_t.shape[1]), dtype=x.dtype)
-    _dense_into(x, W_t, b, y)
-    return y
-
-
-@njit(**_OPTS)
-def _dense_elu(x, W_t, b, pre, post):
-    """``pre = x @ W_t + b``, ``post = elu(pre)``, into the given arrays."""
-    _dense_into(x, W_t, b, pre)
-    _elu_into(pre, post)
-
-
-@njit(**_OPTS)
-def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, zW2_t, zb2,
-             D1_t, d1, D2_t, d2, D3_t, d3, wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s):
-    """The forward loop (module doc). ``*_t``: weights transposed ``(in, out)``; ``zW2_t``/``zb2`` the
-    z head's loc part only. Writes ``wins (n, N, wR)`` and the stored activations (time-major)."""
+def _forward(h0, last0, u, noise, relative, Wih, bih, Whh_t, bhh, zW1, zb1, zW2, zb2, D1, d1, D2, d2, D3, d3,
+             wins, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s):
+    """The forward loop (module doc). ``Wih, zW1, zW2, D1, D2, D3``: layers as :func:`pgm.kernels.pack`
+    packs them (``(1, in, out)``, biases ``(1, out)``; ``zW2``/``zb2`` the z head's loc part only);
+    ``Whh_t (H, 3H)`` and ``bhh (3H,)`` the GRU's recurrent part. Writes ``wins (n, N, wR)`` and the
+    stored activations (time-major): the states, the GRU's inputs and gates, the ELUs' outputs."""
     n = wins.shape[0]
     N, H = h0.shape
     R = last0.shape[1]
@@ -85,21 +65,21 @@ def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, 
     h = h0.copy()
     last = last0.copy()
     x = np.empty((N, R + U), dtype=h0.dtype)
+    z = np.empty((N, zW2.shape[2]), dtype=h0.dtype)
+    gi = np.empty((N, 3 * H), dtype=h0.dtype)
+    h2 = np.empty_like(h)
     for i in range(n):
         hs[i] = h
-        _dense_elu(h, zW1_t, zb1, a1s[i], e1s[i])           # the z head's hidden layer
-        z = _dense(e1s[i], zW2_t, zb2)                      # its loc
-        _dense_elu(z, D1_t, d1, c1s[i], f1s[i])             # the frozen decoder
-        _dense_elu(f1s[i], D2_t, d2, c2s[i], f2s[i])
-        win = np.dot(f2s[i], D3_t)
-        W = win.shape[1]
-        for r in range(N):
-            for j in range(W):
-                v = win[r, j] + d3[j]
-                if relative:
-                    v += last[r, j % R]
-                win[r, j] = v
-        wins[i] = win
+        _affine_into(h, zW1, zb1, e1s[i], True)            # the z head's hidden layer
+        _affine_into(e1s[i], zW2, zb2, z, False)            # its loc
+        _affine_into(z, D1, d1, f1s[i], True)               # the frozen decoder
+        _affine_into(f1s[i], D2, d2, f2s[i], True)
+        win = wins[i]
+        _affine_into(f2s[i], D3, d3, win, False)
+        if relative:
+            for r in range(N):
+                for j in range(win.shape[1]):
+                    win[r, j] += last[r, j % R]
         if i == n - 1:
             break
         for r in range(N):
@@ -110,22 +90,14 @@ def _forward(h0, last0, u, noise, relative, Wih_t, Whh_t, bih, bhh, zW1_t, zb1, 
             for j in range(U):
                 x[r, R + j] = u[r, i, j]
         xs[i] = x
-        gi = np.dot(x, Wih_t)
-        gh = np.dot(h, Whh_t)
-        rt, zt, nt, ct = rs[i], zs[i], ns[i], ghns[i]
-        for r in range(N):
-            for j in range(H):
-                rg = sigmoid32(gi[r, j] + bih[j] + gh[r, j] + bhh[j])
-                zg = sigmoid32(gi[r, H + j] + bih[H + j] + gh[r, H + j] + bhh[H + j])
-                c = gh[r, 2 * H + j] + bhh[2 * H + j]
-                ng = tanh32(gi[r, 2 * H + j] + bih[2 * H + j] + rg * c)
-                rt[r, j], zt[r, j], nt[r, j], ct[r, j] = rg, zg, ng, c
-                h[r, j] = (_ONE - zg) * ng + zg * h[r, j]
+        _affine_into(x, Wih, bih, gi, False)
+        gates_forward(gi, np.dot(h, Whh_t), bhh, h, h2, rs[i], zs[i], ns[i], ghns[i])
+        h[:] = h2
 
 
 @njit(**_OPTS)
-def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s,
-              f1s, c2s, f2s, dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2):
+def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s,
+              dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2):
     """The derivative of :func:`_forward` for ``dwins (n, N, wR)``; weights in torch's ``(out, in)``
     layout. Accumulates into the ``d*`` arrays (zeroed by the caller); returns ``d h0 (N, H)``."""
     n, N, W = dwins.shape
@@ -138,25 +110,13 @@ def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs
     for i in range(n - 1, -1, -1):
         dwin[:] = dwins[i]
         if i < n - 1:          # the GRU step that consumed last_{i+1} (frame 0 of window i): h_i -> h_{i+1}
-            hp, rt, zt, nt, ct = hs[i], rs[i], zs[i], ns[i], ghns[i]
-            for r in range(N):
-                for j in range(H):
-                    g = dh[r, j]
-                    rg, zg, ng = rt[r, j], zt[r, j], nt[r, j]
-                    da_n = g * (_ONE - zg) * (_ONE - ng * ng)
-                    da_r = da_n * ct[r, j] * rg * (_ONE - rg)
-                    da_z = g * (hp[r, j] - ng) * zg * (_ONE - zg)
-                    dgi[r, j], dgi[r, H + j], dgi[r, 2 * H + j] = da_r, da_z, da_n
-                    dgh[r, j], dgh[r, H + j], dgh[r, 2 * H + j] = da_r, da_z, da_n * rg
-                    dh[r, j] = g * zg
+            gates_backward(dh, hs[i], rs[i], zs[i], ns[i], ghns[i], dgi, dgh)
             dx = np.dot(dgi, Wih)                       # (N, R + U)
             dh += np.dot(dgh, Whh)
             dWih += np.dot(dgi.T, xs[i])
-            dWhh += np.dot(dgh.T, hp)
-            for r in range(N):
-                for k in range(3 * H):
-                    dbih[k] += dgi[r, k]
-                    dbhh[k] += dgh[r, k]
+            dWhh += np.dot(dgh.T, hs[i])
+            _add_column_sums(dbih, dgi)
+            _add_column_sums(dbhh, dgh)
             for r in range(N):
                 for j in range(R):
                     dwin[r, j] += dx[r, j] + dlast_next[r, j]
@@ -166,20 +126,15 @@ def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs
                 for j in range(W):
                     dlast_next[r, j % R] += dwin[r, j]
         # the frozen decoder: gradients through it only
-        df2 = _elu_back(np.dot(dwin, D3), c2s[i], f2s[i])
-        df1 = _elu_back(np.dot(df2, D2), c1s[i], f1s[i])
+        df2 = _elu_back(np.dot(dwin, D3), f2s[i])
+        df1 = _elu_back(np.dot(df2, D2), f1s[i])
         dz = np.dot(df1, D1)                            # (N, Z)
         # the z head (loc part of its last layer)
-        e1, a1 = e1s[i], a1s[i]
-        dzW2 += np.dot(dz.T, e1)
-        for r in range(N):
-            for k in range(dz.shape[1]):
-                dzb2[k] += dz[r, k]
-        de1 = _elu_back(np.dot(dz, zW2), a1, e1)
+        dzW2 += np.dot(dz.T, e1s[i])
+        _add_column_sums(dzb2, dz)
+        de1 = _elu_back(np.dot(dz, zW2), e1s[i])
         dzW1 += np.dot(de1.T, hs[i])
-        for r in range(N):
-            for k in range(de1.shape[1]):
-                dzb1[k] += de1[r, k]
+        _add_column_sums(dzb1, de1)
         dh += np.dot(de1, zW1)
     return dh
 
@@ -207,22 +162,23 @@ class _SegmentRoll(torch.autograd.Function):
         wins = np.empty((n, N, W), f32)
         hs = np.empty((n, N, H), f32)
         xs, rs, zs, ns, ghns = np.empty((steps, N, R + U), f32), *(np.empty((steps, N, H), f32) for _ in range(4))
-        a1s, e1s = np.empty((n, N, Hz), f32), np.empty((n, N, Hz), f32)
-        c1s, f1s, c2s, f2s = (np.empty((n, N, Hd), f32) for _ in range(4))
+        e1s = np.empty((n, N, Hz), f32)
+        f1s, f2s = np.empty((n, N, Hd), f32), np.empty((n, N, Hd), f32)
+
+        def layer(w, b):                            # torch's (out, in) -> the kernels' (1, in, out), (1, out)
+            return np.ascontiguousarray(w.T)[None], np.ascontiguousarray(b)[None]
+
         with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
-            _forward(_c(h0), _c(last0), uu, nn_, bool(relative), np.ascontiguousarray(Wih.T), np.ascontiguousarray(Whh.T),
-                     _c(b_ih), _c(b_hh), np.ascontiguousarray(zW1.T), _c(zb1), np.ascontiguousarray(zW2.T),
-                     _c(zb2)[:Z].copy(), np.ascontiguousarray(D1.T), _c(db1), np.ascontiguousarray(D2.T), _c(db2),
-                     np.ascontiguousarray(D3.T), _c(db3), wins, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s)
-        ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s,
-                     c2s, f2s)
+            _forward(_c(h0), _c(last0), uu, nn_, bool(relative), *layer(Wih, _c(b_ih)), np.ascontiguousarray(Whh.T),
+                     _c(b_hh), *layer(zW1, _c(zb1)), *layer(zW2, _c(zb2)[:Z]), *layer(D1, _c(db1)), *layer(D2, _c(db2)),
+                     *layer(D3, _c(db3)), wins, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s)
+        ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s)
         ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, Z)
         return torch.from_numpy(wins).transpose(0, 1)
 
     @staticmethod
     def backward(ctx, dwins):
-        (relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s,
-         f2s) = ctx.saved
+        relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s = ctx.saved
         s_ih, s_hh, s_z1, s_z2, Z = ctx.shapes
         f32 = np.float32
         dWih, dWhh = np.zeros(s_ih, f32), np.zeros(s_hh, f32)
@@ -231,8 +187,8 @@ class _SegmentRoll(torch.autograd.Function):
         dzW2, dzb2 = np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32)
         with one_blas_thread():
             dh0 = _backward(np.ascontiguousarray(dwins.detach().transpose(0, 1).numpy()), relative, R, Wih, Whh, zW1,
-                            zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, a1s, e1s, c1s, f1s, c2s, f2s, dWih, dWhh, dbih,
-                            dbhh, dzW1, dzb1, dzW2, dzb2)
+                            zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s, dWih, dWhh, dbih, dbhh, dzW1, dzb1,
+                            dzW2, dzb2)
         gzw2 = torch.cat([torch.from_numpy(dzW2), torch.zeros(s_z2[0] - Z, s_z2[1])], 0)
         gzb2 = torch.cat([torch.from_numpy(dzb2), torch.zeros(s_z2[0] - Z)], 0)
         return (torch.from_numpy(dh0), None, None, None, None, None, torch.from_numpy(dWih), torch.from_numpy(dWhh),
