@@ -277,7 +277,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
             return torch.as_tensor(a, dtype=xr0.dtype)
 
         mirror, dec = lean(self), lean(decoder)
-        if compiled.ENABLED and compiled.applies(mirror, dec) and not isinstance(state, tuple):
+        if compiled.applies(mirror, dec):
             # the whole pass in one compiled loop, the trials split over torch's threads (pgm.segment_starts)
             with one_blas_thread():
                 marks = compiled.segment_starts(mirror, dec, arr(state), arr(xr0), arr(u[:, 1:]), n, relative=relative,

@@ -80,10 +80,6 @@ def _roll_marks(h, last, u_next, noise, eps, W_ih, W_hh, b_ih, b_hh, zWs, zbs, z
                     v = frames[r, s * R + j]
                     if relative:
                         v += base[r, j]
-                    inp[r, j] = v
-            for r in range(B):
-                for j in range(R):
-                    v = inp[r, j]
                     if use_noise:
                         v += noise[r, t, j]
                     inp[r, j] = v
@@ -95,8 +91,9 @@ def _roll_marks(h, last, u_next, noise, eps, W_ih, W_hh, b_ih, b_hh, zWs, zbs, z
 
 
 def applies(embodiment_mirror, decoder_mirror) -> bool:
-    """Whether :func:`segment_starts` runs for these numpy mirrors (:func:`pgm.lean.lean`)."""
-    return AVAILABLE and embodiment_mirror.rnn.cell == "gru" and len(decoder_mirror.decoder.layers) >= 2
+    """Whether :func:`segment_starts` runs for these numpy mirrors (:func:`pgm.lean.lean`): switched on,
+    numba importable, a GRU cell and a decoder of at least two layers."""
+    return ENABLED and AVAILABLE and embodiment_mirror.rnn.cell == "gru" and len(decoder_mirror.decoder.layers) >= 2
 
 
 def segment_starts(emb, dec, h, last, u_next, n: int, *, relative: bool, stride: int, every: int,
