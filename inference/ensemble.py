@@ -38,9 +38,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from pgm import kernels
+
 from pgm.chain import Chain, Draws
 
 from .predictor import ChainPredictor
+
+#: :class:`StackedMembers` computes a frame's normalisation, anchoring and mean window in the compiled
+#: :func:`pgm.kernels.anchored_inputs` / :func:`~pgm.kernels.anchored_outputs` (the same values as the
+#: numpy lines; off: those lines, e.g. to compare the two)
+COMPILED_IO = True
 
 
 class EnsemblePredictor:
@@ -231,6 +238,8 @@ class StackedMembers:
         self._decay, self._smooth = first._decay, first._smooth
         self._rs, self._rm = self.rs[:, None], self.rm[:, None]                                    # (K, 1, Dr)
         self._wdecay = self._decay(self.window)[None] if self.anchor else None                     # (1, w, 1)
+        self._wdecay_flat = np.ascontiguousarray(self._decay(self.window)[:, 0])                   # (w,)
+        self._no_windows = np.zeros((self.K, self.window, self.rm.shape[1]))                      # not read
         self.reset()
 
     def reset(self) -> None:
@@ -248,6 +257,8 @@ class StackedMembers:
 
     def observe(self, human, robot, *, tick: bool = True) -> bool:
         robot = np.asarray(robot, np.float64)
+        if human is not None and COMPILED_IO and kernels.enabled:
+            return self._observe_fast(np.asarray(human, np.float64), robot, tick)
         if self.anchor:
             self.residual = robot - self._mean_windows()[:, 0]
         xr = (robot - self.rm) / self.rs
@@ -258,6 +269,24 @@ class StackedMembers:
             self._cache = (self.state, win * self._rs + self._rm)
         else:
             self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok, tick=tick)
+        self.frames += 1
+        self.missing += int(not ok)
+        return ok
+
+    def _observe_fast(self, human: np.ndarray, robot: np.ndarray, tick: bool) -> bool:
+        """:meth:`observe` where the compiled kernels are on: its arithmetic in two calls around the chain's step
+        (:func:`pgm.kernels.anchored_inputs` / :func:`~pgm.kernels.anchored_outputs`: the same
+        values); the mean command window of :meth:`next_window` is computed here and cached."""
+        expected = self._mean_windows() if self.anchor else self._no_windows
+        xh, xr, residual, ok = kernels.anchored_inputs(human, robot, self.hm, self.hs, self.rm, self.rs, expected,
+                                                       bool(self.anchor))
+        if self.anchor:
+            self.residual = residual
+        if not ok:
+            xh = self.state.last_human
+        self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok, tick=tick)
+        den, mean = kernels.anchored_outputs(win, self.rs, self.rm, self.residual, self._wdecay_flat, bool(self.anchor))
+        self._cache = (self.state, den, mean)
         self.frames += 1
         self.missing += int(not ok)
         return ok
@@ -285,6 +314,9 @@ class StackedMembers:
         return out
 
     def next_window(self) -> np.ndarray:
+        c = self._cache
+        if c is not None and len(c) == 3 and c[0] is self.state:     # computed by _observe_fast
+            return c[2].copy()
         win = self._mean_windows()
         if self.anchor:
             win = win + self.residual[:, None] * self._wdecay

@@ -234,7 +234,7 @@ class OnlineHumanFrame:
 
     def __call__(self, frame) -> np.ndarray:
         x = np.asarray(frame, float).reshape(9)
-        if not np.isfinite(x).all():
+        if not math.isfinite(x.sum()) and not np.isfinite(x).all():     # a finite sum: every value finite (one call)
             return np.full(9, np.nan)
         if self.shoulder and self.origin is None:
             self.origin = np.tile(x[0:3], 3)
@@ -244,7 +244,10 @@ class OnlineHumanFrame:
             self.factor = self.reference_m / max(statistics.median(self.lengths), 1e-3)
         if self.shoulder:       # one or two array operations per frame once the scale is settled (the 40 Hz loop)
             x = x - self.origin
-        x = x * self.factor if self.scale else x
+            if self.scale:
+                x *= self.factor
+        elif self.scale:
+            x = x * self.factor
         if self.canonical:
             p = x.tolist()
             lu, lf = math.dist(p[0:3], p[3:6]), math.dist(p[3:6], p[6:9])

@@ -38,9 +38,28 @@ from __future__ import annotations
 
 import numpy as np
 
+from pgm.kernels import njit
+
 from .sensor import HumanGuard
 
 EXECUTIONS = ("receding", "ensemble", "chunk")
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _within(cmd, lower, upper):
+    """``cmd (Dr,)`` clipped to ``[lower, upper]`` (``np.minimum(np.maximum(cmd, lower), upper)``'s
+    values: NaN stays NaN) and whether any value changed; one compiled call in every step
+    instead of four array operations."""
+    out = np.empty(cmd.shape[0])
+    beyond = False
+    for j in range(cmd.shape[0]):
+        c = cmd[j]
+        o = lower[j] if c < lower[j] else c
+        o = upper[j] if o > upper[j] else o
+        out[j] = o
+        if o != c:
+            beyond = True
+    return out, beyond
 
 
 class MethodPolicy:
@@ -117,8 +136,8 @@ class MethodPolicy:
         cmd = self._command(obs)
         if self.assist is not None:
             cmd = self.assist(obs["human"], cmd)
-        out = np.minimum(np.maximum(cmd, self.lower), self.upper)     # np.clip's values, without its wrapper's cost
-        self.beyond_limits += int((out != cmd).any())
+        out, beyond = _within(np.asarray(cmd, float), self.lower, self.upper)
+        self.beyond_limits += int(beyond)
         return out
 
     def _command(self, obs: dict) -> np.ndarray:

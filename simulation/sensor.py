@@ -27,7 +27,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pgm.kernels import njit
+
 KINDS = ("missing", "duplicate", "outlier")
+_NO_FRAME = np.empty(0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _largest_jump2(x, last):
+    """The largest squared jump of a point (xyz triples) of ``x (Dh,)`` from ``last (Dh,)``
+    (``last`` empty: 0), or -1 where a value of ``x`` is not finite. One compiled call: this runs
+    in every 40 Hz step, where the seven array operations it replaces cost ~12 us."""
+    for i in range(x.shape[0]):
+        if not np.isfinite(x[i]):
+            return -1.0
+    best = 0.0
+    if last.shape[0] == 0:
+        return best
+    for p in range(x.shape[0] // 3):
+        s = 0.0
+        for k in range(3):
+            d = x[3 * p + k] - last[3 * p + k]
+            s += d * d
+        if s > best:
+            best = s
+    return best
 
 
 class HumanGuard:
@@ -51,14 +75,12 @@ class HumanGuard:
         self.frames += 1
         self.gap += 1
         x = None if frame is None else np.asarray(frame, float)
-        if x is None or not np.isfinite(x).all():
+        jump2 = -1.0 if x is None else _largest_jump2(x, _NO_FRAME if self.last is None else self.last)
+        if jump2 < 0.0:
             self.counts["missing"] += 1
             return None
         if self.last is not None:
-            d = x - self.last
-            d *= d
-            jump2 = float(d.reshape(-1, 3).sum(1).max())     # the largest point's squared jump (few array calls:
-            if jump2 == 0.0:                                 # this runs in every 40 Hz step)
+            if jump2 == 0.0:
                 self.counts["duplicate"] += 1
                 return None
             limit = self.step_m * self.gap

@@ -162,3 +162,35 @@ def test_stacking_is_refused_with_the_reason(smoke_run):
     with pytest.raises(ValueError, match="anchor"):
         EnsemblePredictor(members, stacked=True)
     assert EnsemblePredictor([run.predictor(backend="numpy"), run.predictor(backend="torch")]).stacked is None
+
+
+@pytest.mark.parametrize("anchor", [0.0, 20.0])
+def test_stacked_compiled_io_gives_the_numpy_lines_values(smoke_run, anchor, monkeypatch):
+    """A frame's normalisation, anchoring and mean window in the compiled helpers
+    (``COMPILED_IO``) are the numpy lines' values bit for bit, through missing and NaN frames."""
+    import inference.ensemble as ens
+    from pgm import kernels
+
+    if not kernels.enabled:
+        pytest.skip("numba kernels unavailable")
+    run, members = _two_members(smoke_run, anchor_frames=anchor)
+    rec = next(iter(run.training_trials()))
+    h, r = rec.streams["human"], rec.streams["robot"]
+    bad = h[22].copy()
+    bad[4] = np.nan
+    out = {}
+    for compiled in (True, False):
+        monkeypatch.setattr(ens, "COMPILED_IO", compiled)
+        p = EnsemblePredictor(members, stacked=True)
+        p.reset(seed=0)
+        p.observe_many(h[:10], r[:10])
+        wins, oks = [], []
+        for t in range(10, 40):
+            frame = None if t in (20, 21) else bad if t == 22 else h[t]
+            oks.append(p.observe(frame, r[t]))
+            wins.append(p.next_window())
+        out[compiled] = (np.array(wins), oks, p.stacked.residual.copy(), p.predict(15)["robot"])
+    assert out[True][1] == out[False][1] and out[True][1].count(False) == 3
+    for a, b in zip(out[True][::2], out[False][::2]):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(out[True][3], out[False][3])

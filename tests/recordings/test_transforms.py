@@ -40,6 +40,11 @@ def test_online_equals_offline_frame_by_frame():
     assert np.all(s[20:] == s[19]) and abs(np.median(np.linalg.norm(off[40:, 6:9] - off[40:, 3:6], axis=1)
                                                  + np.linalg.norm(off[40:, 3:6] - off[40:, 0:3], axis=1)) - 0.55) < 0.02
     assert np.all(np.isnan(rep(np.full(9, np.nan))))
+    one_inf = x[50].copy()
+    one_inf[7] = -np.inf
+    assert np.all(np.isnan(rep(one_inf)))
+    huge = np.full(9, 1e308)     # every value finite, their sum is not: still a frame
+    assert np.isfinite(OnlineHumanFrame(shoulder=False, scale=False)(huge)).all()
 
 
 def test_turning_about_the_shoulder_keeps_the_arm_and_turns_it_as_stated():

@@ -72,6 +72,39 @@ def test_guard_screens_each_fault():
     assert far[:3] == [None, None, None] and far[3] is not None
 
 
+def test_guard_jump_is_the_numpy_formula():
+    """The compiled squared jump is ``max over points of sum over xyz of (x - last)^2``, bit for
+    bit; a non-finite value is -1; no last frame is 0."""
+    from simulation.sensor import _largest_jump2
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x, last = rng.normal(size=9), rng.normal(size=9)
+        d = (x - last) ** 2
+        assert _largest_jump2(x, last) == float(d.reshape(-1, 3).sum(1).max())
+    x[5] = np.inf
+    assert _largest_jump2(x, last) == -1.0 and _largest_jump2(np.full(9, np.nan), last) == -1.0
+    assert _largest_jump2(last, np.empty(0)) == 0.0
+
+
+def test_policy_limits_are_np_clip_and_count_nan():
+    from simulation.policies import _within
+
+    rng = np.random.default_rng(1)
+    lo, hi = -np.ones(7), np.ones(7)
+    for _ in range(20):
+        c = 2 * rng.normal(size=7)
+        out, beyond = _within(c, lo, hi)
+        np.testing.assert_array_equal(out, np.clip(c, lo, hi))
+        assert beyond == bool((np.clip(c, lo, hi) != c).any())
+    out, beyond = _within(np.zeros(7), lo, hi)
+    assert not beyond and not out.any()
+    c = np.zeros(7)
+    c[3] = np.nan
+    out, beyond = _within(c, lo, hi)
+    assert beyond and np.isnan(out[3]) and not np.isnan(np.delete(out, 3)).any()
+
+
 def test_guard_accepts_every_frame_of_the_real_trials(hri_path):
     """The outlier bound is above what the real people do: no real frame is screened out."""
     from recordings import load
