@@ -42,12 +42,8 @@ from pgm import kernels
 
 from pgm.chain import Chain, Draws
 
+from . import predictor as _predictor
 from .predictor import ChainPredictor
-
-#: :class:`StackedMembers` computes a frame's normalisation, anchoring and mean window in the compiled
-#: :func:`pgm.kernels.anchored_inputs` / :func:`~pgm.kernels.anchored_outputs` (the same values as the
-#: numpy lines; off: those lines, e.g. to compare the two)
-COMPILED_IO = True
 
 
 class EnsemblePredictor:
@@ -239,7 +235,6 @@ class StackedMembers:
         self._rs, self._rm = self.rs[:, None], self.rm[:, None]                                    # (K, 1, Dr)
         self._wdecay = self._decay(self.window)[None] if self.anchor else None                     # (1, w, 1)
         self._wdecay_flat = np.ascontiguousarray(self._decay(self.window)[:, 0])                   # (w,)
-        self._no_windows = np.zeros((self.K, self.window, self.rm.shape[1]))                      # not read
         self.reset()
 
     def reset(self) -> None:
@@ -257,7 +252,7 @@ class StackedMembers:
 
     def observe(self, human, robot, *, tick: bool = True) -> bool:
         robot = np.asarray(robot, np.float64)
-        if human is not None and COMPILED_IO and kernels.enabled:
+        if self.anchor and human is not None and _predictor.COMPILED_IO and kernels.enabled:
             return self._observe_fast(np.asarray(human, np.float64), robot, tick)
         if self.anchor:
             self.residual = robot - self._mean_windows()[:, 0]
@@ -274,18 +269,15 @@ class StackedMembers:
         return ok
 
     def _observe_fast(self, human: np.ndarray, robot: np.ndarray, tick: bool) -> bool:
-        """:meth:`observe` where the compiled kernels are on: its arithmetic in two calls around the chain's step
-        (:func:`pgm.kernels.anchored_inputs` / :func:`~pgm.kernels.anchored_outputs`: the same
-        values); the mean command window of :meth:`next_window` is computed here and cached."""
-        expected = self._mean_windows() if self.anchor else self._no_windows
-        xh, xr, residual, ok = kernels.anchored_inputs(human, robot, self.hm, self.hs, self.rm, self.rs, expected,
-                                                       bool(self.anchor))
-        if self.anchor:
-            self.residual = residual
-        if not ok:
-            xh = self.state.last_human
-        self.state, win = self.chain.consume_window(self.state, xh, xr, hold_human=not ok, tick=tick)
-        den, mean = kernels.anchored_outputs(win, self.rs, self.rm, self.residual, self._wdecay_flat, bool(self.anchor))
+        """:meth:`observe` of anchored members where the compiled kernels are on: its arithmetic in
+        two calls around the chain's step (:func:`pgm.kernels.anchored_inputs` /
+        :func:`~pgm.kernels.anchored_outputs`: the same values); the mean command window of
+        :meth:`next_window` is computed here and cached."""
+        xh, xr, self.residual, ok = kernels.anchored_inputs(human, robot, self.hm, self.hs, self.rm, self.rs,
+                                                            self._mean_windows(), True)
+        self.state, win = self.chain.consume_window(self.state, xh if ok else self.state.last_human, xr,
+                                                    hold_human=not ok, tick=tick)
+        den, mean = kernels.anchored_outputs(win, self.rs, self.rm, self.residual, self._wdecay_flat, True)
         self._cache = (self.state, den, mean)
         self.frames += 1
         self.missing += int(not ok)

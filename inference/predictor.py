@@ -31,8 +31,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from pgm import kernels
 from pgm.chain import Chain, ChainState, Draws
 
+
+#: an anchored numpy predictor (:class:`ChainPredictor`, :class:`~inference.ensemble.StackedMembers`)
+#: computes a frame's normalisation, anchoring residual and mean window in the compiled
+#: :func:`pgm.kernels.anchored_inputs` / :func:`~pgm.kernels.anchored_outputs` (the same values as
+#: the numpy lines, bit for bit; off: those lines, e.g. to compare the two)
+COMPILED_IO = True
 
 class ChainPredictor:
     """Online filtering and prediction of one trained run (a :class:`evaluation.baselines.Method`).
@@ -72,6 +79,8 @@ class ChainPredictor:
             raise ValueError(f"smoothing must be >= 0 frames, got {smoothing}")
         self.smoothing = float(smoothing)
         self._decays: dict = {}
+        self._norms = tuple(np.ascontiguousarray(a[None]) for a in (self.hm, self.hs, self.rm, self.rs))   # (1, D)
+        self._wdecay = np.ascontiguousarray(self._decay(chain.window)[:, 0])                                # (w,)
         self.name, self.calibration = name, calibration
         self._like = None
         if chain.ops.name == "torch":
@@ -148,6 +157,8 @@ class ChainPredictor:
         """Consume one frame; returns False when the human frame was missing (not consumed).
         ``tick = False``: a priming frame, which the interaction clock (``model.stage4_clock_s``)
         does not count."""
+        if self.anchor and human is not None and self.ops.name == "numpy" and COMPILED_IO and kernels.enabled:
+            return self._observe_fast(np.asarray(human, np.float64), np.asarray(robot, np.float64), tick)
         if self.anchor:
             self.residual = np.asarray(robot, np.float64) - self._expected_next()
         xr = self._norm(robot, self.rm, self.rs)
@@ -158,6 +169,22 @@ class ChainPredictor:
             self._cache = (self.state, self._denorm(win[0], self.rm, self.rs))
         else:
             self.state = self.chain.consume(self.state, xh, xr, hold_human=not ok, tick=tick)
+        self.frames += 1
+        self.missing += int(not ok)
+        return ok
+
+    def _observe_fast(self, human: np.ndarray, robot: np.ndarray, tick: bool) -> bool:
+        """:meth:`observe` of an anchored numpy predictor where the compiled kernels are on: its
+        arithmetic in two calls around the chain's step (:func:`pgm.kernels.anchored_inputs` /
+        :func:`~pgm.kernels.anchored_outputs`, one member: the same values as the numpy lines); the
+        mean command window of :meth:`next_window` is computed here and cached."""
+        hm, hs, rm, rs = self._norms
+        xh, xr, residual, ok = kernels.anchored_inputs(human, robot, hm, hs, rm, rs, self._mean_window()[None], True)
+        self.residual = residual[0]
+        self.state, win = self.chain.consume_window(self.state, xh if ok else self.state.last_human, xr,
+                                                    hold_human=not ok, tick=tick)
+        den, mean = kernels.anchored_outputs(win, rs, rm, residual, self._wdecay, True)
+        self._cache = (self.state, den[0], mean)
         self.frames += 1
         self.missing += int(not ok)
         return ok
@@ -229,6 +256,10 @@ class ChainPredictor:
         no observation noise: these are commands), or with ``path = k`` path ``k`` of the ``S``
         alone, ``(w, Dr)`` (only it is decoded: what a policy commanding one path needs). The
         fast path of the 40 Hz loop."""
+        if not samples:
+            c = self._cache
+            if c is not None and len(c) == 3 and c[0] is self.state:     # computed by _observe_fast
+                return c[2].copy()
         shift = self.residual * self._decay(self.window) if self.anchor else 0.0
         if not samples:
             return self._mean_window() + shift

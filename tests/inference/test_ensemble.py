@@ -164,11 +164,12 @@ def test_stacking_is_refused_with_the_reason(smoke_run):
     assert EnsemblePredictor([run.predictor(backend="numpy"), run.predictor(backend="torch")]).stacked is None
 
 
-@pytest.mark.parametrize("anchor", [0.0, 20.0])
-def test_stacked_compiled_io_gives_the_numpy_lines_values(smoke_run, anchor, monkeypatch):
+@pytest.mark.parametrize("anchor,stacked", [(0.0, True), (20.0, True), (20.0, False)])
+def test_compiled_io_gives_the_numpy_lines_values(smoke_run, anchor, stacked, monkeypatch):
     """A frame's normalisation, anchoring and mean window in the compiled helpers
-    (``COMPILED_IO``) are the numpy lines' values bit for bit, through missing and NaN frames."""
-    import inference.ensemble as ens
+    (``COMPILED_IO``; stacked members, or one predictor alone) are the numpy lines' values bit
+    for bit, through missing and NaN frames."""
+    import inference.predictor as pred
     from pgm import kernels
 
     if not kernels.enabled:
@@ -180,8 +181,8 @@ def test_stacked_compiled_io_gives_the_numpy_lines_values(smoke_run, anchor, mon
     bad[4] = np.nan
     out = {}
     for compiled in (True, False):
-        monkeypatch.setattr(ens, "COMPILED_IO", compiled)
-        p = EnsemblePredictor(members, stacked=True)
+        monkeypatch.setattr(pred, "COMPILED_IO", compiled)
+        p = EnsemblePredictor(members, stacked=True) if stacked else members[0]
         p.reset(seed=0)
         p.observe_many(h[:10], r[:10])
         wins, oks = [], []
@@ -189,7 +190,7 @@ def test_stacked_compiled_io_gives_the_numpy_lines_values(smoke_run, anchor, mon
             frame = None if t in (20, 21) else bad if t == 22 else h[t]
             oks.append(p.observe(frame, r[t]))
             wins.append(p.next_window())
-        out[compiled] = (np.array(wins), oks, p.stacked.residual.copy(), p.predict(15)["robot"])
+        out[compiled] = (np.array(wins), oks, (p.stacked if stacked else p).residual.copy(), p.predict(15)["robot"])
     assert out[True][1] == out[False][1] and out[True][1].count(False) == 3
     for a, b in zip(out[True][::2], out[False][::2]):
         np.testing.assert_array_equal(a, b)
