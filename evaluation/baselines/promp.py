@@ -84,26 +84,46 @@ class InteractionProMP(OnlineBaseline):
         super().reset(action=action, seed=seed)
         self._estimate = None       # (frame, gesture, duration)
 
-    def _design(self, phases: np.ndarray, channels: np.ndarray, C: int) -> np.ndarray:
-        """Rows: one per (phase, channel) observation; columns: the stacked weights."""
-        P = basis(np.clip(phases, 0, 1), self.n_basis)
-        Psi = np.zeros((len(phases) * len(channels), C * self.n_basis))
-        for k, c in enumerate(channels):
-            Psi[k::len(channels), c * self.n_basis:(c + 1) * self.n_basis] = P
-        return Psi
+    # The design matrix Psi of m observed phases and k channels is a Kronecker product (row
+    # (i, c): the basis row P[i] in channel c's block of weights), so its products with a weight
+    # covariance are computed block-wise -- P (m, n_basis) against the covariance's channel
+    # blocks -- instead of with the dense (m k, C n_basis) matrix: ~10x fewer operations, the
+    # same values to rounding (tested against the dense products).
+    def _gain(self, P: np.ndarray, cov: np.ndarray, chans: np.ndarray, C: int) -> np.ndarray:
+        """``Psi @ cov`` for ``P (..., m, nb)`` at the channels ``chans (k,)`` of ``C``:
+        ``(..., m * k, C * nb)``, rows ordered (phase, channel)."""
+        nb = self.n_basis
+        blocks = cov.reshape(C, nb, C * nb)[chans].transpose(1, 0, 2).reshape(nb, -1)     # (nb, k * C * nb)
+        G = P @ blocks                                                                     # (..., m, k * C * nb)
+        return G.reshape(*P.shape[:-2], P.shape[-2] * len(chans), C * nb)
+
+    def _innovation_cov(self, G: np.ndarray, P: np.ndarray, chans: np.ndarray, C: int) -> np.ndarray:
+        """``G @ Psi^T`` (``G = Psi @ cov`` from :meth:`_gain`): ``(..., m * k, m * k)``."""
+        nb, m, k = self.n_basis, P.shape[-2], len(chans)
+        Gc = G.reshape(*G.shape[:-1], C, nb)[..., chans, :]                               # (..., m k, k, nb)
+        S = Gc.reshape(*G.shape[:-2], m * k * k, nb) @ np.swapaxes(P, -1, -2)             # (..., m k k, m)
+        S = S.reshape(*G.shape[:-2], m * k, k, m)
+        return np.swapaxes(S, -1, -2).reshape(*G.shape[:-2], m * k, m * k)
+
+    def _mean_at(self, P: np.ndarray, w: np.ndarray, chans: np.ndarray, C: int) -> np.ndarray:
+        """``Psi @ w`` for weights ``w (..., C * nb)``: ``(..., m, k)`` (flattened: rows (phase, channel))."""
+        W = w.reshape(*w.shape[:-1], C, self.n_basis)[..., chans, :]                      # (..., k, nb)
+        return P @ np.swapaxes(W, -1, -2)
 
     def _human_fit(self, g: dict, idx: np.ndarray, y_h: np.ndarray) -> tuple[float, float]:
         """The duration that best explains the observed human frames, and its log likelihood
         (all candidate durations at once, on the human channels' weights only)."""
-        n_h = y_h.shape[1] * self.n_basis
+        Dh = y_h.shape[1]
+        n_h = Dh * self.n_basis
         mu, cov = g["mu"][:n_h], g["cov"][:n_h, :n_h]
         y = y_h.reshape(-1)
-        noise = np.tile(g["noise"][:y_h.shape[1]], len(idx))
-        Psi = np.stack([self._design(idx / (T - 1), np.arange(y_h.shape[1]), y_h.shape[1])
-                        for T in g["durations"]])                                   # (K, n, n_h)
-        S = Psi @ cov @ Psi.transpose(0, 2, 1) + np.eye(len(y)) * noise            # (K, n, n)
+        noise = np.tile(g["noise"][:Dh], len(idx))
+        chans = np.arange(Dh)
+        P = np.stack([basis(np.clip(idx / (T - 1), 0, 1), self.n_basis) for T in g["durations"]])   # (K, m, nb)
+        S = self._innovation_cov(self._gain(P, cov, chans, Dh), P, chans, Dh)                      # (K, n, n)
+        S[:, np.arange(len(y)), np.arange(len(y))] += noise
         L = np.linalg.cholesky(S)
-        r = y[None] - Psi @ mu                                                      # (K, n)
+        r = y[None] - self._mean_at(P, mu, chans, Dh).reshape(len(P), -1)                          # (K, n)
         a = np.linalg.solve(L, r[..., None])[..., 0]
         ll = -0.5 * (a ** 2).sum(-1) - np.log(np.diagonal(L, axis1=1, axis2=2)).sum(-1)
         ll = np.where(np.isfinite(ll), ll, -np.inf)
@@ -139,18 +159,22 @@ class InteractionProMP(OnlineBaseline):
         Dh = Hh.shape[1]
         Y = np.concatenate([Hh, Rr], 1)
         chans = np.arange(C) if self.condition_robot else np.arange(Dh)
-        Psi = self._design(idx / (T - 1), chans, C)
-        y = Y[:, chans].reshape(-1)
-        S = Psi @ g["cov"] @ Psi.T + np.diag(np.tile(g["noise"][chans], len(idx)))
-        K = np.linalg.solve(S, Psi @ g["cov"]).T
-        mu = g["mu"] + K @ (y - Psi @ g["mu"])
-        cov = g["cov"] - K @ Psi @ g["cov"]
+        P = basis(np.clip(idx / (T - 1), 0, 1), self.n_basis)
+        G = self._gain(P, g["cov"], chans, C)                                  # Psi @ cov
+        S = self._innovation_cov(G, P, chans, C)
+        S[np.arange(len(S)), np.arange(len(S))] += np.tile(g["noise"][chans], len(idx))
+        r = Y[:, chans].reshape(-1) - self._mean_at(P, g["mu"], chans, C).reshape(-1)
         rob = np.arange(Dh, C)
-        Pf = self._design(np.arange(self.t, self.t + horizon) / (T - 1), rob, C)
-        out = {"robot": (Pf @ mu).reshape(horizon, len(rob)), "gesture": action}
-        if samples:
-            cov = 0.5 * (cov + cov.T) + 1e-9 * np.eye(len(mu))
-            ws = self.rng.multivariate_normal(mu, cov, size=samples, method="cholesky")
-            noise = self.rng.standard_normal((samples, horizon, len(rob))) * np.sqrt(g["noise"][rob])
-            out["robot_samples"] = (ws @ Pf.T).reshape(samples, horizon, len(rob)) + noise
+        Pf = basis(np.clip(np.arange(self.t, self.t + horizon) / (T - 1), 0, 1), self.n_basis)
+        if not samples:       # the mean alone: one right-hand side, mu + cov Psi^T S^-1 r
+            mu = g["mu"] + G.T @ np.linalg.solve(S, r)
+            return {"robot": self._mean_at(Pf, mu, rob, C), "gesture": action}
+        K = np.linalg.solve(S, G).T
+        mu = g["mu"] + K @ r
+        cov = g["cov"] - K @ G
+        out = {"robot": self._mean_at(Pf, mu, rob, C), "gesture": action}
+        cov = 0.5 * (cov + cov.T) + 1e-9 * np.eye(len(mu))
+        ws = self.rng.multivariate_normal(mu, cov, size=samples, method="cholesky")
+        noise = self.rng.standard_normal((samples, horizon, len(rob))) * np.sqrt(g["noise"][rob])
+        out["robot_samples"] = self._mean_at(Pf, ws, rob, C) + noise
         return out

@@ -87,6 +87,50 @@ def test_promp_conditioning_beats_its_prior(demos):
     assert out["robot_samples"].shape == (50, 40, 7) and np.all(np.isfinite(out["robot_samples"]))
 
 
+def _dense_design(P, chans, C, nb):
+    """The interaction ProMP's design matrix written out: row (phase i, channel c) holds P[i]
+    in channel c's block of the stacked weights."""
+    Psi = np.zeros((len(P) * len(chans), C * nb))
+    for k, c in enumerate(chans):
+        Psi[k::len(chans), c * nb:(c + 1) * nb] = P
+    return Psi
+
+
+def test_promp_block_products_are_the_dense_design_products():
+    from evaluation.baselines.promp import basis
+
+    rng = np.random.default_rng(3)
+    p = InteractionProMP(n_basis=6)
+    C, nb = 5, 6
+    A = rng.normal(size=(C * nb, C * nb))
+    cov, w = A @ A.T, rng.normal(size=(3, C * nb))
+    for chans in (np.arange(C), np.array([1, 3, 4])):
+        P = basis(rng.uniform(0, 1, 7), nb)
+        Psi = _dense_design(P, chans, C, nb)
+        G = p._gain(P, cov, chans, C)
+        np.testing.assert_allclose(G, Psi @ cov, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(p._innovation_cov(G, P, chans, C), Psi @ cov @ Psi.T, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(p._mean_at(P, w, chans, C).reshape(3, -1), w @ Psi.T, rtol=1e-12, atol=1e-12)
+        Pk = np.stack([P, basis(rng.uniform(0, 1, 7), nb)])          # a batch of designs (the durations)
+        Gk = p._gain(Pk, cov, chans, C)
+        for k in range(2):
+            Psi = _dense_design(Pk[k], chans, C, nb)
+            np.testing.assert_allclose(Gk[k], Psi @ cov, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(p._innovation_cov(Gk, Pk, chans, C)[k], Psi @ cov @ Psi.T, rtol=1e-12,
+                                       atol=1e-12)
+
+
+def test_promp_mean_alone_is_the_conditioned_mean_of_the_samples_path(demos):
+    """Without samples the mean comes from one right-hand side; with them from the gain matrix:
+    the same conditioned mean."""
+    rng = np.random.default_rng(5)
+    p = InteractionProMP().fit(InteractionDataset(list(demos)[:7]))
+    test = _trial(99, 230, rng, warp=1.2)
+    a = drive(p, test, 100)["robot"]
+    b = drive(p, test, 100, samples=4)["robot"]
+    np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-10)
+
+
 def test_promp_and_online_gaussian_infer_the_gesture_from_the_human(demos):
     rng = np.random.default_rng(7)
     waves = [_trial(20 + k, int(T), rng, action="hand_wave") for k, T in enumerate(rng.integers(160, 240, 6))]
