@@ -65,6 +65,7 @@ class Episode:
     snapshots: list = field(default_factory=list)
     beyond_limits: int = 0           # steps whose command the policy clipped to the position limits
     assisted: int = 0                # steps whose command the reach assist corrected (simulation.assist)
+    after_probe: np.ndarray | None = None   # (T-1,) bool: a predictive probe ran just before this step
 
 
 def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int = 0, snapshot_every: int = 0,
@@ -72,7 +73,8 @@ def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int
     """Reset ``env`` at ``trial`` and ``start`` and let ``policy`` act until the trial ends.
 
     ``probe(policy, env)``, if given, is called after every command (outside the timed
-    ``select_action``), e.g. :class:`~simulation.predictive.LoopPredictive`."""
+    ``select_action``), e.g. :class:`~simulation.predictive.LoopPredictive`; where it returns
+    True (it drew) the next step is marked in ``Episode.after_probe``."""
     obs, info = env.reset(options={"trial": trial, "start": start})
     if warmup:      # touch every code path before timing (the same first frame, then reset)
         policy.reset(action=info["action"], seed=seed)
@@ -80,13 +82,14 @@ def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int
             policy.select_action(obs)
     policy.reset(action=info["action"], seed=seed)
     executed, dist, commands, sent, lat, snaps = [obs["robot"]], [info["tool_wrist_m"]], [], [], [], []
+    after, probed = [], False
     done = False
     while not done:
         t0 = time.perf_counter()
         a = policy.select_action(obs)
         lat.append(time.perf_counter() - t0)
-        if probe is not None:
-            probe(policy, env)
+        after.append(probed)
+        probed = bool(probe(policy, env)) if probe is not None else False
         obs, _, done, _, info = env.step(a)
         commands.append(a)
         sent.append(info["sent"])
@@ -99,7 +102,7 @@ def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int
     return Episode(policy.name, start, str(env.rec.trial), env.rec.action, np.asarray(executed),
                    np.asarray(commands), np.asarray(sent), np.asarray(dist), counts, np.asarray(lat) * 1e3,
                    guard.report() if guard is not None else {}, snaps, int(getattr(policy, "beyond_limits", 0)),
-                   int(getattr(getattr(policy, "assist", None), "steps", 0)))
+                   int(getattr(getattr(policy, "assist", None), "steps", 0)), np.asarray(after, bool))
 
 
 class ReplayPolicy:

@@ -152,11 +152,17 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
             say(f"  {name:<13} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}), "
                 f"clamps {a['position_clamps']}, contact {a['contact_rate']}, {time.perf_counter() - t0:.1f} s")
     if "hme" in policies:
-        lat = np.concatenate([episodes[("hme", s, k)].latency_ms for s in starts for k in picks])
+        eps = [episodes[("hme", s, k)] for s in starts for k in picks]
+        lat = np.concatenate([e.latency_ms for e in eps])
+        after = np.concatenate([e.after_probe for e in eps])
         result["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                                 "max": float(lat.max()), "steps": int(len(lat)), "samples": int(samples),
                                 "execution": policies["hme"].execution, "note": "the paper's method's select_action per step "
                                 "(screen, representation, filtering update, prediction, ensembling), one thread"}
+        if after.any():     # a probe's draws leave the caches cold for the step after it: both sides reported
+            result["latency_ms"].update(
+                steps_after_probe=int(after.sum()), p99_steps_after_probe=float(np.percentile(lat[after], 99)),
+                p99_other_steps=float(np.percentile(lat[~after], 99)) if (~after).any() else None)
     result["test_trials"] = {"source": hri, "trials": [str(tests[k].trial) for k in picks],
                              "actions": [tests[k].action for k in picks], "count": len(picks)}
     result["runs"] = {role: str(r.path) for role, r in by_role.items()}
@@ -305,4 +311,8 @@ def table(result: dict) -> str:
         lat = result["latency_ms"]
         lines += ["", f"Latency of the paper's method per step (one thread): p50 {lat['p50']:.3f} ms, "
                       f"p99 {lat['p99']:.3f} ms ({lat['samples']} samples, {lat['execution']})."]
+        if lat.get("steps_after_probe") and lat.get("p99_other_steps") is not None:
+            lines[-1] += (f" The {lat['steps_after_probe']} steps right after a predictive probe (its draws leave the "
+                          f"caches cold): p99 {lat['p99_steps_after_probe']:.3f} ms; the others p99 "
+                          f"{lat['p99_other_steps']:.3f} ms.")
     return "\n".join(lines) + "\n"

@@ -40,14 +40,15 @@ class LoopPredictive:
         self.horizon, self.samples, self.every = int(horizon), int(samples), int(every)
         self.collected = Collected()
 
-    def __call__(self, policy, env) -> None:
-        """Probe ``policy.method`` at the environment's current frame ``t`` (if due)."""
+    def __call__(self, policy, env) -> bool:
+        """Probe ``policy.method`` at the environment's current frame ``t`` (if due); returns
+        whether it drew (the next policy step then finds the caches the draws left)."""
         t, H = env.t, self.horizon
         if t == 0 or t % self.every or t + H >= env.n_frames:
-            return
+            return False
         out = policy.method.predict(H, samples=self.samples)
         if "robot_samples" not in out:
-            return
+            return True
         truth = np.asarray(env.recorded[t + 1:t + 1 + H], float)[None]
         mask = np.ones((1, H), bool)
         pred = {"robot": np.asarray(out["robot"], float)[None],
@@ -55,6 +56,7 @@ class LoopPredictive:
         if "robot_samples_raw" in out:
             pred["robot_samples_raw"] = np.asarray(out["robot_samples_raw"], float)[:, None]
         self.collected.add(str(env.rec.trial), [t], pred, truth, mask)
+        return True
 
     def entry(self) -> dict | None:
         """The ``calibration.json`` entry of the pooled probes (None before any probe)."""

@@ -343,6 +343,10 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
     assert {"coverage_50", "coverage_90", "per_step_90", "crps_mean", "energy_score_mean", "roughness_ratio"} <= set(e)
     assert len(e["per_step_90"]) == data["predictive"]["hme"]["home"]["horizon"] and e["samples"] == 50
     assert "Posterior predictive in the loop" in (tmp_path / "cl" / "table.md").read_text()
+    # every probe is followed by one marked step (the latency of those steps reported apart)
+    lat = data["latency_ms"]
+    assert lat["steps_after_probe"] == sum(data["predictive"]["hme"][s]["predictions"] for s in ("recorded", "home"))
+    assert lat["p99_steps_after_probe"] > 0 and lat["p99_other_steps"] > 0
 
 
 def test_benchmark_refuses_training_trials(tmp_path, capsys):
