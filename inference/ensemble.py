@@ -39,7 +39,6 @@ from __future__ import annotations
 import numpy as np
 
 from pgm import kernels
-
 from pgm.chain import Chain, Draws
 
 from . import predictor as _predictor

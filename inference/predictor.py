@@ -41,6 +41,7 @@ from pgm.chain import Chain, ChainState, Draws
 #: the numpy lines, bit for bit; off: those lines, e.g. to compare the two)
 COMPILED_IO = True
 
+
 class ChainPredictor:
     """Online filtering and prediction of one trained run (a :class:`evaluation.baselines.Method`).
 

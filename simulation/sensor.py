@@ -75,7 +75,7 @@ class HumanGuard:
         self.frames += 1
         self.gap += 1
         x = None if frame is None else np.asarray(frame, float)
-        jump2 = -1.0 if x is None else _largest_jump2(x, _NO_FRAME if self.last is None else self.last)
+        jump2 = -1.0 if x is None else _largest_jump2(x.ravel(), _NO_FRAME if self.last is None else self.last.ravel())
         if jump2 < 0.0:
             self.counts["missing"] += 1
             return None

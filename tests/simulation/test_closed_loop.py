@@ -65,6 +65,7 @@ def test_guard_screens_each_fault():
     jump[0::3] += 0.5
     assert g(jump) is None and g.counts["outlier"] == 1                    # 0.5 m in a frame: not a person
     assert g(step + 0.02) is not None                                      # the real stream goes on
+    assert g((step + 0.02).reshape(3, 3)) is None and g.counts["duplicate"] == 2   # points as rows: the same frame
     # a real fast motion that keeps going is re-acquired, never locked out
     g2 = HumanGuard(rate_hz=40.0, reacquire=3)
     g2(x)
