@@ -16,7 +16,9 @@ starts, one thread, and times every step (after a warm-up), as ``ibg closed-loop
 
 Each is measured with the numba kernels of :mod:`pgm.kernels` and with the numpy mirrors
 (the previous code path) in the same run, alternating per trial so that both see the
-same machine load; prints p50 / p99 per path and their ratio. The simulator steps between
+same machine load; prints p50 / p99 per path and their ratio. (The human guard's jump and
+the policy's limits are compiled in both paths; the model's step and the ensemble's frame
+arithmetic, :data:`inference.predictor.COMPILED_IO`, follow the kernels' switch.) The simulator steps between
 the policy's steps (as in the loop: the model's weights are no longer in the nearest caches).
 """
 from __future__ import annotations
