@@ -148,8 +148,19 @@ def _calibration_entry(c, *, raw: bool = False) -> dict | None:
     for lv in (50, 90):
         e[f"expected_if_calibrated_{lv}"] = finite_sample_coverage(lv / 100, int(S.shape[0]))
     e.update(c.scores(raw=raw) or {})
-    e.update(pit_check(pit_values(S, c.cat("robot_true"), c.cat("robot_mask"))))
+    e.update(pit_check(_pit(c, raw=raw)))
     return e
+
+
+def _pit(c, *, raw: bool = False) -> np.ndarray:
+    """:func:`pit_values` of a method's pooled robot samples (``raw``: the model's own), computed
+    once per method and kept on ``c`` (``calibration.json`` and ``pit_ecdf.png`` read the same values)."""
+    key = ("raw" if raw else "samples", len(c.robot_samples))
+    cache = c.__dict__.setdefault("_pit_cache", {})
+    if key not in cache:
+        cache[key] = pit_values(c.cat("robot_samples_raw" if raw else "robot_samples"), c.cat("robot_true"),
+                                c.cat("robot_mask"))
+    return cache[key]
 
 
 def calibration(collected: dict) -> dict:
@@ -239,7 +250,7 @@ def figure_pit(collected: dict, cal: dict):
     fig, axes = plt.subplots(1, len(cal), figsize=(3.2 * len(cal), 3), squeeze=False)
     for ax, name in zip(axes[0], cal):
         c = collected[name]
-        ecdf, lo, hi = pit_ecdf(pit_values(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")))
+        ecdf, lo, hi = pit_ecdf(_pit(c))
         ax.fill_between(PIT_POINTS, lo - PIT_POINTS, hi - PIT_POINTS, color="0.85", label="95 % band (ArviZ)")
         ax.plot(PIT_POINTS, ecdf - PIT_POINTS, color="C0", label="PIT ECDF - uniform")
         ax.axhline(0, color="k", lw=0.6)
