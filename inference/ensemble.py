@@ -273,10 +273,10 @@ class StackedMembers:
         :func:`~pgm.kernels.anchored_outputs`: the same values); the mean command window of
         :meth:`next_window` is computed here and cached."""
         xh, xr, self.residual, ok = kernels.anchored_inputs(human, robot, self.hm, self.hs, self.rm, self.rs,
-                                                            self._mean_windows(), True)
+                                                            self._mean_windows())
         self.state, win = self.chain.consume_window(self.state, xh if ok else self.state.last_human, xr,
                                                     hold_human=not ok, tick=tick)
-        den, mean = kernels.anchored_outputs(win, self.rs, self.rm, self.residual, self._wdecay_flat, True)
+        den, mean = kernels.anchored_outputs(win, self.rs, self.rm, self.residual, self._wdecay_flat)
         self._cache = (self.state, den, mean)
         self.frames += 1
         self.missing += int(not ok)

@@ -180,11 +180,11 @@ class ChainPredictor:
         :func:`~pgm.kernels.anchored_outputs`, one member: the same values as the numpy lines); the
         mean command window of :meth:`next_window` is computed here and cached."""
         hm, hs, rm, rs = self._norms
-        xh, xr, residual, ok = kernels.anchored_inputs(human, robot, hm, hs, rm, rs, self._mean_window()[None], True)
+        xh, xr, residual, ok = kernels.anchored_inputs(human, robot, hm, hs, rm, rs, self._mean_window()[None])
         self.residual = residual[0]
         self.state, win = self.chain.consume_window(self.state, xh if ok else self.state.last_human, xr,
                                                     hold_human=not ok, tick=tick)
-        den, mean = kernels.anchored_outputs(win, rs, rm, residual, self._wdecay, True)
+        den, mean = kernels.anchored_outputs(win, rs, rm, residual, self._wdecay)
         self._cache = (self.state, den[0], mean)
         self.frames += 1
         self.missing += int(not ok)

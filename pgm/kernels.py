@@ -255,27 +255,26 @@ def gru_chain_step(hh, hr, xh, xr, last_h, hold, mode, relative,
     return hh2.astype(np.float64), hr2.astype(np.float64), win
 
 
-# The arithmetic around a stacked ensemble's loop step (:class:`inference.ensemble.StackedMembers`),
-# float64 and in numpy's order of operations (no fast-math: the same values as the numpy lines
-# they replace, bit for bit). Seven and six small array operations, each a few microseconds of
-# call overhead in the 40 Hz loop, become one call each.
+# The arithmetic around an anchored predictor's loop step (:class:`inference.predictor.ChainPredictor`,
+# ``K = 1``, and :class:`inference.ensemble.StackedMembers`), float64 and in numpy's order of
+# operations (no fast-math: the same values as the numpy lines they replace, bit for bit). Seven and
+# six small array operations, each a few microseconds of call overhead in the 40 Hz loop, become one
+# call each.
 @njit(cache=True, nogil=True, error_model="numpy")
-def anchored_inputs(human, robot, hm, hs, rm, rs, expected, anchor):
+def anchored_inputs(human, robot, hm, hs, rm, rs, expected):
     """One frame's inputs to ``K`` stacked members: ``human (Dh,)``, ``robot (Dr,)`` as recorded;
     ``hm, hs (K, Dh)``, ``rm, rs (K, Dr)`` the members' normalisers; ``expected (K, w, Dr)`` the
-    members' last mean windows (rad, frame 0 read where ``anchor``). Returns ``xh (K, Dh)``
-    (``(human - hm) / hs``; not filled when ``ok`` is False), ``xr (K, Dr)``, the residual
-    ``robot - expected[:, 0]`` ``(K, Dr)`` (zeros without ``anchor``) and ``ok``: every value
-    of ``human`` finite."""
+    members' last mean windows (rad; frame 0 is read). Returns ``xh (K, Dh)`` (``(human - hm) / hs``;
+    not filled when ``ok`` is False), ``xr (K, Dr)``, the residual ``robot - expected[:, 0]``
+    ``(K, Dr)`` and ``ok``: every value of ``human`` finite."""
     K, Dr = rm.shape
     Dh = hm.shape[1]
     xr = np.empty((K, Dr))
-    res = np.zeros((K, Dr))
+    res = np.empty((K, Dr))
     for k in range(K):
         for j in range(Dr):
             xr[k, j] = (robot[j] - rm[k, j]) / rs[k, j]
-            if anchor:
-                res[k, j] = robot[j] - expected[k, 0, j]
+            res[k, j] = robot[j] - expected[k, 0, j]
     ok = True
     for j in range(Dh):
         if not np.isfinite(human[j]):
@@ -289,11 +288,11 @@ def anchored_inputs(human, robot, hm, hs, rm, rs, expected, anchor):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def anchored_outputs(win, rs, rm, residual, wdecay, anchor):
+def anchored_outputs(win, rs, rm, residual, wdecay):
     """The members' windows in rad and their mean command window: ``win (K, w, Dr)`` normalised,
     ``rs, rm (K, Dr)``, ``residual (K, Dr)``, ``wdecay (w,)`` the residual's weights. Returns
     ``den = win * rs + rm`` ``(K, w, Dr)`` and ``sum_k (den[k] + residual[k] * wdecay) / K``
-    ``(w, Dr)`` (without ``anchor``: ``sum_k den[k] / K``), summed over ``k`` in order."""
+    ``(w, Dr)``, summed over ``k`` in order."""
     K, w, Dr = win.shape
     den = np.empty((K, w, Dr))
     mean = np.zeros((w, Dr))
@@ -302,7 +301,7 @@ def anchored_outputs(win, rs, rm, residual, wdecay, anchor):
             for j in range(Dr):
                 v = win[k, t, j] * rs[k, j] + rm[k, j]
                 den[k, t, j] = v
-                mean[t, j] += v + residual[k, j] * wdecay[t] if anchor else v
+                mean[t, j] += v + residual[k, j] * wdecay[t]
     for t in range(w):
         for j in range(Dr):
             mean[t, j] /= K

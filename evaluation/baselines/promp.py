@@ -89,6 +89,11 @@ class InteractionProMP(OnlineBaseline):
     # covariance are computed block-wise -- P (m, n_basis) against the covariance's channel
     # blocks -- instead of with the dense (m k, C n_basis) matrix: ~10x fewer operations, the
     # same values to rounding (tested against the dense products).
+    def _basis_at(self, frames: np.ndarray, T: float) -> np.ndarray:
+        """``(len(frames), n_basis)``: the basis at the phases ``frames / (T - 1)`` of a trial of ``T``
+        frames, clipped to [0, 1] (the last phase is held past the trial's end)."""
+        return basis(np.clip(np.asarray(frames) / (T - 1), 0, 1), self.n_basis)
+
     def _gain(self, P: np.ndarray, cov: np.ndarray, chans: np.ndarray, C: int) -> np.ndarray:
         """``Psi @ cov`` for ``P (..., m, nb)`` at the channels ``chans (k,)`` of ``C``:
         ``(..., m * k, C * nb)``, rows ordered (phase, channel)."""
@@ -119,7 +124,7 @@ class InteractionProMP(OnlineBaseline):
         y = y_h.reshape(-1)
         noise = np.tile(g["noise"][:Dh], len(idx))
         chans = np.arange(Dh)
-        P = np.stack([basis(np.clip(idx / (T - 1), 0, 1), self.n_basis) for T in g["durations"]])   # (K, m, nb)
+        P = np.stack([self._basis_at(idx, T) for T in g["durations"]])                            # (K, m, nb)
         S = self._innovation_cov(self._gain(P, cov, chans, Dh), P, chans, Dh)                      # (K, n, n)
         S[:, np.arange(len(y)), np.arange(len(y))] += noise
         L = np.linalg.cholesky(S)
@@ -159,13 +164,13 @@ class InteractionProMP(OnlineBaseline):
         Dh = Hh.shape[1]
         Y = np.concatenate([Hh, Rr], 1)
         chans = np.arange(C) if self.condition_robot else np.arange(Dh)
-        P = basis(np.clip(idx / (T - 1), 0, 1), self.n_basis)
+        P = self._basis_at(idx, T)
         G = self._gain(P, g["cov"], chans, C)                                  # Psi @ cov
         S = self._innovation_cov(G, P, chans, C)
         S[np.arange(len(S)), np.arange(len(S))] += np.tile(g["noise"][chans], len(idx))
         r = Y[:, chans].reshape(-1) - self._mean_at(P, g["mu"], chans, C).reshape(-1)
         rob = np.arange(Dh, C)
-        Pf = basis(np.clip(np.arange(self.t, self.t + horizon) / (T - 1), 0, 1), self.n_basis)
+        Pf = self._basis_at(np.arange(self.t, self.t + horizon), T)
         if not samples:       # the mean alone: one right-hand side, mu + cov Psi^T S^-1 r
             mu = g["mu"] + G.T @ np.linalg.solve(S, r)
             return {"robot": self._mean_at(Pf, mu, rob, C), "gesture": action}

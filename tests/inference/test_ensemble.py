@@ -192,6 +192,5 @@ def test_compiled_io_gives_the_numpy_lines_values(smoke_run, anchor, stacked, mo
             wins.append(p.next_window())
         out[compiled] = (np.array(wins), oks, (p.stacked if stacked else p).residual.copy(), p.predict(15)["robot"])
     assert out[True][1] == out[False][1] and out[True][1].count(False) == 3
-    for a, b in zip(out[True][::2], out[False][::2]):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(out[True][3], out[False][3])
+    for k in (0, 2, 3):      # the windows, the last residual, a prediction from the final state
+        np.testing.assert_array_equal(out[True][k], out[False][k])
