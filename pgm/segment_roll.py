@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from .fused_gru import gates_backward, gates_forward
-from .kernels import AVAILABLE, _affine_into, njit, one_blas_thread
+from .kernels import AVAILABLE, _affine_into, njit, one_blas_thread, run_split, split_rows
 
 #: set False for the torch roll (the code path before; ``benchmarks/train.py --compare-previous``)
 ENABLED = True
@@ -143,8 +143,16 @@ def _c(t: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().numpy())
 
 
+#: the fewest rollouts a thread takes (below this the split costs more than it saves)
+MIN_ROWS_PER_THREAD = 32
+
+
 class _SegmentRoll(torch.autograd.Function):
-    """``h0 (N, H), last0 (N, R), u (N, n-1, U), noise (N, n-1, R)`` and the weights -> ``wins (N, n, wR)``."""
+    """``h0 (N, H), last0 (N, R), u (N, n-1, U), noise (N, n-1, R)`` and the weights -> ``wins (N, n, wR)``.
+
+    The rollouts (rows) are independent: with ``torch.get_num_threads() > 1`` they are split into
+    contiguous parts of at least :data:`MIN_ROWS_PER_THREAD` rows, each run forward and backward in a
+    thread of its own (the loops release the GIL); the parts' weight gradients are summed."""
 
     @staticmethod
     def forward(ctx, h0, last0, u, noise, relative, n, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
@@ -159,36 +167,54 @@ class _SegmentRoll(torch.autograd.Function):
         nn_ = _c(noise) if noise is not None and noise.shape[1] else np.zeros((N, steps, R), f32)
         Wih, Whh, zW1, zW2 = _c(w_ih), _c(w_hh), _c(zw1), _c(zw2)[:Z].copy()
         D1, D2, D3 = _c(dw1), _c(dw2), _c(dw3)
-        wins = np.empty((n, N, W), f32)
-        hs = np.empty((n, N, H), f32)
-        xs, rs, zs, ns, ghns = np.empty((steps, N, R + U), f32), *(np.empty((steps, N, H), f32) for _ in range(4))
-        e1s = np.empty((n, N, Hz), f32)
-        f1s, f2s = np.empty((n, N, Hd), f32), np.empty((n, N, Hd), f32)
+        hh0, ll0 = _c(h0), _c(last0)
 
         def layer(w, b):                            # torch's (out, in) -> the kernels' (1, in, out), (1, out)
             return np.ascontiguousarray(w.T)[None], np.ascontiguousarray(b)[None]
 
+        weights = (*layer(Wih, _c(b_ih)), np.ascontiguousarray(Whh.T), _c(b_hh), *layer(zW1, _c(zb1)),
+                   *layer(zW2, _c(zb2)[:Z]), *layer(D1, _c(db1)), *layer(D2, _c(db2)), *layer(D3, _c(db3)))
+
+        def run(lo, hi):
+            m = hi - lo
+            wins = np.empty((n, m, W), f32)
+            acts = (np.empty((n, m, H), f32), np.empty((steps, m, R + U), f32),
+                    *(np.empty((steps, m, H), f32) for _ in range(4)), np.empty((n, m, Hz), f32),
+                    np.empty((n, m, Hd), f32), np.empty((n, m, Hd), f32))
+            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), *weights, wins, *acts)
+            return wins, acts
+
+        parts = split_rows(N, torch.get_num_threads(), min_rows=MIN_ROWS_PER_THREAD)
         with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
-            _forward(_c(h0), _c(last0), uu, nn_, bool(relative), *layer(Wih, _c(b_ih)), np.ascontiguousarray(Whh.T),
-                     _c(b_hh), *layer(zW1, _c(zb1)), *layer(zW2, _c(zb2)[:Z]), *layer(D1, _c(db1)), *layer(D2, _c(db2)),
-                     *layer(D3, _c(db3)), wins, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s)
-        ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s)
+            done = run_split(run, parts)
+        ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3)
+        ctx.parts = [(lo, hi, acts) for (lo, hi), (_, acts) in zip(parts, done)]
         ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, Z)
+        wins = done[0][0] if len(done) == 1 else np.concatenate([w for w, _ in done], axis=1)
         return torch.from_numpy(wins).transpose(0, 1)
 
     @staticmethod
     def backward(ctx, dwins):
-        relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s = ctx.saved
+        relative, R, Wih, Whh, zW1, zW2, D1, D2, D3 = ctx.saved
         s_ih, s_hh, s_z1, s_z2, Z = ctx.shapes
         f32 = np.float32
-        dWih, dWhh = np.zeros(s_ih, f32), np.zeros(s_hh, f32)
-        dbih, dbhh = np.zeros(s_ih[0], f32), np.zeros(s_hh[0], f32)
-        dzW1, dzb1 = np.zeros(s_z1, f32), np.zeros(s_z1[0], f32)
-        dzW2, dzb2 = np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32)
+        dw = dwins.detach()
+
+        def run(lo, hi, acts):
+            grads = (np.zeros(s_ih, f32), np.zeros(s_hh, f32), np.zeros(s_ih[0], f32), np.zeros(s_hh[0], f32),
+                     np.zeros(s_z1, f32), np.zeros(s_z1[0], f32), np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32))
+            dh0 = _backward(np.ascontiguousarray(dw[lo:hi].transpose(0, 1).numpy()), relative, R, Wih, Whh, zW1,
+                            zW2, D1, D2, D3, *acts, *grads)
+            return dh0, grads
+
+        acts_of = {(lo, hi): acts for lo, hi, acts in ctx.parts}
         with one_blas_thread():
-            dh0 = _backward(np.ascontiguousarray(dwins.detach().transpose(0, 1).numpy()), relative, R, Wih, Whh, zW1,
-                            zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s, dWih, dWhh, dbih, dbhh, dzW1, dzb1,
-                            dzW2, dzb2)
+            done = run_split(lambda lo, hi: run(lo, hi, acts_of[lo, hi]), list(acts_of))
+        dh0 = done[0][0] if len(done) == 1 else np.concatenate([d for d, _ in done], axis=0)
+        dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2 = done[0][1]
+        for _, more in done[1:]:                # the parts' sums, in order
+            for acc, g in zip(done[0][1], more):
+                acc += g
         gzw2 = torch.cat([torch.from_numpy(dzW2), torch.zeros(s_z2[0] - Z, s_z2[1])], 0)
         gzb2 = torch.cat([torch.from_numpy(dzb2), torch.zeros(s_z2[0] - Z)], 0)
         return (torch.from_numpy(dh0), None, None, None, None, None, torch.from_numpy(dWih), torch.from_numpy(dWhh),

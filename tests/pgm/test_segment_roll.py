@@ -76,3 +76,38 @@ def test_segmented_free_run_uses_it_and_keeps_the_windows_and_gradients():
     assert torch.allclose(out[True][0], out[False][0], atol=1e-4)
     for a, b in zip(out[True][1], out[False][1]):
         assert torch.allclose(a, b, atol=1e-3 * max(1.0, float(b.abs().max())), rtol=1e-3)
+
+
+def test_rows_split_over_threads_agree_with_one_part(monkeypatch):
+    """The rollouts split between two threads: the same windows and gradients as one part and as the torch roll,
+    to float32 rounding (BLAS blocks a part's products differently; the parts' weight gradients are summed)."""
+    emb, dec = _modules(seed=3)
+    torch.manual_seed(4)
+    N, n = 70, 7
+    h0 = (0.5 * torch.randn(N, 16)).requires_grad_()
+    last0, u = torch.randn(N, 7), torch.randn(N, n, 8)
+    noise = 0.1 * torch.randn(N, n, 7)
+    g = torch.randn(N, n, 6, 7)
+    params = [h0] + list(emb.parameters())
+    before = torch.get_num_threads()
+    out = {}
+    try:
+        for threads, min_rows in ((1, 32), (2, 32), (2, 10)):
+            torch.set_num_threads(threads)
+            monkeypatch.setattr(compiled, "MIN_ROWS_PER_THREAD", min_rows)
+            wins = compiled.segment_roll(emb, dec, h0, last0, u, n, relative=True, noise=noise)
+            out[threads, min_rows] = (wins.detach(), torch.autograd.grad((wins * g).sum(), params, allow_unused=True))
+    finally:
+        torch.set_num_threads(before)
+    assert kernels.split_rows(N, 2, min_rows=32) == [(0, 35), (35, 70)]
+    ref = emb.roll(h0, last0, u, dec, n, relative=True, noise=noise)[0]
+    g_ref = torch.autograd.grad((ref * g).sum(), params, allow_unused=True)
+    one = out[1, 32]
+    for key in ((2, 32), (2, 10)):
+        wins, grads = out[key]
+        assert torch.allclose(wins, one[0], atol=2e-5), key   # BLAS rounds a part's products a little differently
+        for a, b, r in zip(grads, one[1], g_ref):
+            r = torch.zeros_like(a) if r is None else r
+            tol = 1e-4 * max(1.0, float(r.abs().max()))
+            assert torch.allclose(a, b, atol=tol, rtol=1e-4), key
+            assert torch.allclose(a, r, atol=tol, rtol=1e-4), key
