@@ -48,7 +48,7 @@ def peak_rss_mb() -> float:
 #: the switches of the code paths added on 2026-12-21 (module, attribute): the previous path sets them False
 SWITCHES = (("pgm.fused_gru", "ENABLED"), ("pgm.dynamics", "TaskDynamics.score_frames_only"), ("pgm.linear", "ENABLED"),
             ("pgm.divergences", "FAST_JSD"), ("pgm.segment_starts", "ENABLED"), ("pgm.embedding", "CHANNEL_NORMAL"),
-            ("pgm.segment_roll", "ENABLED"))
+            ("pgm.segment_roll", "ENABLED"), ("pgm.window_likelihood", "ENABLED"))
 
 
 @contextlib.contextmanager

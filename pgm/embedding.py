@@ -20,6 +20,7 @@ import torch
 from pyro import poutine
 from torch import nn
 
+from . import window_likelihood
 from .nets import GaussianHead, mlp, run_mlp
 from .ops import TORCH, standard_noise
 
@@ -126,6 +127,14 @@ class MotionEmbedding(EmbeddingSteps, nn.Module):
         if self.likelihood == "laplace":
             return dist.Laplace(loc, scale)
         return dist.StudentT(4.0, loc, scale)
+
+    def window_dist(self, loc: torch.Tensor, frame_mask: torch.Tensor) -> dist.Distribution:
+        """The likelihood of windows ``loc (..., w, D)`` of which the frames ``frame_mask (..., w)`` (bool)
+        count, event shape ``(w, D)``: ``obs_dist(loc)`` masked per frame, for the normal likelihood as one
+        :class:`pgm.window_likelihood.WindowNormal` (the same distribution in fewer passes)."""
+        if self.likelihood == "normal" and CHANNEL_NORMAL and window_likelihood.ENABLED:
+            return window_likelihood.WindowNormal(loc, self.log_obs_scale.exp(), frame_mask)
+        return self.obs_dist(loc).mask(frame_mask[..., None].expand(loc.shape)).to_event(2)
 
     # ------------------------------------------------------- model, guide
     def model(self, x: torch.Tensor, *, batch_size: int | None = None, kl_weight: float = 1.0) -> None:

@@ -329,7 +329,7 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
                 wins = self.free_run(xr0, sub["u"], decoder, relative=relative, eps=eps, stride=stride,
                                      segment=segment, noise=sub.get("feedback_noise"), prime=sub.get("u_prime"))
                 fm = sub["target_mask"][:, at]
-                obs = decoder.obs_dist(wins).mask(fm[..., None].expand(wins.shape)).to_event(2)
+                obs = decoder.window_dist(wins, fm)
                 pyro.sample("x_r", obs, obs=sub["target"][:, at])
                 if tool is not None and tool_scale > 0:
                     where = dist.Normal(tool(wins[:, :, 0]), tool_scale).log_prob(sub["target_tool"][:, at])
