@@ -34,7 +34,9 @@ class WindowNormal(TorchDistribution):
 
     ``log_prob(value (..., w, D)) -> (...)``: the sum over the counted frames (a frame that does not
     count adds 0, as :meth:`~pyro.distributions.TorchDistributionMixin.mask` makes it). Samples are
-    drawn for every frame, masked or not (as a masked distribution's are)."""
+    drawn for every frame, masked or not (as a masked distribution's are). With validation on, the
+    scale and the observed value are checked, not ``loc`` (1.4e6 values a stage-4 step): a non-finite
+    ``loc`` gives a non-finite log density, which :func:`inference.svi.fit_stage` stops on as diverged."""
 
     arg_constraints = {"channel_scale": constraints.positive}
     support = constraints.independent(constraints.real, 2)
