@@ -12,7 +12,9 @@ frame instead of the scored ones, torch's ``linear`` backward instead of :mod:`p
 through ``log_prob`` instead of :func:`pgm.divergences.jsd_mc`'s short form, stage 4's segment starts
 on the numpy mirrors instead of :mod:`pgm.segment_starts`' loop, the segments with gradients in eager
 torch instead of :mod:`pgm.segment_roll`'s kernels, ``dist.Normal`` instead of
-:class:`pgm.embedding.ChannelNormal`: the same model and loss). Peak memory
+:class:`pgm.embedding.ChannelNormal`, stage 4's masked windows element by element instead of
+:class:`pgm.window_likelihood.WindowNormal`: the same model and loss; with two threads the segments'
+rollouts are also split between them, :mod:`pgm.segment_roll`). Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
 (paper.toml: 4) fits K of them, which the output states.
 
@@ -55,8 +57,8 @@ SWITCHES = (("pgm.fused_gru", "ENABLED"), ("pgm.dynamics", "TaskDynamics.score_f
 def previous_code_path():
     """The training code path before 2026-12-21: ``nn.GRU``, stage 2's heads on every frame, torch's own
     ``linear`` backward, the JSD through ``log_prob``, stage 4's segment starts on the numpy mirrors, its
-    segments with gradients in eager torch and the normal likelihood over its expanded scale (the same
-    model, loss and random draws)."""
+    segments with gradients in eager torch, the normal likelihood over its expanded scale and the masked
+    windows element by element (the same model, loss and random draws)."""
     import importlib
 
     def owner(module, attr):
