@@ -132,7 +132,7 @@ class MotionEmbedding(EmbeddingSteps, nn.Module):
         """The likelihood of windows ``loc (..., w, D)`` of which the frames ``frame_mask (..., w)`` (bool)
         count, event shape ``(w, D)``: ``obs_dist(loc)`` masked per frame, for the normal likelihood as one
         :class:`pgm.window_likelihood.WindowNormal` (the same distribution in fewer passes)."""
-        if self.likelihood == "normal" and CHANNEL_NORMAL and window_likelihood.ENABLED:
+        if self.likelihood == "normal" and window_likelihood.ENABLED:
             return window_likelihood.WindowNormal(loc, self.log_obs_scale.exp(), frame_mask)
         return self.obs_dist(loc).mask(frame_mask[..., None].expand(loc.shape)).to_event(2)
 

@@ -188,7 +188,7 @@ class _SegmentRoll(torch.autograd.Function):
         with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
             done = run_split(run, parts)
         ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3)
-        ctx.parts = [(lo, hi, acts) for (lo, hi), (_, acts) in zip(parts, done)]
+        ctx.acts = {part: acts for part, (_, acts) in zip(parts, done)}       # (lo, hi) -> the part's activations
         ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, Z)
         wins = done[0][0] if len(done) == 1 else np.concatenate([w for w, _ in done], axis=1)
         return torch.from_numpy(wins).transpose(0, 1)
@@ -200,16 +200,15 @@ class _SegmentRoll(torch.autograd.Function):
         f32 = np.float32
         dw = dwins.detach()
 
-        def run(lo, hi, acts):
+        def run(lo, hi):
             grads = (np.zeros(s_ih, f32), np.zeros(s_hh, f32), np.zeros(s_ih[0], f32), np.zeros(s_hh[0], f32),
                      np.zeros(s_z1, f32), np.zeros(s_z1[0], f32), np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32))
             dh0 = _backward(np.ascontiguousarray(dw[lo:hi].transpose(0, 1).numpy()), relative, R, Wih, Whh, zW1,
-                            zW2, D1, D2, D3, *acts, *grads)
+                            zW2, D1, D2, D3, *ctx.acts[lo, hi], *grads)
             return dh0, grads
 
-        acts_of = {(lo, hi): acts for lo, hi, acts in ctx.parts}
         with one_blas_thread():
-            done = run_split(lambda lo, hi: run(lo, hi, acts_of[lo, hi]), list(acts_of))
+            done = run_split(run, list(ctx.acts))
         dh0 = done[0][0] if len(done) == 1 else np.concatenate([d for d, _ in done], axis=0)
         dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2 = done[0][1]
         for _, more in done[1:]:                # the parts' sums, in order

@@ -81,7 +81,5 @@ class WindowNormal(TorchDistribution):
             self._validate_sample(value)
         q = ((value - self.loc) / self.channel_scale).square().sum(-1)                  # (..., w)
         per_frame = -0.5 * q - (self.channel_scale.log().sum() + self.loc.shape[-1] * _LOG_SQRT_2PI)
-        mask = self.frame_mask
-        if q.shape != mask.shape:                           # value broadcast over more batch dimensions
-            mask = mask.expand(q.shape)
-        return torch.where(mask, per_frame, per_frame.new_zeros(())).sum(-1)
+        # (a value with more batch dimensions than loc: where broadcasts the mask over them)
+        return torch.where(self.frame_mask, per_frame, per_frame.new_zeros(())).sum(-1)
