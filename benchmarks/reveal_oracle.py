@@ -9,7 +9,12 @@ trajectory is commanded delayed by ``max(0, person's onset - robot's onset)`` (o
 from the recorded start and from ``home``. It is told everything but *when*; a policy that scores below
 it must have started before the person moved.
 
-    python benchmarks/reveal_oracle.py RUN --hri TRIALS [--react 0.0] [--json OUT]
+``--hold`` measures a second floor: the robot holds the pose it starts in until the person's onset and
+then commands the recorded trajectory at the recording's own time (the filter limiting how fast it
+catches up): told the whole answer, but nothing before the person moves. From ``home`` this is what the
+waves' full turn of joint 4 costs a robot that must first see the person (docs/evaluation.md).
+
+    python benchmarks/reveal_oracle.py RUN --hri TRIALS [--react 0.0] [--hold] [--json OUT]
 
 ``RUN`` supplies the home pose, the joint ranges and the rate (a trained run of those trials'
 robot); ``--react S`` adds a reaction time after the person's onset. Prints per trial the delay and the
@@ -44,6 +49,24 @@ class DelayedReplay:
         return self.env.recorded[max(0, self.env.t + 1 - self.delay)]
 
 
+class HoldThenReplay:
+    """The start pose held until frame ``onset``, then the trial's recorded trajectory at its own time."""
+
+    name = "hold_then_replay"
+
+    def __init__(self, env, onset: int):
+        self.env, self.onset, self.hold = env, int(onset), None
+
+    def reset(self, *, action=None, seed=0):
+        self.hold = None
+
+    def select_action(self, obs):
+        if self.hold is None:
+            self.hold = np.array(obs["robot"], float)
+        t = self.env.t + 1
+        return self.hold if t < self.onset else self.env.recorded[t]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", help="a trained run (home pose, joint ranges, rate)")
@@ -51,6 +74,8 @@ def main() -> int:
     ap.add_argument("--react", type=float, default=0.0, help="reaction time added after the person's onset (s)")
     ap.add_argument("--human-m", type=float, default=0.05)
     ap.add_argument("--robot-rad", type=float, default=0.1)
+    ap.add_argument("--hold", action="store_true",
+                    help="the other floor: hold the start pose until the person's onset, then the recording's own time")
     ap.add_argument("--json", default=None, help="write the per-trial rows here")
     args = ap.parse_args()
     if args.react < 0:
@@ -73,19 +98,25 @@ def main() -> int:
         r_on = onset(rec.streams["robot"], args.robot_rad, False, rate)
         lead = 0.0 if h_on is None or r_on is None else h_on - r_on
         delay = int(round(max(0.0, lead + args.react) * rate))
+        on = 0 if h_on is None else int(round((h_on + args.react) * rate))
         row = {"trial": str(rec.trial), "action": rec.action, "robot_lead_s": round(lead, 3), "delay_s": delay / rate}
+        if args.hold:
+            row["hold_until_s"] = on / rate
         for start in STARTS:
-            ep = run_episode(env, DelayedReplay(env, delay), k, start)
+            policy = HoldThenReplay(env, on) if args.hold else DelayedReplay(env, delay)
+            ep = run_episode(env, policy, k, start)
             m = episode_metrics(ep, rec.streams["robot"], run.joint_ranges, rate, ep)
             row[start] = {"nrmsd": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "safety_interventions": m["safety_interventions"]}
         rows.append(row)
-        print(f"{row['trial']:>4} {row['action']:<11} robot leads by {lead:+.2f} s, delay {delay / rate:.2f} s: "
+        print(f"{row['trial']:>4} {row['action']:<11} robot leads by {lead:+.2f} s, "
+              + (f"held until {on / rate:.2f} s: " if args.hold else f"delay {delay / rate:.2f} s: ")
               + "  ".join(f"{s} {row[s]['nrmsd']:.3f} (DTW {row[s]['nrmsd_dtw']:.3f})" for s in STARTS))
     means = {s: (float(np.mean([r[s]["nrmsd"] for r in rows])), float(np.mean([r[s]["nrmsd_dtw"] for r in rows])))
              for s in STARTS}
     print("mean NRMSD " + " | ".join(f"{s} {a:.4f} (DTW {b:.4f})" for s, (a, b) in means.items()))
     if args.json:
-        Path(args.json).write_text(json.dumps({"react_s": args.react, "trials": rows, "means": means}, indent=1))
+        Path(args.json).write_text(json.dumps({"react_s": args.react, "hold": args.hold, "trials": rows, "means": means},
+                                              indent=1))
     return 0
 
 
