@@ -9,9 +9,10 @@ trajectory is commanded delayed by ``max(0, person's onset - robot's onset)`` (o
 from the recorded start and from ``home``. It is told everything but *when*; a policy that scores below
 it must have started before the person moved.
 
-``--hold`` measures a second floor: the robot holds the pose it starts in until the person's onset and
-then commands the recorded trajectory at the recording's own time (the filter limiting how fast it
-catches up): told the whole answer, but nothing before the person moves. From ``home`` this is what the
+``--hold`` measures a second floor (:class:`simulation.benchmark.WaitingReplayPolicy`, which ``ibg
+closed-loop`` reports as ``reference.waiting``): the robot holds the pose it starts in until the person's
+onset and then commands the recorded trajectory at the recording's own time (the filter limiting how fast
+it catches up): told the whole answer, but nothing before the person moves. From ``home`` this is what the
 waves' full turn of joint 4 costs a robot that must first see the person (docs/evaluation.md).
 
     python benchmarks/reveal_oracle.py RUN --hri TRIALS [--react 0.0] [--hold] [--json OUT]
@@ -49,24 +50,6 @@ class DelayedReplay:
         return self.env.recorded[max(0, self.env.t + 1 - self.delay)]
 
 
-class HoldThenReplay:
-    """The start pose held until frame ``onset``, then the trial's recorded trajectory at its own time."""
-
-    name = "hold_then_replay"
-
-    def __init__(self, env, onset: int):
-        self.env, self.onset, self.hold = env, int(onset), None
-
-    def reset(self, *, action=None, seed=0):
-        self.hold = None
-
-    def select_action(self, obs):
-        if self.hold is None:
-            self.hold = np.array(obs["robot"], float)
-        t = self.env.t + 1
-        return self.hold if t < self.onset else self.env.recorded[t]
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", help="a trained run (home pose, joint ranges, rate)")
@@ -84,7 +67,7 @@ def main() -> int:
 
     from evaluation.evaluate import load_test_trials
     from inference.trained import load_run
-    from simulation.benchmark import episode_metrics, run_episode
+    from simulation.benchmark import WaitingReplayPolicy, episode_metrics, person_onset, run_episode
     from simulation.env import STARTS, HumanRobotEnv
 
     run = load_run(args.run)
@@ -98,12 +81,14 @@ def main() -> int:
         r_on = onset(rec.streams["robot"], args.robot_rad, False, rate)
         lead = 0.0 if h_on is None or r_on is None else h_on - r_on
         delay = int(round(max(0.0, lead + args.react) * rate))
-        on = 0 if h_on is None else int(round((h_on + args.react) * rate))
+        react = int(round(args.react * rate))
+        on = person_onset(rec.streams["human"], args.human_m)
+        on = len(rec.streams["robot"]) if on is None else on + react
         row = {"trial": str(rec.trial), "action": rec.action, "robot_lead_s": round(lead, 3), "delay_s": delay / rate}
         if args.hold:
             row["hold_until_s"] = on / rate
         for start in STARTS:
-            policy = HoldThenReplay(env, on) if args.hold else DelayedReplay(env, delay)
+            policy = WaitingReplayPolicy(env, args.human_m, react) if args.hold else DelayedReplay(env, delay)
             ep = run_episode(env, policy, k, start)
             m = episode_metrics(ep, rec.streams["robot"], run.joint_ranges, rate, ep)
             row[start] = {"nrmsd": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "safety_interventions": m["safety_interventions"]}

@@ -120,6 +120,49 @@ class ReplayPolicy:
         return self.env.recorded[self.env.t + 1]
 
 
+#: a person has started once a tracked point has left its first-frame position by this much (m)
+ONSET_M = 0.05
+
+
+def person_onset(human: np.ndarray, threshold_m: float = ONSET_M) -> int | None:
+    """The first frame at which a 3-D point of ``human (T, 3k)`` is more than ``threshold_m``
+    from where it was at frame 0 (NaN frames never count); None if the person never moves."""
+    x = np.asarray(human, float)
+    if x.ndim != 2 or x.shape[1] % 3:
+        raise ValueError(f"human frames must be (T, 3k) points, got shape {x.shape}")
+    dist = np.linalg.norm((x - x[:1]).reshape(len(x), -1, 3), axis=-1)
+    hit = np.flatnonzero(np.nan_to_num(dist, nan=0.0).max(-1) > threshold_m)
+    return int(hit[0]) if len(hit) else None
+
+
+class WaitingReplayPolicy:
+    """A reference, not a method: the pose the episode starts in held until the person's onset
+    (:func:`person_onset` of the trial's recorded human), then the recorded robot trajectory at
+    the recording's own time, the filter limiting how fast it catches up. Told the whole recorded
+    answer, but nothing before the person moves: from ``home`` it shows what the start costs a
+    robot that must first see the gesture (the waves' full turn of joint 4). ``react_frames``
+    more frames of holding after the onset model a reaction time."""
+
+    name = "waiting_replay"
+
+    def __init__(self, env: HumanRobotEnv, threshold_m: float = ONSET_M, react_frames: int = 0):
+        if react_frames < 0:
+            raise ValueError(f"react_frames must be >= 0, got {react_frames}")
+        self.env, self.threshold_m, self.react = env, float(threshold_m), int(react_frames)
+        self.hold, self.onset = None, 0
+
+    def reset(self, *, action=None, seed=0):
+        self.hold = None
+        on = person_onset(self.env.human, self.threshold_m)
+        self.onset = len(self.env.recorded) if on is None else on + self.react
+
+    def select_action(self, obs):
+        if self.hold is None:
+            self.hold = np.array(obs["robot"], float)
+        t = self.env.t + 1
+        return self.hold if t < self.onset else self.env.recorded[t]
+
+
 def nrmsd(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray) -> float:
     """Whole-trial NRMSD: per joint RMSD / range, mean over joints."""
     return float((np.sqrt(((executed - recorded) ** 2).mean(0)) / ranges).mean())

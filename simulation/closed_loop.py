@@ -20,7 +20,7 @@ from recordings import InteractionDataset
 from recordings.atomic import write_text
 from recordings.errors import DataError
 
-from .benchmark import METHODS, SCHEMA, ReplayPolicy, aggregate, episode_metrics, run_episode
+from .benchmark import METHODS, SCHEMA, ReplayPolicy, WaitingReplayPolicy, aggregate, episode_metrics, run_episode
 from .env import STARTS, HumanRobotEnv
 from .policies import MethodPolicy, loop_calibration, run_policy
 from .predictive import LoopPredictive
@@ -28,7 +28,8 @@ from .render import FrameWriter, frame_stride
 
 LABELS = {"hme": "paper's method (hme)", "raw_hr": "Raw HR", "raw_r": "Raw R", "promp": "interaction ProMP",
           "gaussian": "DTW Gaussian", "hold_first": "hold the first pose (floor)",
-          "gesture_mean": "per-gesture mean (floor)", "recorded": "recorded robot, replayed"}
+          "gesture_mean": "per-gesture mean (floor)", "recorded": "recorded robot, replayed",
+          "waiting": "recorded robot, replayed once the person moves (told the answer)"}
 
 
 def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
@@ -125,6 +126,10 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}, "predictive": {}}
     ref_rows = [episode_metrics(replays[k], tests[k].streams["robot"], ranges, main.rate_hz, replays[k]) for k in picks]
     result["reference"]["recorded"] = aggregate(ref_rows)
+    waiting = WaitingReplayPolicy(env)          # told the answer, nothing before the person moves
+    result["reference"]["waiting"] = {
+        s: aggregate([episode_metrics(run_episode(env, waiting, k, s), tests[k].streams["robot"], ranges, main.rate_hz,
+                                      replays[k]) for k in picks]) for s in starts}
     shown = {}
     for k in picks:
         shown.setdefault(tests[k].action, k)
@@ -274,6 +279,11 @@ def table(result: dict) -> str:
             labels[name] = f"{labels[name]} + reach assist ({a['radius_m']:.2f} m)"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
                  f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | - | 1.00 |")
+    for s, a in (result["reference"].get("waiting") or {}).items():    # what waiting for the person costs
+        lines.append(f"| {LABELS['waiting']} | - | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
+                     f"{a['position_clamps']} | {a['safety_interventions']} | - | {_f(a['contact_rate'], 2)} | "
+                     f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a['dtw_lag_mean_s'])} \\| "
+                     f"{_signed(a['contact_delay_median_s'])} | {_f(a['jerk_ratio'], 2)} |")
     for name, by_start in result["methods"].items():
         for s in starts:
             a = by_start.get(s)

@@ -311,6 +311,33 @@ def test_metrics_by_hand():
     assert episode_metrics(wave, rec, ranges, 40.0, ref)["contact"] is None      # not a contact gesture
 
 
+def test_person_onset_and_the_waiting_replay_by_hand(run, trials):
+    from simulation.benchmark import WaitingReplayPolicy, person_onset
+
+    h = np.zeros((50, 9))
+    h[20:, 3] = np.linspace(0.0, 0.2, 30)              # the elbow leaves its place from frame 20 on
+    first = 20 + int(np.flatnonzero(np.linspace(0.0, 0.2, 30) > 0.05)[0])
+    assert person_onset(h) == first and person_onset(h, 0.5) is None
+    gap = h.copy()
+    gap[5] = np.nan                                     # a dropped frame is not a movement
+    assert person_onset(gap) == first
+    with pytest.raises(ValueError, match="points"):
+        person_onset(np.zeros((10, 7)))
+    env = HumanRobotEnv(trials, home_pose=run.home_pose, ranges=run.joint_ranges)
+    for start in ("home", "recorded"):
+        ep = run_episode(env, WaitingReplayPolicy(env), 0, start)
+        on = person_onset(env.human)
+        assert on is not None and 1 < on < len(ep.commands)
+        # held where the episode started until the onset, then the recording at its own time
+        np.testing.assert_array_equal(ep.commands[:on - 1], np.repeat(ep.executed[:1], on - 1, 0))
+        np.testing.assert_array_equal(ep.commands[on - 1:], env.recorded[on:])
+    late = run_episode(env, WaitingReplayPolicy(env, react_frames=3), 0, "home")
+    np.testing.assert_array_equal(late.commands[on + 2:], env.recorded[on + 3:])
+    assert not np.array_equal(late.commands[on - 1], env.recorded[on])
+    with pytest.raises(ValueError, match="react_frames"):
+        WaitingReplayPolicy(env, react_frames=-1)
+
+
 def test_benchmark_end_to_end(smoke_run, tmp_path):
     from simulation.closed_loop import closed_loop
 
@@ -335,6 +362,10 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
     assert data["methods"]["hold_first"]["recorded"]["per_trial"][0]["nrmsd"] == pytest.approx(
         nrmsd(np.repeat(R[:1], len(R), 0), R, ranges), abs=1e-4)
     assert data["reference"]["recorded"]["nrmsd_mean"] < 0.01
+    # the recorded robot once its person moves, from each start (told the answer, nothing before the onset)
+    assert set(data["reference"]["waiting"]) == {"recorded", "home"}
+    assert len(data["reference"]["waiting"]["home"]["per_trial"]) == 2
+    assert "replayed once the person moves" in (tmp_path / "cl" / "table.md").read_text()
     assert (tmp_path / "cl" / "closed_loop.png").stat().st_size > 1000
     assert all(json.loads((tmp_path / "cl" / "closed_loop.json").read_text())["videos"].values())
     assert "told the gesture" in (tmp_path / "cl" / "table.md").read_text()
