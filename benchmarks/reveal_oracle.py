@@ -100,8 +100,10 @@ def main() -> int:
              for s in STARTS}
     print("mean NRMSD " + " | ".join(f"{s} {a:.4f} (DTW {b:.4f})" for s, (a, b) in means.items()))
     if args.json:
-        Path(args.json).write_text(json.dumps({"react_s": args.react, "hold": args.hold, "trials": rows, "means": means},
-                                              indent=1))
+        from recordings.atomic import write_text      # a temporary file renamed: never half-written
+
+        write_text(Path(args.json), json.dumps({"react_s": args.react, "hold": args.hold, "trials": rows, "means": means},
+                                               indent=1))
     return 0
 
 
