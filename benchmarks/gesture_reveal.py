@@ -31,10 +31,14 @@ sys.path.insert(0, str(ROOT))
 
 def onset(x: np.ndarray, threshold: float, points: bool, rate: float) -> float | None:
     """Seconds until ``x (T, D)`` first leaves its first frame by ``threshold`` (m per 3-D
-    point with ``points``, else rad per channel); None if it never does."""
-    d = x - x[:1]
-    size = np.linalg.norm(d.reshape(len(x), -1, 3), axis=-1) if points else np.abs(d)
-    hit = np.flatnonzero(size.max(-1) > threshold)
+    point with ``points``: :func:`simulation.benchmark.person_onset`, else rad per channel);
+    None if it never does."""
+    if points:
+        from simulation.benchmark import person_onset
+
+        frame = person_onset(x, threshold)
+        return None if frame is None else float(frame / rate)
+    hit = np.flatnonzero(np.abs(x - x[:1]).max(-1) > threshold)
     return float(hit[0] / rate) if len(hit) else None
 
 

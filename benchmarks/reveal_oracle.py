@@ -67,7 +67,7 @@ def main() -> int:
 
     from evaluation.evaluate import load_test_trials
     from inference.trained import load_run
-    from simulation.benchmark import WaitingReplayPolicy, episode_metrics, person_onset, run_episode
+    from simulation.benchmark import WaitingReplayPolicy, episode_metrics, run_episode
     from simulation.env import STARTS, HumanRobotEnv
 
     run = load_run(args.run)
@@ -81,20 +81,18 @@ def main() -> int:
         r_on = onset(rec.streams["robot"], args.robot_rad, False, rate)
         lead = 0.0 if h_on is None or r_on is None else h_on - r_on
         delay = int(round(max(0.0, lead + args.react) * rate))
-        react = int(round(args.react * rate))
-        on = person_onset(rec.streams["human"], args.human_m)
-        on = len(rec.streams["robot"]) if on is None else on + react
         row = {"trial": str(rec.trial), "action": rec.action, "robot_lead_s": round(lead, 3), "delay_s": delay / rate}
-        if args.hold:
-            row["hold_until_s"] = on / rate
+        policy = (WaitingReplayPolicy(env, args.human_m, int(round(args.react * rate))) if args.hold
+                  else DelayedReplay(env, delay))
         for start in STARTS:
-            policy = WaitingReplayPolicy(env, args.human_m, react) if args.hold else DelayedReplay(env, delay)
             ep = run_episode(env, policy, k, start)
             m = episode_metrics(ep, rec.streams["robot"], run.joint_ranges, rate, ep)
             row[start] = {"nrmsd": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "safety_interventions": m["safety_interventions"]}
+        if args.hold:       # the frame the policy held until (its reset found the person's onset)
+            row["hold_until_s"] = policy.onset / rate
         rows.append(row)
         print(f"{row['trial']:>4} {row['action']:<11} robot leads by {lead:+.2f} s, "
-              + (f"held until {on / rate:.2f} s: " if args.hold else f"delay {delay / rate:.2f} s: ")
+              + (f"held until {policy.onset / rate:.2f} s: " if args.hold else f"delay {delay / rate:.2f} s: ")
               + "  ".join(f"{s} {row[s]['nrmsd']:.3f} (DTW {row[s]['nrmsd_dtw']:.3f})" for s in STARTS))
     means = {s: (float(np.mean([r[s]["nrmsd"] for r in rows])), float(np.mean([r[s]["nrmsd_dtw"] for r in rows])))
              for s in STARTS}

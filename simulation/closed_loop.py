@@ -257,6 +257,14 @@ def _signed(x, nd=2):
     return "-" if x is None else f"{x:+.{nd}f}"
 
 
+def _row(label: str, told: str, start: str, a: dict, beyond) -> str:
+    """One table row of an aggregate (``aggregate``'s keys)."""
+    return (f"| {label} | {told} | {start} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
+            f"{a['position_clamps']} | {a['safety_interventions']} | {beyond} | {_f(a['contact_rate'], 2)} | "
+            f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a['dtw_lag_mean_s'])} \\| "
+            f"{_signed(a['contact_delay_median_s'])} | {_f(a['jerk_ratio'], 2)} |")
+
+
 def table(result: dict) -> str:
     """Markdown: one row per method and start."""
     starts = result["options"]["starts"]
@@ -280,21 +288,14 @@ def table(result: dict) -> str:
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
                  f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | - | 1.00 |")
     for s, a in (result["reference"].get("waiting") or {}).items():    # what waiting for the person costs
-        lines.append(f"| {LABELS['waiting']} | - | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
-                     f"{a['position_clamps']} | {a['safety_interventions']} | - | {_f(a['contact_rate'], 2)} | "
-                     f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a['dtw_lag_mean_s'])} \\| "
-                     f"{_signed(a['contact_delay_median_s'])} | {_f(a['jerk_ratio'], 2)} |")
+        lines.append(_row(LABELS["waiting"], "-", s, a, "-"))
     for name, by_start in result["methods"].items():
         for s in starts:
             a = by_start.get(s)
             if not a:
                 continue
             told = "yes" if result["told_gesture"].get(name) else "no"
-            lines.append(f"| {labels.get(name, name)} | {told} | {s} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
-                         f"{a['position_clamps']} | {a['safety_interventions']} | {a['commands_beyond_limits']} | "
-                         f"{_f(a['contact_rate'], 2)} | "
-                         f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a['dtw_lag_mean_s'])} \\| "
-                         f"{_signed(a['contact_delay_median_s'])} | {_f(a['jerk_ratio'], 2)} |")
+            lines.append(_row(labels.get(name, name), told, s, a, a["commands_beyond_limits"]))
     if result.get("predictive"):
         lines += ["", "## Posterior predictive in the loop", "",
                   "Every few frames each sampling method draws futures of the robot from its closed-loop state (its "
