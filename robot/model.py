@@ -54,3 +54,25 @@ def facts() -> YumiFacts:
     for f in ("lower", "upper", "soft_lower", "soft_upper", "max_speed", "home"):
         getattr(out, f).setflags(write=False)
     return out
+
+
+TURN = 2.0 * np.pi
+
+
+def full_turn_joints(f: YumiFacts | None = None) -> np.ndarray:
+    """``(7,)`` bool: the joints whose range spans more than one full turn (ABB axes 4 and 6,
+    +-290 and +-229 deg). Such a joint reaches the same link pose at two angles a turn apart
+    (``q`` and ``q +- 2 pi``): two *windings* of one configuration, which a distance between
+    joint vectors should not tell apart."""
+    f = f or facts()
+    return (f.upper - f.lower) > TURN
+
+
+def turn_difference(a: np.ndarray, b: np.ndarray, turns: np.ndarray | None = None) -> np.ndarray:
+    """``a - b`` (``(..., 7)`` rad) with the differences of the ``turns`` joints (default
+    :func:`full_turn_joints`) taken modulo a full turn, into ``[-pi, pi)``: the difference of the
+    two configurations, whichever winding each is in."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    turns = full_turn_joints() if turns is None else np.asarray(turns, bool)
+    d[..., turns] = (d[..., turns] + np.pi) % TURN - np.pi
+    return d

@@ -16,7 +16,10 @@ seeing only the person (through the tracker's stream) and the simulator's joints
 
 Per trial (:func:`episode_metrics`): NRMSD of the executed against the recorded joints
 over the whole trial (RMSD / joint range, mean over joints), and after DTW alignment
-within one second (a correct answer a little late is not scored as wrong); position
+within one second (a correct answer a little late is not scored as wrong), and with the
+differences of the joints that turn more than once (ABB axes 4 and 6) taken modulo a full
+turn (``nrmsd_wrapped``: the recorded waves hold axis 4 a turn away from every other
+gesture, ~-4.95 against ~1.35 rad, the same wrist; :func:`robot.model.full_turn_joints`); position
 clamps and every other safety intervention (and how often the policy itself asked for a
 pose beyond the limits, which it clips as any agent keeps to its action space); for the shake and fist bumps, contact (the
 tool point within 0.10 m of the person's wrist) and its time error against the recorded
@@ -39,6 +42,7 @@ import numpy as np
 from dtaidistance import dtw_ndim
 
 from recordings.atomic import atomic_path, write_text
+from robot.model import full_turn_joints, turn_difference
 
 from .env import CONTACT_GESTURES, STARTS, HumanRobotEnv
 from .policies import MethodPolicy
@@ -163,9 +167,12 @@ class WaitingReplayPolicy:
         return self.hold if t < self.onset else self.env.recorded[t]
 
 
-def nrmsd(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray) -> float:
-    """Whole-trial NRMSD: per joint RMSD / range, mean over joints."""
-    return float((np.sqrt(((executed - recorded) ** 2).mean(0)) / ranges).mean())
+def nrmsd(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, *, turns: np.ndarray | None = None) -> float:
+    """Whole-trial NRMSD: per joint RMSD / range, mean over joints. ``turns`` (``(7,)`` bool, e.g.
+    :func:`robot.model.full_turn_joints`): those joints' differences taken modulo a full turn
+    (:func:`robot.model.turn_difference`), so that two windings of one configuration score alike."""
+    d = executed - recorded if turns is None else turn_difference(executed, recorded, turns)
+    return float((np.sqrt((d ** 2).mean(0)) / ranges).mean())
 
 
 def dtw_path(executed: np.ndarray, recorded: np.ndarray, ranges: np.ndarray, window: int) -> np.ndarray:
@@ -216,6 +223,7 @@ def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_
     aligned, lag = dtw_alignment(ex, rec, ranges, int(rate_hz), rate_hz)      # one second of warping, one DTW
     out = {"trial": ep.trial, "action": ep.action, "start": ep.start,
            "nrmsd": nrmsd(ex, rec, ranges), "nrmsd_dtw": aligned, "dtw_lag_s": lag,
+           "nrmsd_wrapped": nrmsd(ex, rec, ranges, turns=full_turn_joints()),
            "position_clamps": ep.safety.get("position", 0), "safety_interventions": int(sum(ep.safety.values())),
            "safety": ep.safety, "jerk_ratio": mean_jerk(ex) / max(mean_jerk(rec), 1e-12),
            "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0),
@@ -243,6 +251,7 @@ def aggregate(rows: list[dict]) -> dict:
         return {"trials": len(rs),
                 "nrmsd_mean": float(np.mean([r["nrmsd"] for r in rs])),
                 "nrmsd_dtw_mean": float(np.mean([r["nrmsd_dtw"] for r in rs])),
+                "nrmsd_wrapped_mean": float(np.mean([r["nrmsd_wrapped"] for r in rs])),
                 "position_clamps": int(sum(r["position_clamps"] for r in rs)),
                 "safety_interventions": int(sum(r["safety_interventions"] for r in rs)),
                 "contact_trials": len(counted),

@@ -154,7 +154,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
             if probe is not None and (e := probe.entry()) is not None:
                 result["predictive"].setdefault(name, {})[start] = e
             a = result["methods"][name][start]
-            say(f"  {name:<13} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}), "
+            say(f"  {name:<13} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}, wrist turns "
+                f"{a['nrmsd_wrapped_mean']:.3f}), "
                 f"clamps {a['position_clamps']}, contact {a['contact_rate']}, {time.perf_counter() - t0:.1f} s")
     if "hme" in policies:
         eps = [episodes[("hme", s, k)] for s in starts for k in picks]
@@ -260,7 +261,7 @@ def _signed(x, nd=2):
 def _row(label: str, told: str, start: str, a: dict, beyond) -> str:
     """One table row of an aggregate (``aggregate``'s keys)."""
     return (f"| {label} | {told} | {start} | {_f(a['nrmsd_mean'])} | {_f(a['nrmsd_dtw_mean'])} | "
-            f"{a['position_clamps']} | {a['safety_interventions']} | {beyond} | {_f(a['contact_rate'], 2)} | "
+            f"{_f(a.get('nrmsd_wrapped_mean'))} | {a['position_clamps']} | {a['safety_interventions']} | {beyond} | {_f(a['contact_rate'], 2)} | "
             f"{_f(a['contact_time_error_median_s'], 2)} | {_signed(a['dtw_lag_mean_s'])} \\| "
             f"{_signed(a['contact_delay_median_s'])} | {_f(a['jerk_ratio'], 2)} |")
 
@@ -271,12 +272,14 @@ def table(result: dict) -> str:
     lines = ["# Closed loop: the simulated YuMi answers held-out people", "",
              f"Test trials: {result['test_trials']['count']} ({result['test_trials']['source']}). NRMSD of the "
              "executed against the recorded joints over the whole trial (RMSD / joint range, mean over joints); DTW: "
-             "after alignment within 1 s. Contact: tool within 0.10 m of the wrist, over the shake and fist-bump "
+             "after alignment within 1 s; wrist turns: with the differences of ABB axes 4 and 6 taken modulo a full turn "
+             "(the recorded waves hold axis 4 one turn away from the other gestures, the same wrist). Contact: tool within 0.10 m of the wrist, over the shake and fist-bump "
              "trials where the replayed recorded robot makes contact. *Told the gesture*: only the gesture_mean floor.",
-             "", "| method | told the gesture | start | NRMSD | NRMSD (DTW) | position clamps | interventions | "
+             "", "| method | told the gesture | start | NRMSD | NRMSD (DTW) | NRMSD (wrist turns) | position clamps | "
+             "interventions | "
              "commands beyond limits (clipped by the policy) | contact | contact time error (median, s) | "
              "late by (DTW lag, mean s \\| contact delay, median s) | jerk ratio |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     ref = result["reference"]["recorded"]
     labels = dict(LABELS)
     for name, k in (result.get("ensemble") or {}).items():
@@ -286,7 +289,7 @@ def table(result: dict) -> str:
         if name in labels:      # an engineering layer, not the method itself: say so in the row
             labels[name] = f"{labels[name]} + reach assist ({a['radius_m']:.2f} m)"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
-                 f"{ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | - | 1.00 |")
+                 f"{_f(ref.get('nrmsd_wrapped_mean'))} | {ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | - | 1.00 |")
     for s, a in (result["reference"].get("waiting") or {}).items():    # what waiting for the person costs
         lines.append(_row(LABELS["waiting"], "-", s, a, "-"))
     for name, by_start in result["methods"].items():

@@ -124,7 +124,7 @@ def prepare_data(spec: SweepSpec, out: Path) -> dict:
 
 def _per_start(by_start: dict) -> dict:
     """A method's closed-loop aggregates per start, as the sweep keeps them (with per-trial NRMSD)."""
-    keys = ("nrmsd_mean", "nrmsd_dtw_mean", "position_clamps", "safety_interventions", "contact_rate", "jerk_ratio")
+    keys = ("nrmsd_mean", "nrmsd_dtw_mean", "nrmsd_wrapped_mean", "position_clamps", "safety_interventions", "contact_rate", "jerk_ratio")
     return {start: {**{k: a[k] for k in keys}, "nrmsd_per_trial": {r["trial"]: r["nrmsd"] for r in a["per_trial"]}}
             for start, a in by_start.items()}
 

@@ -97,3 +97,43 @@ def test_forward_kinematics_reproduces_the_recorded_tool_point(raw_dir, capsys):
               f"p95 {res['p95_m'] * 1e3:.4f} mm, max {res['max_m'] * 1e3:.1f} mm")
     assert res["frames"] > 30000
     assert res["median_m"] < 0.01 and res["p95_m"] < 0.01
+
+
+def test_joints_that_turn_more_than_once_reach_one_pose_in_two_windings(yumi):
+    from robot.model import TURN, full_turn_joints, turn_difference
+
+    turns = full_turn_joints()
+    assert [a for a, t in zip((1, 2, 7, 3, 4, 5, 6), turns) if t] == [4, 6]     # ABB axes 4 and 6
+    f, rng = facts(), np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(f.lower, f.upper)
+        for j in np.flatnonzero(turns):
+            twin = q.copy()
+            twin[j] += TURN if q[j] + TURN <= f.upper[j] else -TURN
+            if not f.lower[j] <= twin[j] <= f.upper[j]:
+                continue
+            a, b = yumi.pose(q), yumi.pose(twin)        # every link where it was: the same tool pose
+            np.testing.assert_allclose(a.translation, b.translation, atol=1e-9)
+            np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-9)
+            np.testing.assert_allclose(turn_difference(twin, q), 0.0, atol=1e-12)
+    # a turn-free difference is the plain one; a difference over half a turn wraps to the short way round
+    a, b = np.full(7, 0.3), np.zeros(7)
+    np.testing.assert_allclose(turn_difference(a, b), a)
+    b[4] = -3.0
+    assert turn_difference(a, b)[4] == pytest.approx(3.3 - TURN)
+
+
+def test_the_recorded_waves_hold_the_wrist_one_turn_from_the_other_gestures(hri_path):
+    from recordings import load
+    from robot.model import TURN, turn_difference
+
+    ds = load(hri_path)
+    first = {r.action: [] for r in ds}
+    for r in ds:
+        first[r.action].append(r.streams["robot"][0])
+    others = np.concatenate([first[a] for a in first if a != "hand_wave"])
+    home = others.mean(0)
+    spread = np.abs(others - home).max(0)             # how far the other gestures' own starts lie from it
+    for q in first["hand_wave"]:
+        assert abs(q[4] - home[4]) > TURN - 0.2                              # a full turn apart as joint angles ...
+        assert np.all(np.abs(turn_difference(q, home)) <= spread + 0.1)      # ... one start pose as a configuration

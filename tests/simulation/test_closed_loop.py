@@ -349,7 +349,7 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
     for m in ("hme", "hold_first", "gesture_mean"):
         for s in ("recorded", "home"):
             e = data["methods"][m][s]
-            assert {"nrmsd_mean", "nrmsd_dtw_mean", "position_clamps", "safety_interventions", "contact_rate",
+            assert {"nrmsd_mean", "nrmsd_dtw_mean", "nrmsd_wrapped_mean", "position_clamps", "safety_interventions", "contact_rate",
                     "contact_time_error_median_s", "contact_delay_median_s", "dtw_lag_mean_s", "jerk_ratio",
                     "per_trial"} <= set(e)
             assert isinstance(e["position_clamps"], int) and len(e["per_trial"]) == 2
@@ -486,3 +486,18 @@ def test_average_runs_acts_as_one_method(smoke_run, tmp_path):
     assert [t["nrmsd"] for t in a["per_trial"]] == pytest.approx([t["nrmsd"] for t in b["per_trial"]], abs=1e-9)
     with pytest.raises(DataError, match="at least 2 runs"):
         closed_loop([smoke_run], str(test), tmp_path / "bad", average_runs=True, **kw)
+
+
+def test_nrmsd_with_wrist_turns_scores_two_windings_of_one_motion_alike():
+    from robot.model import TURN, full_turn_joints
+    from simulation.benchmark import nrmsd
+
+    rng = np.random.default_rng(0)
+    rec = np.cumsum(rng.normal(0, 0.01, (200, 7)), 0)
+    ranges = np.full(7, 2.0)
+    twin = rec.copy()
+    twin[:, 4] += TURN                      # the same wrist, one turn round
+    assert nrmsd(twin, rec, ranges) == pytest.approx(TURN / 2.0 / 7)
+    assert nrmsd(twin, rec, ranges, turns=full_turn_joints()) == pytest.approx(0.0, abs=1e-12)
+    near = rec + 0.05                       # no difference beyond half a turn: the plain NRMSD
+    assert nrmsd(near, rec, ranges, turns=full_turn_joints()) == pytest.approx(nrmsd(near, rec, ranges))
