@@ -9,6 +9,7 @@ only.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,6 +80,10 @@ class Prepared:
     dynamics_hri_train: InteractionDataset | None = None
     dynamics_hri_val: InteractionDataset | None = None
     human_augmented: InteractionDataset | None = None   #: stages 1-2's training trials and their augmented copies
+    #: ``data.robot_turns = "home"``: what stages 3-4 are fitted and validated on, the robot in the winding
+    #: nearest the home pose (:func:`inference.winding.wound`); None: as recorded (``hri_fit`` / ``hri_val``)
+    hri_fit_wound: InteractionDataset | None = None
+    hri_val_wound: InteractionDataset | None = None
 
     @property
     def human_fit(self) -> InteractionDataset:
@@ -87,8 +92,25 @@ class Prepared:
 
     @property
     def hri_fit(self) -> InteractionDataset:
-        """What stages 3-4 are fitted on: the augmented training trials, else the training trials."""
+        """What stages 3-4 are fitted on: the augmented training trials, else the training trials
+        (in one winding of the wrist where ``data.robot_turns = "home"``)."""
+        if self.hri_fit_wound is not None:
+            return self.hri_fit_wound
         return self.hri_augmented if self.hri_augmented is not None else self.hri_train
+
+    @property
+    def hri_val_fit(self) -> InteractionDataset:
+        """What stages 3-4 are validated on: the validation trials (wound as :attr:`hri_fit`)."""
+        return self.hri_val_wound if self.hri_val_wound is not None else self.hri_val
+
+    def with_robot_turns(self, v: Variant, home) -> "Prepared":
+        """This data with ``hri_fit_wound`` / ``hri_val_wound`` set where ``v.data.robot_turns = "home"``
+        (``home (Dr,)``: the winding's reference, the run's home pose); unchanged otherwise."""
+        if v.data.robot_turns != "home":
+            return self
+        from .winding import wound
+        base = self.hri_augmented if self.hri_augmented is not None else self.hri_train
+        return dataclasses.replace(self, hri_fit_wound=wound(base, home), hri_val_wound=wound(self.hri_val, home))
 
 
 def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset | None) -> Prepared:
@@ -109,15 +131,23 @@ def prepare(v: Variant, hhi: InteractionDataset | None, hri: InteractionDataset 
         h_train, h_val, streams = hri_split.train, hri_split.val, ("human",)
     share = {"partner": "human"} if "partner" in streams else None
     human_norm = h_train.fit_normaliser(list(streams), share=share)
-    robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
+    home = None
+    if v.data.robot_turns == "home":      # the robot's normalisation in the winding the models see
+        from .run import home_pose
+        from .winding import wound
+        home = home_pose(list(hri_split.train))
+        robot_norm = wound(hri_split.train, home).fit_normaliser(["robot"])
+    else:
+        robot_norm = hri_split.train.fit_normaliser(["robot"])  # the HRI human uses human_norm["human"]
     augmented = augmented_hri(hri_split.train, v)
     extra = (None, None)
     if v.data.dynamics_data in ("both", "hhi_then_hri"):
         humans = augmented if (v.data.dynamics_hri_augmented and augmented is not None) else hri_split.train
         extra = (humans, hri_split.val)
     h_aug = dynamics_augmented(h_train, streams, v) if v.data.dynamics_augment_copies else None
-    return Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented,
-                    *extra, human_augmented=h_aug)
+    out = Prepared(h_train, h_val, streams, hri_split.train, hri_split.val, human_norm, robot_norm, augmented,
+                   *extra, human_augmented=h_aug)
+    return out if home is None else out.with_robot_turns(v, home)
 
 
 def dynamics_augmented(ds: InteractionDataset, streams: tuple[str, ...], v: Variant) -> InteractionDataset:

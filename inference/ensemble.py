@@ -353,4 +353,13 @@ def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, stacked: 
     make = predictor or (lambda r: r.predictor(backend="numpy", **predictor_kwargs))
     members = [make(r) for r in runs]
     predictive = getattr(getattr(runs[0], "variant", None), "members_predictive", "mixture")
-    return EnsemblePredictor(members, name=name or members[0].name, stacked=stacked, predictive=predictive)
+    # members that see the robot in one winding of the wrist (data.robot_turns = "home") act through their
+    # own predictors, and the ensemble is put between them and the robot once
+    from .winding import WindingPredictor
+    wound = [isinstance(m, WindingPredictor) for m in members]
+    if any(wound) and not all(wound):
+        raise ValueError("an ensemble's runs must agree on data.robot_turns: some see the robot in one winding of "
+                         "the wrist ('home'), some as recorded")
+    inner = [m.inner for m in members] if all(wound) else members
+    ens = EnsemblePredictor(inner, name=name or members[0].name, stacked=stacked, predictive=predictive)
+    return WindingPredictor(ens, members[0].home) if all(wound) else ens

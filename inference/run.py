@@ -277,8 +277,9 @@ def stored_prepared(run: Path, v: Variant | None = None) -> Prepared:
     train = load_run_trials(run, "train")
     from .data import augmented_hri
     aug = augmented_hri(train, v)
-    return Prepared(empty, empty, tuple(payload["human_streams"]), train, load_run_trials(run, "val"),
+    data = Prepared(empty, empty, tuple(payload["human_streams"]), train, load_run_trials(run, "val"),
                     norms["human"], norms["robot"], aug)
+    return data.with_robot_turns(v, ckpt.read_manifest(run)["home_pose_rad"])
 
 
 def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *, name: str | None = None,

@@ -189,7 +189,7 @@ def stage_problem(stage: int, v: Variant, data: Prepared, models: Models) -> Sta
                 va = _cat_windows(va, window_tensor(data.dynamics_hri_val, ("human",), data.human_norm, w, h_origin))
         else:
             tr = window_tensor(data.hri_fit, ("robot",), data.robot_norm, w, origin)
-            va = window_tensor(data.hri_val, ("robot",), data.robot_norm, w, origin)
+            va = window_tensor(data.hri_val_fit, ("robot",), data.robot_norm, w, origin)
         bs = min(spec.batch_size, len(tr))
 
         def kl_weight(step):
@@ -255,7 +255,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
                     out["target_tool"] = tool(out["target"][:, :, 0])
         return out, int(mask.sum())
 
-    (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val)
+    (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val_fit)
     if va is not None:
         va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed
     if spec.rollout_segment % m.free_running_stride:
@@ -357,7 +357,7 @@ def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: f
     starts (deterministic)."""
     from .run import home_pose
 
-    home = torch.as_tensor(data.robot_norm.transform("robot", np.asarray(home_pose(list(data.hri_train)), np.float32)))
+    home = torch.as_tensor(data.robot_norm.transform("robot", np.asarray(home_pose(list(data.hri_fit_wound or data.hri_train)), np.float32)))
     tr = dict(tr, _home=home, _home_fraction=torch.tensor(fraction))
     if va is not None:
         both = {k: torch.cat([v, v]) for k, v in va.items()}

@@ -168,8 +168,9 @@ class TrainedRun:
         kwargs.setdefault("obs_noise", self.variant.model.predictive == "observation")
         if "calibration" not in kwargs:          # not read at all when the caller names one (or None)
             kwargs["calibration"] = self.calibration
-        return ChainPredictor(self.chain(backend), (hn.mean["human"], hn.std["human"]),
-                              (rn.mean["robot"], rn.std["robot"]), name=self.role, **kwargs)
+        from .winding import winding_of
+        return winding_of(ChainPredictor(self.chain(backend), (hn.mean["human"], hn.std["human"]),
+                                         (rn.mean["robot"], rn.std["robot"]), name=self.role, **kwargs), self)
 
     def online_representation(self):
         """The run's human representation, frame by frame (causal)."""

@@ -8,7 +8,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
 * top level: ``name``, ``seed``, ``members``, ``members_predictive``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
-  ``arm_scale_frames``, ``canonical_arm``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
+  ``arm_scale_frames``, ``canonical_arm``, ``robot_turns``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
   ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
@@ -59,6 +59,13 @@ class DataSpec:
     #: scale; recordings.transforms.canonical_arm): the two sets' proportions and a tracker's
     #: bone-length jitter leave the representation (issue 14). False: the recorded segments
     canonical_arm: bool = False
+    #: the robot's joints that turn more than once (ABB axes 4 and 6, robot.model.full_turn_joints)
+    #: as stages 3-4 see them: "recorded" (as the trials hold them: the waves keep axis 4 one full
+    #: turn from every other gesture, the same wrist) or "home" (every trial shifted by whole turns
+    #: so that it starts in the winding nearest the home pose, robot.model.winding_offset: one
+    #: winding for every gesture, no pose changed; the predictors convert back to the winding the
+    #: robot is in, inference.winding). Joint ranges, NRMSD and the stored trials stay as recorded
+    robot_turns: str = choice("recorded", "home", default="recorded")
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
     #: what stages 1-2 are fitted on: "hhi" (the human-human pairs, the paper), "hri" (the
     #: human-robot trials' humans alone), or "both" (the pairs plus the HRI humans as

@@ -76,3 +76,13 @@ def turn_difference(a: np.ndarray, b: np.ndarray, turns: np.ndarray | None = Non
     turns = full_turn_joints() if turns is None else np.asarray(turns, bool)
     d[..., turns] = (d[..., turns] + np.pi) % TURN - np.pi
     return d
+
+
+def winding_offset(q0: np.ndarray, home: np.ndarray, turns: np.ndarray | None = None) -> np.ndarray:
+    """``(7,)`` rad, whole turns: what to add to a trajectory that starts at ``q0`` so that its
+    joints that turn more than once (:func:`full_turn_joints`) start in the winding nearest
+    ``home`` (``q0 + offset`` within half a turn of ``home`` on those joints; 0 on the others).
+    Added to every frame, it changes no link pose and keeps the trajectory continuous."""
+    turns = full_turn_joints() if turns is None else np.asarray(turns, bool)
+    k = np.round((np.asarray(home, float) - np.asarray(q0, float)) / TURN)
+    return np.where(turns, k * TURN, 0.0)
