@@ -62,7 +62,10 @@ class EnsemblePredictor:
         if predictive not in self.PREDICTIVES:
             raise ValueError(f"predictive must be one of {self.PREDICTIVES}, got {predictive!r}")
         self.predictive = predictive
-        members = list(members)
+        from .winding import unwound
+        # members of runs fitted in one winding of the wrist (data.robot_turns = "home") act unwrapped
+        # behind the ensemble's one Winding (self.winding; None: the joints as recorded)
+        members, self.winding = unwound(members)
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
         windows = sorted({int(m.window) for m in members})
@@ -96,11 +99,30 @@ class EnsemblePredictor:
 
     def reset(self, *, action: str | None = None, seed: int | None = None) -> None:
         """Every member back to its initial state; member ``i``'s draws restart from ``seed + 1009 i``."""
+        if self.winding is not None:
+            self.winding.reset()
         for i, m in enumerate(self.members):
             m.reset(action=action, seed=None if seed is None else int(seed) + 1009 * i)
         if self.stacked is not None:
             self.stacked.reset()
         self._synced = True
+
+    # the interface, in the robot's winding of the wrist where the members see another (self.winding)
+    def observe(self, human, robot, *, tick: bool = True) -> bool:
+        return self._observe(human, robot if self.winding is None else self.winding.into(robot), tick=tick)
+
+    def observe_many(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
+        if self.winding is not None and len(robot):
+            robot = self.winding.into(robot, first=np.asarray(robot)[0])
+        self._observe_many(human, robot, tick=tick)
+
+    def predict(self, horizon: int, *, samples: int = 0, human: bool = True) -> dict:
+        out = self._predict(horizon, samples=samples, human=human)
+        return out if self.winding is None else self.winding.back_dict(out)
+
+    def next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:
+        win = self._next_window(samples=samples, path=path)
+        return win if self.winding is None else self.winding.back(win)
 
     def _members(self) -> list:
         """The members, their states set to the stacked state's rows where stacked."""
@@ -115,7 +137,7 @@ class EnsemblePredictor:
             self.stacked.sync(self.members, only=i)
         return self.members[i]
 
-    def observe(self, human, robot, *, tick: bool = True) -> bool:
+    def _observe(self, human, robot, *, tick: bool = True) -> bool:
         if self.stacked is not None:
             self._synced = False
             return self.stacked.observe(human, robot, tick=tick)
@@ -123,7 +145,7 @@ class EnsemblePredictor:
         oks = [m.observe(human, robot, **kw) for m in self.members]
         return all(oks)
 
-    def observe_many(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
+    def _observe_many(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
         if self.stacked is not None:
             self._synced = False
             self.stacked.observe_many(human, robot, tick=tick)
@@ -140,7 +162,7 @@ class EnsemblePredictor:
         for m in self.members:
             m.advance(n)
 
-    def predict(self, horizon: int, *, samples: int = 0, human: bool = True) -> dict:
+    def _predict(self, horizon: int, *, samples: int = 0, human: bool = True) -> dict:
         """``robot (H, Dr)`` the members' mean; ``human (H, Dh)`` where every member predicts one;
         with ``samples`` the mixture's ``robot_samples (S, H, Dr)`` (and ``human_samples``)."""
         if samples < 0:
@@ -169,7 +191,7 @@ class EnsemblePredictor:
                     out[key] = np.concatenate(parts, axis=0)
         return out
 
-    def next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:
+    def _next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:
         """The members' mean next window ``(w, Dr)``, or the mixture's ``(S, w, Dr)`` paths, or
         with ``path = k`` path ``k`` of them alone ``(w, Dr)`` (decoded by the member it belongs to)."""
         if not samples:
@@ -353,13 +375,4 @@ def ensemble_of_runs(runs, *, predictor=None, name: str | None = None, stacked: 
     make = predictor or (lambda r: r.predictor(backend="numpy", **predictor_kwargs))
     members = [make(r) for r in runs]
     predictive = getattr(getattr(runs[0], "variant", None), "members_predictive", "mixture")
-    # members that see the robot in one winding of the wrist (data.robot_turns = "home") act through their
-    # own predictors, and the ensemble is put between them and the robot once
-    from .winding import WindingPredictor
-    wound = [isinstance(m, WindingPredictor) for m in members]
-    if any(wound) and not all(wound):
-        raise ValueError("an ensemble's runs must agree on data.robot_turns: some see the robot in one winding of "
-                         "the wrist ('home'), some as recorded")
-    inner = [m.inner for m in members] if all(wound) else members
-    ens = EnsemblePredictor(inner, name=name or members[0].name, stacked=stacked, predictive=predictive)
-    return WindingPredictor(ens, members[0].home) if all(wound) else ens
+    return EnsemblePredictor(members, name=name or members[0].name, stacked=stacked, predictive=predictive)

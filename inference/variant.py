@@ -64,7 +64,8 @@ class DataSpec:
     #: turn from every other gesture, the same wrist) or "home" (every trial shifted by whole turns
     #: so that it starts in the winding nearest the home pose, robot.model.winding_offset: one
     #: winding for every gesture, no pose changed; the predictors convert back to the winding the
-    #: robot is in, inference.winding). Joint ranges, NRMSD and the stored trials stay as recorded
+    #: robot is in, inference.winding). Joint ranges, NRMSD and the stored trials stay as recorded;
+    #: another robot than the YuMi's right arm has no joint wound (inference.winding.turn_joints)
     robot_turns: str = choice("recorded", "home", default="recorded")
     val_fraction: float = bounded(0.2, lo=0.0, hi=0.9)
     #: what stages 1-2 are fitted on: "hhi" (the human-human pairs, the paper), "hri" (the

@@ -20,20 +20,27 @@ from __future__ import annotations
 import numpy as np
 
 from recordings import InteractionDataset
-from robot.model import full_turn_joints, winding_offset
+from robot.model import RIGHT_ARM_JOINTS, full_turn_joints, winding_offset
 
 ROBOT_KEYS = ("robot", "robot_samples", "robot_samples_raw")
+
+
+def turn_joints(channels) -> np.ndarray:
+    """``(Dr,)`` bool: which of the robot's channels turn more than once -- ABB axes 4 and 6 where the
+    channels are the YuMi's right arm (:data:`robot.model.RIGHT_ARM_JOINTS`, the recordings' order);
+    none for another robot, whose limits the project does not know (the option then changes nothing)."""
+    channels = tuple(str(c) for c in channels)
+    return full_turn_joints() if channels == RIGHT_ARM_JOINTS else np.zeros(len(channels), bool)
 
 
 def wound(ds: InteractionDataset, home: np.ndarray) -> InteractionDataset:
     """``ds`` with every trial's robot stream ``(T, 7)`` shifted into the winding nearest ``home``
     (:func:`robot.model.winding_offset` of its first frame); the other streams as they are."""
     home = np.asarray(home, float)
-    turns = full_turn_joints()
 
     def one(rec):
         r = rec.streams["robot"]
-        off = winding_offset(r[0], home, turns)
+        off = winding_offset(r[0], home, turn_joints(rec.channels["robot"]))
         if not np.any(off):
             return rec
         return rec.with_streams({**rec.streams, "robot": (r + off).astype(r.dtype)})
@@ -41,61 +48,105 @@ def wound(ds: InteractionDataset, home: np.ndarray) -> InteractionDataset:
     return InteractionDataset([one(r) for r in ds], name=ds.name)
 
 
+class Winding:
+    """The episode's offset ``(Dr,)`` (whole turns) between the robot's winding and the models':
+    fixed by the first robot frame after :meth:`reset` (:func:`robot.model.winding_offset`)."""
+
+    def __init__(self, home, turns):
+        self.home = np.asarray(home, float)
+        self.turns = np.asarray(turns, bool)
+        if self.turns.shape != self.home.shape:
+            raise ValueError(f"winding: {self.turns.shape[0]} joint flags for a {self.home.shape[0]}-joint home pose")
+        self.offset: np.ndarray | None = None
+
+    def reset(self) -> None:
+        self.offset = None
+
+    def into(self, robot, first=None) -> np.ndarray:
+        """Robot frame(s) as recorded -> the models' winding (``first``: the episode's first frame)."""
+        robot = np.asarray(robot, np.float64)
+        if self.offset is None:
+            self.offset = winding_offset(robot if first is None else np.asarray(first, float), self.home, self.turns)
+        return robot + self.offset
+
+    def back(self, x):
+        """The models' frames -> the robot's winding."""
+        return x if self.offset is None or x is None else np.asarray(x) - self.offset
+
+    def back_dict(self, out: dict) -> dict:
+        out = dict(out)
+        for k in ROBOT_KEYS:
+            if k in out and out[k] is not None:
+                out[k] = self.back(out[k])
+        return out
+
+
+def unwound(members) -> tuple[list, "Winding | None"]:
+    """An ensemble's members without their :class:`WindingPredictor` wrappers, and the one
+    :class:`Winding` the ensemble then applies itself (None where no member is wrapped; refused
+    where only some are, or their home poses disagree)."""
+    members = list(members)
+    wrapped = [isinstance(m, WindingPredictor) for m in members]
+    if not any(wrapped):
+        return members, None
+    if not all(wrapped):
+        raise ValueError("an ensemble's members must agree on data.robot_turns: some see the robot in one winding "
+                         "of the wrist ('home'), some as recorded")
+    homes = np.stack([m.winding.home for m in members])
+    if np.any(np.abs(homes - homes[0]) > np.pi / 2):
+        raise ValueError("an ensemble's members put the wrist into different windings (their home poses differ)")
+    return [m.inner for m in members], Winding(homes[0], members[0].winding.turns)
+
+
 class WindingPredictor:
     """A predictor (``reset / observe / observe_many / advance / predict / next_window``) of a run
     fitted with ``robot_turns = "home"``, seen in the robot's own winding (see the module doc).
-    ``home (Dr,)`` rad: the run's home pose. Everything else is the wrapped predictor's."""
+    ``home (Dr,)`` rad: the run's home pose; ``turns (Dr,)`` bool: the joints that turn more than once
+    (:func:`turn_joints`, default the YuMi's). Everything else is the wrapped predictor's."""
 
-    def __init__(self, inner, home):
+    def __init__(self, inner, home, turns=None):
         self.inner = inner
-        self.home = np.asarray(home, float)
-        self.turns = full_turn_joints()
-        self.offset: np.ndarray | None = None        # (Dr,) rad, whole turns; fixed by the first frame
+        self.winding = Winding(home, full_turn_joints() if turns is None else turns)
+
+    @property
+    def home(self) -> np.ndarray:
+        return self.winding.home
+
+    @property
+    def offset(self) -> np.ndarray | None:
+        return self.winding.offset
 
     def __getattr__(self, name):
-        if name == "inner":      # not yet set (copy, pickle): no recursion
+        if name in ("inner", "winding"):      # not yet set (copy, pickle): no recursion
             raise AttributeError(name)
         return getattr(self.inner, name)
 
     def reset(self, **kw) -> None:
-        self.offset = None
+        self.winding.reset()
         self.inner.reset(**kw)
 
-    def _shift(self, first) -> np.ndarray:
-        if self.offset is None:
-            self.offset = winding_offset(np.asarray(first, float), self.home, self.turns)
-        return self.offset
-
     def observe(self, human, robot, **kw):
-        robot = np.asarray(robot, np.float64)
-        return self.inner.observe(human, robot + self._shift(robot), **kw)
+        return self.inner.observe(human, self.winding.into(robot), **kw)
 
     def observe_many(self, human, robot, **kw) -> None:
         robot = np.asarray(robot, np.float64)
         if len(robot):
-            robot = robot + self._shift(robot[0])
+            robot = self.winding.into(robot, first=robot[0])
         self.inner.observe_many(human, robot, **kw)
 
     def advance(self, n: int) -> None:
         self.inner.advance(n)
 
-    def _back(self, x):
-        return x if self.offset is None else np.asarray(x) - self.offset
-
     def predict(self, horizon: int, **kw) -> dict:
-        out = dict(self.inner.predict(horizon, **kw))
-        for k in ROBOT_KEYS:
-            if k in out and out[k] is not None:
-                out[k] = self._back(out[k])
-        return out
+        return self.winding.back_dict(self.inner.predict(horizon, **kw))
 
     def next_window(self, **kw) -> np.ndarray:
-        return self._back(self.inner.next_window(**kw))
+        return self.winding.back(self.inner.next_window(**kw))
 
 
 def winding_of(predictor, run):
     """``predictor`` as the robot sees it: wrapped in :class:`WindingPredictor` where ``run`` (a
     :class:`~inference.trained.TrainedRun`) was fitted with ``data.robot_turns = "home"``."""
     if run.variant.data.robot_turns == "home":
-        return WindingPredictor(predictor, run.home_pose)
+        return WindingPredictor(predictor, run.home_pose, turn_joints(run.manifest["channels"]["robot"]))
     return predictor

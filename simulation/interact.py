@@ -78,7 +78,7 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
         "min_tool_wrist_distance_m": float(dist.min()), "min_distance_time_s": float(np.argmin(dist) / rec.rate_hz),
         "contact_time_s": m["contact_time_s"], "reference_contact_time_s": m["reference_contact_time_s"],
         "contact_threshold_m": CONTACT_M, "tool_wrist_distance_m": dist.round(4).tolist(),
-        "nrmsd_mean": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "dtw_lag_s": m["dtw_lag_s"],
+        "nrmsd_mean": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "nrmsd_wrapped": m["nrmsd_wrapped"], "dtw_lag_s": m["dtw_lag_s"],
         "contact_delay_s": m["contact_delay_s"], "jerk_ratio": m["jerk_ratio"],
         "imputed": ep.imputed, "video": video, **(meta or {}),
     }

@@ -109,6 +109,7 @@ def _two_members(smoke_run, **kwargs):
     import torch
 
     from inference.predictor import ChainPredictor
+    from inference.winding import winding_of
 
     a, b = load_run(smoke_run), load_run(smoke_run)
     g = torch.Generator().manual_seed(0)
@@ -121,7 +122,7 @@ def _two_members(smoke_run, **kwargs):
     pb = ChainPredictor(pb.chain, (pb.hm + 0.05, pb.hs * 1.1), (pb.rm - 0.1, pb.rs * 0.9), stride=pb.stride,
                         robot_stride=pb.robot_stride, obs_noise=pb.obs_noise, draws=pb.draw_mode, seed=pb.seed,
                         anchor_frames=pb.anchor, smoothing=pb.smoothing, calibration=pb.calibration)
-    return a, [pa, pb]
+    return a, [pa, winding_of(pb, b)]      # as the run's own predictor sees the robot (data.robot_turns)
 
 
 @pytest.mark.parametrize("anchor", [0.0, 20.0])

@@ -95,9 +95,14 @@ def run(smoke_run):
 def test_a_run_fitted_in_one_winding_answers_a_turned_robot_a_turn_round(run):
     """The real chain behind the wrapper: a trial and its copy with the wrist a turn round get the same
     predictions, a turn apart on that joint; a run fitted as recorded gets the wrapper nowhere."""
-    assert not isinstance(run.predictor(), WindingPredictor)
-    tr = copy.copy(run)
-    tr.variant = dataclasses.replace(run.variant, data=dataclasses.replace(run.variant.data, robot_turns="home"))
+    def as_fitted(turns):
+        tr = copy.copy(run)
+        tr.variant = dataclasses.replace(run.variant, data=dataclasses.replace(run.variant.data, robot_turns=turns))
+        return tr
+
+    plain = as_fitted("recorded")
+    assert not isinstance(plain.predictor(), WindingPredictor) and winding_of("x", plain) == "x"
+    tr = as_fitted("home")
     rec = synth_human_robot(seed=21, scale=0.1)[0]
     H, R = run.represent(rec.streams["human"]), rec.streams["robot"].astype(float)
     outs = []
@@ -112,7 +117,6 @@ def test_a_run_fitted_in_one_winding_answers_a_turned_robot_a_turn_round(run):
         outs.append(p.predict(20, samples=4)["robot"])
     np.testing.assert_allclose(turn_difference(outs[1], outs[0]), 0.0, atol=1e-9)
     np.testing.assert_allclose(outs[0][:, J4] - outs[1][:, J4], TURN, atol=1e-9)
-    assert winding_of("x", run) == "x"
 
 
 def test_the_real_trials_in_one_winding(hri_path):
