@@ -357,7 +357,9 @@ def _home_starts(tr: dict, va: dict | None, nv: int, data: Prepared, fraction: f
     starts (deterministic)."""
     from .run import home_pose
 
-    home = torch.as_tensor(data.robot_norm.transform("robot", np.asarray(home_pose(list(data.hri_fit_wound or data.hri_train)), np.float32)))
+    # robot_turns = "home": the pose from what stage 4 is fitted on (the home gestures' first poses, never shifted)
+    trials = data.hri_fit_wound if data.hri_fit_wound is not None else data.hri_train
+    home = torch.as_tensor(data.robot_norm.transform("robot", np.asarray(home_pose(list(trials)), np.float32)))
     tr = dict(tr, _home=home, _home_fraction=torch.tensor(fraction))
     if va is not None:
         both = {k: torch.cat([v, v]) for k, v in va.items()}
