@@ -113,7 +113,7 @@ class EnsemblePredictor:
 
     def observe_many(self, human: np.ndarray, robot: np.ndarray, *, tick: bool = True) -> None:
         if self.winding is not None and len(robot):
-            robot = self.winding.into(robot, first=np.asarray(robot)[0])
+            robot = self.winding.into(robot)
         self._observe_many(human, robot, tick=tick)
 
     def predict(self, horizon: int, *, samples: int = 0, human: bool = True) -> dict:

@@ -62,11 +62,12 @@ class Winding:
     def reset(self) -> None:
         self.offset = None
 
-    def into(self, robot, first=None) -> np.ndarray:
-        """Robot frame(s) as recorded -> the models' winding (``first``: the episode's first frame)."""
+    def into(self, robot) -> np.ndarray:
+        """Robot frame ``(Dr,)`` or frames ``(L, Dr)`` as recorded -> the models' winding (the first
+        frame of the episode fixes the offset)."""
         robot = np.asarray(robot, np.float64)
         if self.offset is None:
-            self.offset = winding_offset(robot if first is None else np.asarray(first, float), self.home, self.turns)
+            self.offset = winding_offset(robot if robot.ndim == 1 else robot[0], self.home, self.turns)
         return robot + self.offset
 
     def back(self, x):
@@ -109,10 +110,6 @@ class WindingPredictor:
         self.winding = Winding(home, full_turn_joints() if turns is None else turns)
 
     @property
-    def home(self) -> np.ndarray:
-        return self.winding.home
-
-    @property
     def offset(self) -> np.ndarray | None:
         return self.winding.offset
 
@@ -129,9 +126,8 @@ class WindingPredictor:
         return self.inner.observe(human, self.winding.into(robot), **kw)
 
     def observe_many(self, human, robot, **kw) -> None:
-        robot = np.asarray(robot, np.float64)
         if len(robot):
-            robot = self.winding.into(robot, first=robot[0])
+            robot = self.winding.into(robot)
         self.inner.observe_many(human, robot, **kw)
 
     def advance(self, n: int) -> None:

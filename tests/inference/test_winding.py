@@ -87,6 +87,27 @@ def test_the_predictor_reads_one_winding_and_answers_in_the_robots():
     np.testing.assert_array_equal(p.offset, 0.0)
 
 
+def test_an_ensemble_refuses_members_that_disagree_on_the_winding():
+    from inference.ensemble import EnsemblePredictor
+
+    home = np.array([0.9, -1.5, -2.2, 0.05, 1.37, 0.2, 1.4])
+    with pytest.raises(ValueError, match="robot_turns"):
+        EnsemblePredictor([WindingPredictor(_Echo(), home), _Echo()])
+    other = home.copy()
+    other[J4] -= TURN
+    with pytest.raises(ValueError, match="different windings"):
+        EnsemblePredictor([WindingPredictor(_Echo(), home), WindingPredictor(_Echo(), other)])
+    with pytest.raises(ValueError, match="joint flags"):
+        WindingPredictor(_Echo(), home, np.zeros(6, bool))
+    ens = EnsemblePredictor([WindingPredictor(_Echo(), home), WindingPredictor(_Echo(), home)])
+    ens.reset()
+    wave = home.copy()
+    wave[J4] -= TURN
+    ens.observe_many(None, np.stack([wave, wave + 0.01]))       # one winding for the members, the robot's back
+    np.testing.assert_allclose(ens.members[0].seen[0], home, atol=1e-12)
+    np.testing.assert_allclose(ens.predict(3)["robot"][-1], wave + 0.01, atol=1e-12)
+
+
 @pytest.fixture(scope="module")
 def run(smoke_run):
     return load_run(smoke_run)
