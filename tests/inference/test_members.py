@@ -66,7 +66,12 @@ def test_a_centred_predictive_moves_each_members_draws_onto_the_ensembles_mean(e
         np.testing.assert_allclose(cen["robot_samples"][sl], mix["robot_samples"][sl] - means[i] + mix["robot"],
                                    atol=1e-9)
     assert not np.allclose(cen["robot_samples"], mix["robot_samples"])
-    assert read_config(ensemble_run).members_predictive == "mixture"        # the default
+    import dataclasses
+    from inference.variant import Variant
+    default = {f.name: f.default for f in dataclasses.fields(Variant)}["members_predictive"]
+    assert default == "mixture"                                              # the field's default
+    paper = load_variant(ROOT / "configs" / "paper.toml").members_predictive
+    assert paper == "centred" and read_config(ensemble_run).members_predictive == paper   # paper.toml's, inherited
     with pytest.raises(ValueError, match="predictive"):
         EnsemblePredictor([m.predictor() for m in run.member_runs], predictive="median")
 
