@@ -1,6 +1,7 @@
 """An ensemble run (``members = K``): K complete fits in one run directory, acting as one method."""
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from inference.checkpoint import RunError, read_config, read_manifest
 from inference.ensemble import EnsemblePredictor
 from inference.run import derive_stage4_variant, member_dir, train_run
 from inference.trained import load_run
-from inference.variant import load_variant
+from inference.variant import Variant, load_variant
 from recordings import InteractionDataset, save_hri
 from recordings.synthetic import synth_human_robot
 
@@ -66,8 +67,6 @@ def test_a_centred_predictive_moves_each_members_draws_onto_the_ensembles_mean(e
         np.testing.assert_allclose(cen["robot_samples"][sl], mix["robot_samples"][sl] - means[i] + mix["robot"],
                                    atol=1e-9)
     assert not np.allclose(cen["robot_samples"], mix["robot_samples"])
-    import dataclasses
-    from inference.variant import Variant
     default = {f.name: f.default for f in dataclasses.fields(Variant)}["members_predictive"]
     assert default == "mixture"                                              # the field's default
     paper = load_variant(ROOT / "configs" / "paper.toml").members_predictive
