@@ -10,9 +10,10 @@ seeing only the person (through the tracker's stream) and the simulator's joints
   from the main run's stored trials when not given, as ``ibg evaluate`` does);
 * ``promp``: the interaction ProMP conditioned online on what it observed, with online
   phase and gesture estimation; ``gaussian``: the DTW Gaussian, its gesture inferred online
-  from the person (by the ProMP's human model);
+  from the person (open-end DTW, :class:`evaluation.baselines.recognise.GestureRecogniser`);
 * the floors ``hold_first`` (stand still at the first pose) and ``gesture_mean`` (replay the
-  per-gesture mean training trajectory; the only method *told the gesture*).
+  per-gesture mean training trajectory; the only method *told the gesture*), and
+  ``gesture_recognised`` (the same playback, the gesture recognised online from the person).
 
 Per trial (:func:`episode_metrics`): NRMSD of the executed against the recorded joints
 over the whole trial (RMSD / joint range, mean over joints), and after DTW alignment
@@ -48,7 +49,7 @@ from .env import CONTACT_GESTURES, STARTS, HumanRobotEnv
 from .policies import MethodPolicy
 
 SCHEMA = "ibg.closed_loop/1"
-METHODS = ("hme", "raw_hr", "raw_r", "promp", "gaussian", "hold_first", "gesture_mean")
+METHODS = ("hme", "raw_hr", "raw_r", "promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised")
 
 
 @dataclass

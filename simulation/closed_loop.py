@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.baselines import DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP
+from evaluation.baselines import DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP, RecognisedGestureMean
 from evaluation.evaluate import MODEL_ROLES, averaged_members, fit_comparison_runs, load_runs, load_test_trials
 from recordings import InteractionDataset
 from recordings.atomic import write_text
@@ -28,7 +28,8 @@ from .render import FrameWriter, frame_stride
 
 LABELS = {"hme": "paper's method (hme)", "raw_hr": "Raw HR", "raw_r": "Raw R", "promp": "interaction ProMP",
           "gaussian": "DTW Gaussian", "hold_first": "hold the first pose (floor)",
-          "gesture_mean": "per-gesture mean (floor)", "recorded": "recorded robot, replayed",
+          "gesture_mean": "per-gesture mean (floor)",
+          "gesture_recognised": "per-gesture mean of the recognised gesture", "recorded": "recorded robot, replayed",
           "waiting": "recorded robot, replayed once the person moves (told the answer)"}
 
 
@@ -61,7 +62,8 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
                                    chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
                                    prime_frames=prime_frames, reach_radius_m=reach_radius_m, placement=placement)
     baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
-                 "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
+                 "hold_first": HoldFirstPose, "gesture_mean": GestureMean,
+                 "gesture_recognised": RecognisedGestureMean}
     for name, make in baselines.items():
         if name in methods:
             out[name] = MethodPolicy(make().fit(train), representation=rep(), rate_hz=rate_hz,

@@ -76,7 +76,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
 
 
 #: the closed-loop baselines run in the tasks of the paper's method (they do not depend on the variant)
-CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean")
+CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised")
 
 
 def closed_loop_summary(d: Path, hri_test: str, role: str, trials, seed: int) -> dict:

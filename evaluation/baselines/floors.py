@@ -5,7 +5,10 @@
 * ``hold_first``  -- the first observed pose for the whole trial (in closed loop: stand still);
 * ``gesture_mean``-- the per-gesture mean of the training trajectories, frame by frame from
   the trial's onset (trials shorter than others hold their last frame), *told the gesture*
-  and blind to the person.
+  and blind to the person;
+* ``gesture_recognised`` -- the same playback, not told: the gesture is recognised online from
+  the person observed so far (open-end DTW against the training people, as the closed loop's
+  DTW Gaussian and the ProMP recognise it): "recognise, then replay", the classic pipeline.
 """
 from __future__ import annotations
 
@@ -81,3 +84,40 @@ class GestureMean(OnlineBaseline):
 
     def predict(self, horizon, *, samples=0):
         return {"robot": self.trajectory(self.need_gesture(), np.arange(self.t, self.t + horizon))}
+
+
+class RecognisedGestureMean(GestureMean):
+    """:class:`GestureMean` not told the gesture: it plays the mean of the gesture that
+    :class:`~evaluation.baselines.recognise.GestureRecogniser` names from the person's history
+    so far (the nearest training person by open-end DTW). Where the estimate changes, the
+    playback switches to the other gesture's mean at the same frame (the safety filter limits
+    the jump). Before it has seen the person it plays the first gesture's (alphabetically)."""
+
+    name = "gesture_recognised"
+    told_gesture = False
+
+    def __init__(self):
+        self.recogniser = None
+
+    def fit(self, train) -> "RecognisedGestureMean":
+        from .recognise import GestureRecogniser
+
+        super().fit(train)
+        self.recogniser = GestureRecogniser().fit(train)
+        return self
+
+    def reset(self, *, action=None, seed=0):
+        super().reset(action=None, seed=seed)
+        self.recogniser.reset()
+
+    def observe(self, human, robot):
+        super().observe(human, robot)
+        self.recogniser.observe(human)
+
+    def advance(self, n):
+        super().advance(n)
+        self.recogniser.advance(n)
+
+    def predict(self, horizon, *, samples=0):
+        action = self.recogniser.estimate()[0]
+        return {"robot": self.trajectory(action, np.arange(self.t, self.t + horizon)), "gesture": action}

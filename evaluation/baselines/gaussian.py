@@ -13,7 +13,8 @@ coherent behaviour).
 
 The paper's model is told the gesture (``told_gesture=True``, the default here, and said
 so in every table); with ``told_gesture=False`` the gesture is inferred from the observed
-human by the interaction ProMP's human model (as in closed loop, where only the
+human by open-end DTW against the training people
+(:class:`~evaluation.baselines.recognise.GestureRecogniser`; as in closed loop, where only the
 ``gesture_mean`` floor is told).
 """
 from __future__ import annotations
@@ -50,8 +51,8 @@ class DTWGaussian(OnlineBaseline):
     name = "gaussian"
     samples = True
 
-    def __init__(self, *, stream: str = "robot", told_gesture: bool = True, refresh: int = 10):
-        self.stream, self.told_gesture, self.refresh = stream, told_gesture, refresh
+    def __init__(self, *, stream: str = "robot", told_gesture: bool = True):
+        self.stream, self.told_gesture = stream, told_gesture
         self.models: dict[str, list[_JointGaussian]] = {}
         self.aligned: dict[str, np.ndarray] = {}
         self.recogniser = None
@@ -77,9 +78,9 @@ class DTWGaussian(OnlineBaseline):
                 joints.append(_JointGaussian(mean, np.linalg.cholesky(cov)))
             self.models[action] = joints
         if not self.told_gesture:
-            from .promp import InteractionProMP
+            from .recognise import GestureRecogniser
 
-            self.recogniser = InteractionProMP(refresh=self.refresh).fit(train)
+            self.recogniser = GestureRecogniser().fit(train)
         return self
 
     def _model(self, action: str) -> list[_JointGaussian]:
@@ -104,12 +105,12 @@ class DTWGaussian(OnlineBaseline):
         super().reset(action=action, seed=seed)
         self._paths: dict = {}
         if self.recogniser is not None:
-            self.recogniser.reset(seed=seed)
+            self.recogniser.reset()
 
     def observe(self, human, robot):
         super().observe(human, robot)
         if self.recogniser is not None:
-            self.recogniser.observe(human, robot)
+            self.recogniser.observe(human)
 
     def advance(self, n):
         super().advance(n)

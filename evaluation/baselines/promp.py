@@ -34,13 +34,22 @@ def basis(phase: np.ndarray, n: int, width: float | None = None) -> np.ndarray:
     return B / B.sum(1, keepdims=True)
 
 
+#: how the ProMP infers a gesture it is not told (``InteractionProMP(recognition=...)``)
+RECOGNITIONS = ("dtw", "likelihood")
+
+
 class InteractionProMP(OnlineBaseline):
     """Joint human-robot ProMP per gesture with phase estimation and conditioning.
 
     Args:
         told_gesture: use the trial's gesture label (``reset(action=...)``); by default the
-            gesture is inferred from the observed human (maximum marginal likelihood over
-            gestures and durations), as in closed loop.
+            gesture is inferred from the observed human, as in closed loop.
+        recognition: how an untold gesture is inferred: ``"dtw"`` (default) the person's whole
+            history against the training people by open-end DTW
+            (:class:`~evaluation.baselines.recognise.GestureRecogniser`), then the duration that
+            best explains the last frames under that gesture's ProMP; ``"likelihood"`` (the
+            recogniser before 2026-12-22) the maximum marginal likelihood of the last frames over
+            gestures and durations, which on the real data named one gesture whatever the person did.
         refresh: frames between re-estimates of gesture and phase (1: at every prediction);
             the estimate uses every other one of the last ``max_obs`` observed frames.
     """
@@ -49,7 +58,12 @@ class InteractionProMP(OnlineBaseline):
     samples = True
 
     def __init__(self, *, n_basis: int = 15, ridge: float = 1e-6, max_obs: int = 20, durations: int = 21,
-                 condition_robot: bool = True, told_gesture: bool = False, refresh: int = 1):
+                 condition_robot: bool = True, told_gesture: bool = False, refresh: int = 1,
+                 recognition: str = "dtw"):
+        if recognition not in RECOGNITIONS:
+            raise ValueError(f"recognition must be one of {RECOGNITIONS}, got {recognition!r}")
+        self.recognition = recognition
+        self.recogniser = None
         self.n_basis, self.ridge, self.max_obs = n_basis, ridge, max_obs
         self.n_durations, self.condition_robot = durations, condition_robot
         self.told_gesture, self.refresh = told_gesture, max(1, int(refresh))
@@ -78,11 +92,27 @@ class InteractionProMP(OnlineBaseline):
             self.g[action] = {"mu": W.mean(0), "cov": cov + 1e-8 * np.eye(W.shape[1]),
                               "noise": np.mean(res, 0) + 1e-6, "C": demos[0].shape[1],
                               "durations": np.linspace(0.7 * lens.min(), 1.3 * lens.max(), self.n_durations)}
+        if not self.told_gesture and self.recognition == "dtw":
+            from .recognise import GestureRecogniser
+
+            self.recogniser = GestureRecogniser().fit(train)
         return self
 
     def reset(self, *, action=None, seed=0):
         super().reset(action=action, seed=seed)
         self._estimate = None       # (frame, gesture, duration)
+        if self.recogniser is not None:
+            self.recogniser.reset()
+
+    def observe(self, human, robot):
+        super().observe(human, robot)
+        if self.recogniser is not None:
+            self.recogniser.observe(human)
+
+    def advance(self, n):
+        super().advance(n)
+        if self.recogniser is not None:
+            self.recogniser.advance(n)
 
     # The design matrix Psi of m observed phases and k channels is a Kronecker product (row
     # (i, c): the basis row P[i] in channel c's block of weights), so its products with a weight
@@ -147,7 +177,12 @@ class InteractionProMP(OnlineBaseline):
             return self._estimate[1], self._estimate[2]
         idx, Hh, _ = self._observations()
         idx, Hh = idx[::self.estimate_stride], Hh[::self.estimate_stride]
-        candidates = [self.need_gesture()] if self.told_gesture else sorted(self.g)
+        if self.told_gesture:
+            candidates = [self.need_gesture()]
+        elif self.recognition == "dtw":
+            candidates = [self.recogniser.estimate()[0]]
+        else:
+            candidates = sorted(self.g)
         missing = [a for a in candidates if a not in self.g]
         if missing:
             raise KeyError(f"the ProMP has no training trials of {missing[0]!r} (fitted: {sorted(self.g)})")

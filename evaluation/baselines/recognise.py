@@ -1,0 +1,146 @@
+"""Online gesture recognition from the person alone: open-end DTW against the training people.
+
+The baselines that are not told the gesture (the interaction ProMP, the DTW Gaussian in
+closed loop, the ``gesture_recognised`` playback) must read it from the person observed so
+far. :class:`GestureRecogniser` compares the person's whole history since the trial's
+onset with every training trial's person by *open-end* dynamic time warping (the history
+against the best-matching *prefix* of the demonstration, as in phase estimation for
+human-robot collaboration, Maeda et al. 2017) and names the gesture of the nearest
+demonstration:
+
+    D[i, j] = c(i, j) + min(D[i-1, j-1], D[i-1, j], D[i, j-1]),   c(i, j) = |x_i - y_j|
+    score(demo) = min_j D[n-1, j],          gesture = the gesture of argmin_demo score
+
+with ``x`` the person's frames (every ``stride``-th), ``y`` the demonstration's at the same
+rate, both divided per channel by the training people's standard deviation. ``j*`` (the
+minimiser) over the demonstration's length is the person's phase. The rows are added one
+observed frame at a time (``O(sum of demo lengths)`` per frame, compiled), so a recognition
+costs nothing beyond its arithmetic however long the trial.
+
+It replaces the interaction ProMP's earlier recogniser -- the marginal likelihood of its
+last 20 frames under each gesture's ProMP -- which named one gesture whatever the person did
+(on validation split 100: ``rocket`` for every one of the 8 trials at every second; the
+broadest prior wins where 10 frames of a standing person cannot discriminate).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+try:
+    from numba import njit
+except ImportError:       # pragma: no cover - numba is a dependency; kept importable without it
+    def njit(*args, **kwargs):
+        return (lambda f: f) if not args or not callable(args[0]) else args[0]
+
+
+@njit(cache=True, nogil=True)
+def _add_row(x, demos, starts, prev, row, first):
+    """One open-end DTW row per demonstration: ``x (D,)`` the new frame, ``demos (N, D)`` the
+    demonstrations' frames one after the other (demo ``k`` is ``starts[k]:starts[k + 1]``),
+    ``prev (N,)`` the previous rows, into ``row (N,)``."""
+    for k in range(len(starts) - 1):
+        a, b = starts[k], starts[k + 1]
+        left = np.inf
+        for j in range(a, b):
+            c = 0.0
+            for d in range(x.shape[0]):
+                e = x[d] - demos[j, d]
+                c += e * e
+            c = np.sqrt(c)
+            if first:
+                best = 0.0 if j == a else left
+            else:
+                best = prev[j]
+                if j > a:
+                    if prev[j - 1] < best:
+                        best = prev[j - 1]
+                    if left < best:
+                        best = left
+            left = c + best
+            row[j] = left
+
+
+class GestureRecogniser:
+    """Nearest-demonstration gesture recognition by open-end DTW (see the module).
+
+    Args:
+        stride: use every ``stride``-th frame of the person and of the demonstrations (4: 10 Hz
+            at the recordings' 40 Hz).
+        stream: the recordings' stream that holds the person (``"human"``).
+    """
+
+    def __init__(self, *, stride: int = 4, stream: str = "human"):
+        if int(stride) < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        self.stride, self.stream = int(stride), stream
+        self.actions: list[str] = []
+
+    def fit(self, train) -> "GestureRecogniser":
+        """``train``: recordings with ``.action`` and ``.streams[stream] (T, D)``."""
+        seqs, actions = [], []
+        for r in train:
+            x = np.asarray(r.streams[self.stream], float)
+            x = x[np.all(np.isfinite(x), 1)]
+            if len(x):
+                seqs.append(x)
+                actions.append(r.action)
+        if not seqs:
+            raise ValueError("the gesture recogniser needs at least one training trial with an observed person")
+        allx = np.concatenate(seqs)
+        self.scale = np.where(allx.std(0) > 1e-9, allx.std(0), 1.0)
+        sub = [s[::self.stride] / self.scale for s in seqs]
+        self.demos = np.ascontiguousarray(np.concatenate(sub))
+        self.starts = np.concatenate([[0], np.cumsum([len(s) for s in sub])]).astype(np.int64)
+        self.demo_actions = actions
+        self.actions = sorted(set(actions))
+        self.reset()
+        return self
+
+    def reset(self) -> None:
+        """A new trial."""
+        self._row = np.zeros(len(self.demos))
+        self._rows = 0           # rows added (observed frames used)
+        self._frames = 0         # frames seen, observed or not
+
+    def observe(self, human) -> None:
+        """One frame of the person ``(D,)`` in the fitted stream's representation (``None`` or
+        NaN: missing, skipped)."""
+        take = self._frames % self.stride == 0
+        self._frames += 1
+        if not take or human is None:
+            return
+        x = np.asarray(human, float)
+        if x.shape != self.scale.shape or not np.all(np.isfinite(x)):
+            return
+        new = np.empty_like(self._row)
+        _add_row(x / self.scale, self.demos, self.starts, self._row, new, self._rows == 0)
+        self._row = new
+        self._rows += 1
+
+    def advance(self, n: int) -> None:
+        """``n`` frames pass unobserved."""
+        self._frames += int(n)
+
+    def scores(self) -> dict:
+        """``{gesture: the nearest demonstration's open-end DTW cost}`` (all 0 before any frame)."""
+        out = {a: np.inf for a in self.actions}
+        if self._rows == 0:
+            return {a: 0.0 for a in self.actions}
+        for k, a in enumerate(self.demo_actions):
+            out[a] = min(out[a], float(self._row[self.starts[k]:self.starts[k + 1]].min()))
+        return out
+
+    def estimate(self) -> tuple[str, float]:
+        """``(gesture, phase)``: the nearest demonstration's gesture and the person's phase in it
+        (the end of the best-matching prefix over the demonstration's length, 0..1). Before any
+        frame: the first gesture (alphabetically), phase 0."""
+        if self._rows == 0:
+            return self.actions[0], 0.0
+        best, k_best = np.inf, 0
+        for k in range(len(self.demo_actions)):
+            v = self._row[self.starts[k]:self.starts[k + 1]].min()
+            if v < best:
+                best, k_best = v, k
+        a, b = self.starts[k_best], self.starts[k_best + 1]
+        j = int(np.argmin(self._row[a:b]))
+        return self.demo_actions[k_best], (j + 1) / (b - a)
