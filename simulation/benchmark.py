@@ -8,8 +8,8 @@ seeing only the person (through the tracker's stream) and the simulator's joints
 
 * ``hme`` (the paper's method), ``raw_hr``, ``raw_r``: trained runs (Raw HR / Raw R fitted
   from the main run's stored trials when not given, as ``ibg evaluate`` does);
-* ``promp``: the interaction ProMP conditioned online on what it observed, with online
-  phase and gesture estimation; ``gaussian``: the DTW Gaussian, its gesture inferred online
+* ``promp``: the interaction ProMP conditioned online on the person observed so far (not on the
+  robot's own executed past), with online phase and gesture estimation; ``gaussian``: the DTW Gaussian, its gesture inferred online
   from the person (open-end DTW, :class:`evaluation.baselines.recognise.GestureRecogniser`);
 * the floors ``hold_first`` (stand still at the first pose) and ``gesture_mean`` (replay the
   per-gesture mean training trajectory; the only method *told the gesture*), and

@@ -61,7 +61,10 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
             out[role] = run_policy(runs[role], rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m,
                                    chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
                                    prime_frames=prime_frames, reach_radius_m=reach_radius_m, placement=placement)
-    baselines = {"promp": lambda: InteractionProMP(refresh=5), "gaussian": lambda: DTWGaussian(told_gesture=False),
+    # the ProMP is conditioned on the person alone: its robot channels would read the robot's own executed past, which
+    # in closed loop is no demonstration (validation splits 100-102: 0.225 / 0.225 / 0.211 -> 0.177 / 0.155 / 0.158)
+    baselines = {"promp": lambda: InteractionProMP(refresh=5, condition_robot=False),
+                 "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean,
                  "gesture_recognised": RecognisedGestureMean}
     for name, make in baselines.items():
