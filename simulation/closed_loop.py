@@ -159,7 +159,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
             if probe is not None and (e := probe.entry()) is not None:
                 result["predictive"].setdefault(name, {})[start] = e
             a = result["methods"][name][start]
-            say(f"  {name:<13} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}, wrist turns "
+            say(f"  {name:<18} {start:<9} NRMSD {a['nrmsd_mean']:.3f} (DTW {a['nrmsd_dtw_mean']:.3f}, wrist turns "
                 f"{a['nrmsd_wrapped_mean']:.3f}), "
                 f"clamps {a['position_clamps']}, contact {a['contact_rate']}, {time.perf_counter() - t0:.1f} s")
     if "hme" in policies:
