@@ -44,12 +44,16 @@ class Method(Protocol):
 class OnlineBaseline:
     """History-keeping base of the baselines: ``self.H (t, Dh)``, ``self.R (t, Dr)`` the
     frames seen so far (NaN rows where a frame was missing or skipped), ``self.t`` the
-    next frame's index, ``self.action`` the told gesture (``None`` unless told)."""
+    next frame's index, ``self.action`` the told gesture (``None`` unless told).
+    ``self.recogniser``: where a baseline infers an untold gesture, its
+    :class:`~evaluation.baselines.recognise.GestureRecogniser`, which ``reset`` / ``observe`` /
+    ``advance`` keep fed with the person."""
 
     name = "baseline"
     samples = False
     told_gesture = False
     predicts_human = False
+    recogniser = None
 
     def fit(self, train) -> "OnlineBaseline":
         return self
@@ -60,6 +64,8 @@ class OnlineBaseline:
         self._H: list[np.ndarray] = []
         self._R: list[np.ndarray] = []
         self._cache = None
+        if self.recogniser is not None:
+            self.recogniser.reset()
 
     @property
     def t(self) -> int:
@@ -79,6 +85,8 @@ class OnlineBaseline:
         self._H.append(h)
         self._R.append(r)
         self._cache = None
+        if self.recogniser is not None:
+            self.recogniser.observe(human)
 
     def _dh(self) -> int:
         return len(self._H[0]) if self._H else 9
@@ -88,6 +96,8 @@ class OnlineBaseline:
             self._H.append(np.full(self._dh(), np.nan))
             self._R.append(np.full(len(self._R[-1]) if self._R else 7, np.nan))
         self._cache = None
+        if self.recogniser is not None:
+            self.recogniser.advance(n)
 
     def observed(self) -> np.ndarray:
         """``(t,)`` frames whose human and robot were both observed."""

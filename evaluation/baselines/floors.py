@@ -96,27 +96,12 @@ class RecognisedGestureMean(GestureMean):
     name = "gesture_recognised"
     told_gesture = False
 
-    def __init__(self):
-        self.recogniser = None
-
     def fit(self, train) -> "RecognisedGestureMean":
         from .recognise import GestureRecogniser
 
         super().fit(train)
         self.recogniser = GestureRecogniser().fit(train)
         return self
-
-    def reset(self, *, action=None, seed=0):
-        super().reset(action=None, seed=seed)
-        self.recogniser.reset()
-
-    def observe(self, human, robot):
-        super().observe(human, robot)
-        self.recogniser.observe(human)
-
-    def advance(self, n):
-        super().advance(n)
-        self.recogniser.advance(n)
 
     def predict(self, horizon, *, samples=0):
         action = self.recogniser.estimate()[0]

@@ -104,18 +104,6 @@ class DTWGaussian(OnlineBaseline):
     def reset(self, *, action=None, seed=0):
         super().reset(action=action, seed=seed)
         self._paths: dict = {}
-        if self.recogniser is not None:
-            self.recogniser.reset()
-
-    def observe(self, human, robot):
-        super().observe(human, robot)
-        if self.recogniser is not None:
-            self.recogniser.observe(human)
-
-    def advance(self, n):
-        super().advance(n)
-        if self.recogniser is not None:
-            self.recogniser.advance(n)
 
     def gesture(self) -> str:
         if self.told_gesture:

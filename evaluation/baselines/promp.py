@@ -101,18 +101,6 @@ class InteractionProMP(OnlineBaseline):
     def reset(self, *, action=None, seed=0):
         super().reset(action=action, seed=seed)
         self._estimate = None       # (frame, gesture, duration)
-        if self.recogniser is not None:
-            self.recogniser.reset()
-
-    def observe(self, human, robot):
-        super().observe(human, robot)
-        if self.recogniser is not None:
-            self.recogniser.observe(human)
-
-    def advance(self, n):
-        super().advance(n)
-        if self.recogniser is not None:
-            self.recogniser.advance(n)
 
     # The design matrix Psi of m observed phases and k channels is a Kronecker product (row
     # (i, c): the basis row P[i] in channel c's block of weights), so its products with a weight
