@@ -26,8 +26,9 @@ from recordings.atomic import atomic_path, write_text
 
 from evaluation.stats import paired_over_trials
 
+from .runner import CLOSED_LOOP_BASELINES       # the closed-loop baselines the tasks ran
+
 BASELINES = ("gaussian", "promp", "hold", "const_vel")
-CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised")
 METRICS = ("nrmsd_mean", "paper_blocks_nrmsd_mean", "coverage_50", "coverage_90", "crps_mean",
            "energy_score_mean", "roughness_ratio")
 

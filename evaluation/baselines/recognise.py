@@ -26,11 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-try:
-    from numba import njit
-except ImportError:       # pragma: no cover - numba is a dependency; kept importable without it
-    def njit(*args, **kwargs):
-        return (lambda f: f) if not args or not callable(args[0]) else args[0]
+from pgm.kernels import njit     # the project's compiled-kernel switch (numba, or plain Python without it)
 
 
 @njit(cache=True, nogil=True)
@@ -121,13 +117,17 @@ class GestureRecogniser:
         """``n`` frames pass unobserved."""
         self._frames += int(n)
 
+    def _demo_costs(self) -> np.ndarray:
+        """``(K,)``: each demonstration's open-end DTW cost, the smallest entry of its row."""
+        return np.minimum.reduceat(self._row, self.starts[:-1])
+
     def scores(self) -> dict:
         """``{gesture: the nearest demonstration's open-end DTW cost}`` (all 0 before any frame)."""
-        out = {a: np.inf for a in self.actions}
         if self._rows == 0:
             return {a: 0.0 for a in self.actions}
-        for k, a in enumerate(self.demo_actions):
-            out[a] = min(out[a], float(self._row[self.starts[k]:self.starts[k + 1]].min()))
+        out = {a: np.inf for a in self.actions}
+        for a, v in zip(self.demo_actions, self._demo_costs()):
+            out[a] = min(out[a], float(v))
         return out
 
     def estimate(self) -> tuple[str, float]:
@@ -136,11 +136,7 @@ class GestureRecogniser:
         frame: the first gesture (alphabetically), phase 0."""
         if self._rows == 0:
             return self.actions[0], 0.0
-        best, k_best = np.inf, 0
-        for k in range(len(self.demo_actions)):
-            v = self._row[self.starts[k]:self.starts[k + 1]].min()
-            if v < best:
-                best, k_best = v, k
-        a, b = self.starts[k_best], self.starts[k_best + 1]
+        k = int(np.argmin(self._demo_costs()))          # the first of equal costs, as before
+        a, b = self.starts[k], self.starts[k + 1]
         j = int(np.argmin(self._row[a:b]))
-        return self.demo_actions[k_best], (j + 1) / (b - a)
+        return self.demo_actions[k], (j + 1) / (b - a)

@@ -1,6 +1,8 @@
 """The online gesture recogniser (open-end DTW) and the baselines that use it."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -88,6 +90,9 @@ def test_missing_frames_are_skipped_and_keep_the_stride():
     assert c._rows == 3 and b.scores() == c.scores() != a.scores()
     with pytest.raises(ValueError, match="stride"):
         GestureRecogniser(stride=0)
+    with pytest.raises(ValueError, match="at least one training trial with an observed person"):
+        # (a Recording refuses non-finite frames itself; any object with .action and .streams is fitted)
+        GestureRecogniser().fit([SimpleNamespace(action="rocket", streams={"human": np.full((20, 9), np.nan)})])
 
 
 def test_the_real_trials_are_recognised_from_the_person(hri_path):
