@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_gate`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -267,6 +267,10 @@ class LoopSpec:
     reach_max_step_rad: float = bounded(0.02, lo=0.0, lo_open=True)
     #: seconds of an episode the reach assist may act on at most (one touch per greeting; 0: no limit)
     reach_budget_s: float = bounded(1.0, lo=0.0)
+    #: what holds the reach assist back: "recognised": it acts only while an online gesture recogniser
+    #: (open-end DTW against the run's training people, told nothing) names a gesture that greets by
+    #: touching (the shake, the fist bumps), so that it never reaches into a waving hand; "none": never held
+    reach_gate: str = choice("none", "recognised", default="none")
 
 
 @dataclass(frozen=True)

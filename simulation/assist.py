@@ -24,8 +24,15 @@ same placement the scene uses), as a real robot knows its camera's extrinsics; t
 position is relative to the shoulder of the first frame received (causal). It is not told
 the gesture and never sees the recorded robot. It is an engineering layer on top of any
 trained method (declared in ``[loop]``: ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``,
-``reach_budget_s``), not part of
+``reach_budget_s``, ``reach_gate``), not part of
 the paper's method, and the benchmark's tables say so when it is on.
+
+Ungated, it cannot tell an offered hand from a waving one (measured: it reached into the
+waving hand from home). With a ``gate`` -- an online gesture recogniser reading the person
+alone, :class:`evaluation.baselines.recognise.GestureRecogniser` (``[loop] reach_gate =
+"recognised"``) -- it acts only on steps at which the gesture recognised so far is one that
+greets by touching (``contact_gestures``: the shake and the fist bumps); the recogniser is
+told nothing either, and it is fitted on the run's own training people.
 """
 from __future__ import annotations
 
@@ -46,10 +53,15 @@ class ReachAssist:
         damping: damped-least-squares regulariser (m^2).
         budget_steps: the assist acts on at most this many steps of an episode (None: no limit): one
             touch per greeting, after which the method's own motion takes the arm away again.
+        gate: an online gesture recogniser (``reset()``, ``observe(frame)``, ``estimate() -> (gesture,
+            phase)``; None: no gate) fed the person's frames in the method's representation; the pull acts
+            only while its gesture is in ``contact_gestures``.
+        contact_gestures: the gestures that greet by touching (with a gate; default the benchmark's).
     """
 
     def __init__(self, *, radius_m: float, gain: float = 0.2, full_m: float = 0.10, max_step_rad: float = 0.02,
-                 placement=None, damping: float = 1e-3, budget_steps: int | None = None):
+                 placement=None, damping: float = 1e-3, budget_steps: int | None = None, gate=None,
+                 contact_gestures=None):
         if not radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")
         if not 0 < gain <= 1:
@@ -65,12 +77,36 @@ class ReachAssist:
         if budget_steps is not None and budget_steps < 1:
             raise ValueError(f"budget_steps must be >= 1 (or None), got {budget_steps}")
         self.budget = budget_steps
+        self.gate = gate
+        if gate is not None:
+            from .env import CONTACT_GESTURES
+
+            self.contact_gestures = tuple(CONTACT_GESTURES if contact_gestures is None else contact_gestures)
+            known = set(getattr(gate, "actions", ()) or ())
+            if known and not known & set(self.contact_gestures):
+                raise ValueError(f"the reach gate's recogniser knows none of the contact gestures "
+                                 f"{self.contact_gestures} (it knows {sorted(known)})")
+        else:
+            self.contact_gestures = ()
         self.yumi = Yumi(frame="tool")
         self.reset()
 
     def reset(self) -> None:
         self._first = None          # the first received frame (tracker frame): its shoulder is the origin
         self.steps = 0              # steps the command was corrected
+        self.gated = 0              # steps within reach on which the gate held the pull back
+        if self.gate is not None:
+            self.gate.reset()
+
+    def observe(self, frame) -> None:
+        """The gate reads the person's frame of this step in the method's representation (``None``:
+        missing); without a gate, nothing to do. Called once per step, before :meth:`__call__`."""
+        if self.gate is not None:
+            self.gate.observe(frame)
+
+    def open(self) -> bool:
+        """Whether the gate lets the pull act now (always, without a gate)."""
+        return self.gate is None or self.gate.estimate()[0] in self.contact_gestures
 
     def wrist(self, human) -> np.ndarray | None:
         """``(3,)`` the person's wrist in the robot's base frame, or None (frame missing)."""
@@ -95,6 +131,9 @@ class ReachAssist:
         d = wrist - tool
         w = self.weight(float(np.linalg.norm(d)))
         if w == 0.0:
+            return q
+        if not self.open():
+            self.gated += 1
             return q
         dx = self.gain * w * d
         J = self.yumi.jacobian(q)[:3]

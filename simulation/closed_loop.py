@@ -52,7 +52,8 @@ def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
 
 def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | None, ensemble_m: float | None,
                    samples: int, sample_index: int, methods=METHODS, chunk_frames: int | None = None,
-                   prime_frames: int | None = None, reach_radius_m: float | None = None, placement=None) -> dict:
+                   prime_frames: int | None = None, reach_radius_m: float | None = None, reach_gate: str | None = None,
+                   placement=None) -> dict:
     """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
     out = {}
     rep = main.online_representation
@@ -60,7 +61,8 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
         if role in runs and role in methods:
             out[role] = run_policy(runs[role], rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m,
                                    chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
-                                   prime_frames=prime_frames, reach_radius_m=reach_radius_m, placement=placement)
+                                   prime_frames=prime_frames, reach_radius_m=reach_radius_m, reach_gate=reach_gate,
+                                   placement=placement)
     # the ProMP is conditioned on the person alone: its robot channels would read the robot's own executed past, which
     # in closed loop is no demonstration (validation splits 100-102: 0.225 / 0.225 / 0.211 -> 0.177 / 0.155 / 0.158)
     baselines = {"promp": lambda: InteractionProMP(refresh=5, condition_robot=False),
@@ -79,7 +81,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 figures: bool = True, fit_missing: bool = True, methods=METHODS, seed: int = 0,
                 progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
                 predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False,
-                prime_frames: int | None = None, reach_radius_m: float | None = None) -> dict:
+                prime_frames: int | None = None, reach_radius_m: float | None = None,
+                reach_gate: str | None = None) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
     ``average_runs``: every run given in the main run's part (its role: the paper's method,
@@ -87,7 +90,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     e.g. the seeds of one configuration); the test trials are refused if any is a training
     trial of any of them.
 
-    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames``/``reach_radius_m`` (``None``: each run's
+    ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames``/``reach_radius_m``/``reach_gate`` (``None``: each run's
     ``[loop]`` declaration) apply to the trained runs; baselines command the first frame of their newest prediction.
     ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
     (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
@@ -125,7 +128,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                               rate_hz=main.rate_hz, execution=execution,
                               ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
                               chunk_frames=chunk_frames, prime_frames=prime_frames, reach_radius_m=reach_radius_m,
-                              placement=env.placement)
+                              reach_gate=reach_gate, placement=env.placement)
     say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
     replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
     result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}, "predictive": {}}
@@ -188,7 +191,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
                          "reach_assist": {n: {"radius_m": p.assist.radius, "gain": p.assist.gain,
-                                              "max_step_rad": p.assist.max_step, "budget_steps": p.assist.budget}
+                                              "max_step_rad": p.assist.max_step, "budget_steps": p.assist.budget,
+                                              "gate": "recognised" if p.assist.gate is not None else "none"}
                                           for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
@@ -292,7 +296,8 @@ def table(result: dict) -> str:
             labels[name] = f"{labels[name]}, mean of {k} runs"
     for name, a in (result.get("options", {}).get("reach_assist") or {}).items():
         if name in labels:      # an engineering layer, not the method itself: say so in the row
-            labels[name] = f"{labels[name]} + reach assist ({a['radius_m']:.2f} m)"
+            gate = ", gesture-gated" if a.get("gate", "none") != "none" else ""
+            labels[name] = f"{labels[name]} + reach assist ({a['radius_m']:.2f} m{gate})"
     lines.append(f"| {LABELS['recorded']} | - | recorded | {_f(ref['nrmsd_mean'])} | {_f(ref['nrmsd_dtw_mean'])} | "
                  f"{_f(ref.get('nrmsd_wrapped_mean'))} | {ref['position_clamps']} | {ref['safety_interventions']} | - | {_f(ref['contact_rate'], 2)} | - | - | 1.00 |")
     for s, a in (result["reference"].get("waiting") or {}).items():    # what waiting for the person costs

@@ -27,7 +27,8 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
              execution: str | None = None, ensemble_m: float | None = None, sensor_stream: np.ndarray | None = None,
              out_dir: str | Path | None = None, render: str = "mp4", camera: str = "side", fps: float = 20.0,
              warmup: int = 20, meta: dict | None = None, chunk_frames: int | None = None,
-             average_with=(), prime_frames: int | None = None, reach_radius_m: float | None = None) -> dict:
+             average_with=(), prime_frames: int | None = None, reach_radius_m: float | None = None,
+             reach_gate: str | None = None) -> dict:
     """Run the closed loop over one recorded trial; returns (and writes) ``interact.json``.
 
     Args:
@@ -37,7 +38,7 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
         sensor_stream: ``(T, Dh)`` what the tracker delivers, if not the recording itself
             (faults injected, :class:`~simulation.sensor.SensorFaults`).
         samples, sample_index: ``0``: command the predictive mean; else path ``k`` of ``S``.
-        execution, ensemble_m, chunk_frames, prime_frames, reach_radius_m: how the windows become commands
+        execution, ensemble_m, chunk_frames, prime_frames, reach_radius_m, reach_gate: how the windows become commands
             (default: the run's ``[loop]``).
         average_with: further trained runs; with them the robot is commanded the mean of every
             run's prediction (:class:`~inference.ensemble.EnsemblePredictor`).
@@ -46,7 +47,8 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
                         sensor=None if sensor_stream is None else (lambda k: sensor_stream))
     policy = run_policy([run, *average_with] if average_with else run, rate_hz=rec.rate_hz, execution=execution,
                         ensemble_m=ensemble_m, chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
-                        prime_frames=prime_frames, reach_radius_m=reach_radius_m, placement=env.placement)
+                        prime_frames=prime_frames, reach_radius_m=reach_radius_m, reach_gate=reach_gate,
+                        placement=env.placement)
     stride = frame_stride(rec.rate_hz, fps) if out_dir is not None and render != "none" else 0
     ep = run_episode(env, policy, 0, start, snapshot_every=stride, warmup=warmup)
     replay = run_episode(env, ReplayPolicy(env), 0, "recorded")

@@ -144,6 +144,8 @@ class MethodPolicy:
         frame = self.guard(obs["human"])
         if frame is not None and self.rep is not None:
             frame = self.rep(frame)
+        if self.assist is not None:       # its gate (if any) reads the person as the method does
+            self.assist.observe(frame)
         if not self._primed and frame is not None:     # the first present frame, held as if standing still
             h = np.broadcast_to(np.asarray(frame, float), (self.prime, len(frame)))
             r = np.broadcast_to(np.asarray(obs["robot"], float), (self.prime, len(obs["robot"])))
@@ -174,6 +176,10 @@ class MethodPolicy:
         return num / den
 
 
+#: what may hold the reach assist back (``[loop] reach_gate``)
+REACH_GATES = ("none", "recognised")
+
+
 def loop_calibration(run) -> tuple[object, str | None]:
     """The post-hoc calibration a trained run's predictive carries in the loop, and which:
     ``RUN/calibration_loop.json`` (``"closed_loop"``), else ``RUN/calibration.json``
@@ -188,14 +194,17 @@ def loop_calibration(run) -> tuple[object, str | None]:
 def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, execution: str | None = None,
                ensemble_m: float | None = None, chunk_frames: int | None = None, samples: int = 0,
                sample_index: int = 0, seed: int | None = None, prime_frames: int | None = None,
-               reach_radius_m: float | None = None, placement=None) -> MethodPolicy:
+               reach_radius_m: float | None = None, reach_gate: str | None = None,
+               placement=None) -> MethodPolicy:
     """A trained run (:class:`~inference.trained.TrainedRun`) as a closed-loop policy: its numpy
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
     not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
     ``reach_max_step_rad``, ``reach_budget_s``; the tracker-to-robot ``placement``, default the scene's)
-    corrects the commands near the hand. A list of runs
+    corrects the commands near the hand; ``reach_gate`` (default the run's ``[loop] reach_gate``):
+    ``"recognised"`` lets it act only while a gesture recogniser fitted on the run's training people
+    names a gesture that greets by touching, ``"none"`` always. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
     the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
     kw = {} if seed is None else {"seed": seed}
@@ -222,8 +231,16 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
 
         budget = (max(1, int(round(loop.reach_budget_s * (rate_hz or run.rate_hz)))) if loop.reach_budget_s > 0
                   else None)      # a positive budget is at least one step, never "no limit"
+        gate_kind = loop.reach_gate if reach_gate is None else reach_gate
+        if gate_kind not in REACH_GATES:
+            raise ValueError(f"reach_gate must be one of {REACH_GATES}, got {gate_kind!r}")
+        gate = None
+        if gate_kind == "recognised":
+            from evaluation.baselines.recognise import GestureRecogniser
+
+            gate = GestureRecogniser().fit(run.training_trials())
         assist = ReachAssist(radius_m=radius, gain=loop.reach_gain, max_step_rad=loop.reach_max_step_rad,
-                             placement=placement, budget_steps=budget)
+                             placement=placement, budget_steps=budget, gate=gate)
     return MethodPolicy(method, assist=assist,
                         representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
                         execution=execution or loop.execution,

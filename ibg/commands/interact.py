@@ -41,6 +41,10 @@ def _loop_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reach-radius", type=_at_least_zero(float), default=None, metavar="M",
                    help="reach assist (ours, not the paper's method): within M metres of the person's wrist the "
                         "commanded tool point is pulled onto it (0: off; default: the run's [loop] reach_radius_m)")
+    p.add_argument("--reach-gate", choices=("none", "recognised"), default=None,
+                   help="what holds the reach assist back: recognised: it acts only while a gesture recogniser "
+                        "(fitted on the run's training people, told nothing) names the shake or a fist bump; none: "
+                        "never (default: the run's [loop] reach_gate)")
     p.add_argument("--samples", type=int, default=0,
                    help="posterior-predictive paths per step (default 0: command the mean)")
     p.add_argument("--sample", type=int, default=0, help="which path to command (default 0)")
@@ -142,7 +146,7 @@ def cmd_interact(args: argparse.Namespace) -> int:
                    execution=args.execution or run.variant.loop.execution,
                    ensemble_m=run.variant.loop.ensemble_m if args.ensemble_m is None else args.ensemble_m,
                    sensor_stream=stream, out_dir=args.out, chunk_frames=args.chunk_frames,
-                   prime_frames=args.prime_frames, reach_radius_m=args.reach_radius,
+                   prime_frames=args.prime_frames, reach_radius_m=args.reach_radius, reach_gate=args.reach_gate,
                    render=args.render, camera=args.camera, fps=args.fps,
                    average_with=[load_run(r) for r in args.average_with],
                    meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
@@ -165,7 +169,7 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
                       videos=not args.no_videos, fit_missing=not args.no_fit, methods=methods,
                       progress=not args.quiet, predictive_samples=args.predictive_samples, chunk_frames=args.chunk_frames,
                       predictive_every=args.predictive_every, average_runs=args.average_runs,
-                      prime_frames=args.prime_frames, reach_radius_m=args.reach_radius)
+                      prime_frames=args.prime_frames, reach_radius_m=args.reach_radius, reach_gate=args.reach_gate)
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'closed_loop.json'} ({res['seconds']} s)")
     return 0

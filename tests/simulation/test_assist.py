@@ -91,3 +91,69 @@ def test_policy_applies_the_assist_before_the_limits():
     plain = MethodPolicy(_Hold(q), window=3)
     plain.reset()
     np.testing.assert_allclose(plain.select_action({"human": _frame(near), "robot": q}), q)
+
+
+class _Gate:
+    """A fake recogniser naming a fixed gesture; remembers what it was shown."""
+
+    actions = ("hand_shake", "hand_wave")
+
+    def __init__(self, gesture):
+        self.gesture, self.seen, self.resets = gesture, [], 0
+
+    def reset(self):
+        self.resets += 1
+        self.seen = []
+
+    def observe(self, frame):
+        self.seen.append(frame)
+
+    def estimate(self):
+        return self.gesture, 0.5
+
+
+def test_gate_holds_the_pull_back_unless_the_recognised_gesture_touches():
+    yumi, q = Yumi(), facts().home.copy()
+    near = _frame(yumi.tool_position(q) + np.array([0.0, 0.05, 0.0]))
+    wave = ReachAssist(radius_m=0.25, gate=_Gate("hand_wave"))
+    np.testing.assert_array_equal(wave(near, q), q)       # a waving hand is never reached into
+    assert wave.steps == 0 and wave.gated == 1 and not wave.open()
+    shake = ReachAssist(radius_m=0.25, gate=_Gate("hand_shake"))
+    assert not np.array_equal(shake(near, q), q) and shake.steps == 1 and shake.gated == 0
+    # out of reach the gate is not consulted: nothing is counted as held back
+    far = _frame(yumi.tool_position(q) + np.array([0.4, 0.0, 0.0]))
+    wave(far, q)
+    assert wave.gated == 1
+    # the gate reads what the policy hands it (the method's representation), and a new episode resets it
+    class Double:                  # a stand-in representation: the gate must see its output, not the raw frame
+        def reset(self):
+            pass
+
+        def __call__(self, f):
+            return f * 2.0
+
+    pol = MethodPolicy(_Hold(q), assist=ReachAssist(radius_m=0.25, gate=_Gate("hand_shake")), window=3,
+                       representation=Double())
+    pol.reset()
+    pol.select_action({"human": near, "robot": q})
+    np.testing.assert_allclose(pol.assist.gate.seen[-1], near * 2.0)
+    pol.reset()
+    assert pol.assist.gate.seen == [] and pol.assist.gate.resets >= 2
+    with pytest.raises(ValueError, match="contact gestures"):
+        ReachAssist(radius_m=0.25, gate=_Gate("hand_wave"), contact_gestures=("rocket",))
+
+
+def test_recogniser_gate_on_real_people(hri_path):
+    """The real recogniser as the gate: from a held-back wave trial's person it keeps the pull off at
+    the end of the trial, from a held-back shake's it lets it act (fitted on the other trials)."""
+    import recordings as R
+    from evaluation.baselines.recognise import GestureRecogniser
+
+    recs = list(R.load(hri_path))
+    test = {a: next(r for r in recs if r.action == a) for a in ("hand_wave", "hand_shake")}
+    rest = [r for r in recs if all(r is not t for t in test.values())]
+    for action, rec in test.items():
+        a = ReachAssist(radius_m=0.25, gate=GestureRecogniser().fit(rest))
+        for frame in rec.streams["human"]:
+            a.observe(frame)
+        assert a.open() == (action == "hand_shake"), action

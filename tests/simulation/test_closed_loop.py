@@ -240,10 +240,19 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     # the reach assist from [loop]: the budget in steps at the run's rate; a tiny positive budget is one step
     import dataclasses
 
-    assert run_policy(run).assist is None                         # off by default (reach_radius_m = 0)
+    loop = run.variant.loop                                       # paper.toml's: 0.15 m, gated by the recogniser
+    assert run_policy(run).assist.radius == loop.reach_radius_m == 0.15 and loop.reach_gate == "recognised"
+    assert run_policy(run, reach_radius_m=0).assist is None       # 0: off
     with pytest.raises(ValueError, match="reach_radius_m"):
         run_policy(run, reach_radius_m=-0.1)
     assert run_policy(run, reach_radius_m=0.25).assist.budget == round(run.variant.loop.reach_budget_s * run.rate_hz)
+    from evaluation.baselines.recognise import GestureRecogniser
+
+    assert run_policy(run, reach_radius_m=0.25, reach_gate="none").assist.gate is None
+    gated = run_policy(run, reach_radius_m=0.25).assist
+    assert isinstance(gated.gate, GestureRecogniser) and set(gated.gate.actions) == {r.action for r in run.training_trials()}
+    with pytest.raises(ValueError, match="reach_gate"):
+        run_policy(run, reach_radius_m=0.25, reach_gate="told")
     tiny = dataclasses.replace(run.variant, loop=dataclasses.replace(run.variant.loop, reach_budget_s=0.001))
     orig = run.variant
     try:
