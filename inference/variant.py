@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_gate`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -267,6 +267,9 @@ class LoopSpec:
     reach_max_step_rad: float = bounded(0.02, lo=0.0, lo_open=True)
     #: seconds of an episode the reach assist may act on at most (one touch per greeting; 0: no limit)
     reach_budget_s: float = bounded(1.0, lo=0.0)
+    #: the distance (m) from the person's wrist the reach assist's pull aims at: it stops there (0: onto the wrist;
+    #: the recorded robot's tool at its touch is 1-3 cm from the wrist, the benchmark's contact 0.10 m)
+    reach_target_m: float = bounded(0.0, lo=0.0, hi=0.099)
     #: what holds the reach assist back: "recognised": it acts only while an online gesture recogniser
     #: (open-end DTW against the run's training people, told nothing) names a gesture that greets by
     #: touching (the shake, the fist bumps), so that it never reaches into a waving hand; "none": never held

@@ -7,11 +7,12 @@ touched it. :class:`ReachAssist` corrects the policy's command in task space whe
 when, the commanded tool point is already near the person's wrist:
 
     d = wrist - tool(q_cmd),   w = clip((R - |d|) / (R - r0), 0, 1)
-    q_cmd' = q_cmd + J^+ (g w d)          (damped least squares, J the tool's (3, 7) Jacobian)
+    q_cmd' = q_cmd + J^+ (g w (1 - a / |d|)+ d)     (damped least squares, J the tool's (3, 7) Jacobian)
 
 with ``R`` the capture radius (``radius_m``: no correction beyond it), ``r0`` the distance
 at which the pull is full (``full_m``), ``g`` the gain: a smooth ramp, so that entering the
-radius does not jerk the arm. Left unlimited the pull holds on: the model observes the
+radius does not jerk the arm; ``a`` (``target_m``, default 0: onto the wrist) the distance from
+the wrist the pull aims at -- it stops there, so a tool already that close is left alone. Left unlimited the pull holds on: the model observes the
 corrected joints and continues from them, and the tool follows the retreating hand. A
 budget (``budget_steps``) ends it: the assist acts on at most that many steps of an episode
 (one touch per greeting), then the method's own motion takes the arm away. The joint change per step is capped
@@ -57,11 +58,12 @@ class ReachAssist:
             phase)``; None: no gate) fed the person's frames in the method's representation; the pull acts
             only while its gesture is in ``contact_gestures``.
         contact_gestures: the gestures that greet by touching (with a gate; default the benchmark's).
+        target_m: the distance ``a`` (m) from the wrist that the pull aims at (0: onto it; < ``full_m``).
     """
 
     def __init__(self, *, radius_m: float, gain: float = 0.2, full_m: float = 0.10, max_step_rad: float = 0.02,
                  placement=None, damping: float = 1e-3, budget_steps: int | None = None, gate=None,
-                 contact_gestures=None):
+                 contact_gestures=None, target_m: float = 0.0):
         if not radius_m > 0:
             raise ValueError(f"radius_m must be > 0, got {radius_m}")
         if not 0 < gain <= 1:
@@ -70,6 +72,9 @@ class ReachAssist:
             raise ValueError(f"full_m must be in [0, radius_m={radius_m}), got {full_m}")
         if not max_step_rad > 0:
             raise ValueError(f"max_step_rad must be > 0, got {max_step_rad}")
+        if target_m < 0 or (target_m > 0 and target_m >= full_m):
+            raise ValueError(f"target_m must be 0 or in (0, full_m={full_m}), got {target_m}")
+        self.target = float(target_m)
         self.radius, self.gain = float(radius_m), float(gain)
         self.full, self.max_step = float(full_m), float(max_step_rad)
         self.placement = placement or HumanPlacement()
@@ -129,13 +134,14 @@ class ReachAssist:
             return q
         tool = self.yumi.tool_position(q)
         d = wrist - tool
-        w = self.weight(float(np.linalg.norm(d)))
-        if w == 0.0:
+        dist = float(np.linalg.norm(d))
+        w = self.weight(dist)
+        if w == 0.0 or dist <= self.target:
             return q
         if not self.open():
             self.gated += 1
             return q
-        dx = self.gain * w * d
+        dx = self.gain * w * (1.0 - self.target / dist) * d
         J = self.yumi.jacobian(q)[:3]
         dq = J.T @ np.linalg.solve(J @ J.T + self.damping * np.eye(3), dx)
         big = np.abs(dq).max()

@@ -192,6 +192,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
                          "reach_assist": {n: {"radius_m": p.assist.radius, "gain": p.assist.gain,
                                               "max_step_rad": p.assist.max_step, "budget_steps": p.assist.budget,
+                                              "target_m": p.assist.target,
                                               "gate": "recognised" if p.assist.gate is not None else "none"}
                                           for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,

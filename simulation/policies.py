@@ -202,7 +202,7 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
     not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
     ``reach_max_step_rad``, ``reach_budget_s``; the tracker-to-robot ``placement``, default the scene's)
-    corrects the commands near the hand; ``reach_gate`` (default the run's ``[loop] reach_gate``):
+    corrects the commands near the hand (``reach_target_m`` from the wrist at most); ``reach_gate`` (default the run's ``[loop] reach_gate``):
     ``"recognised"`` lets it act only while a gesture recogniser fitted on the run's training people
     names a gesture that greets by touching, ``"none"`` always. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
@@ -240,7 +240,7 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
 
             gate = GestureRecogniser().fit(run.training_trials())
         assist = ReachAssist(radius_m=radius, gain=loop.reach_gain, max_step_rad=loop.reach_max_step_rad,
-                             placement=placement, budget_steps=budget, gate=gate)
+                             placement=placement, budget_steps=budget, gate=gate, target_m=loop.reach_target_m)
     return MethodPolicy(method, assist=assist,
                         representation=run.online_representation(), rate_hz=rate_hz or run.rate_hz,
                         execution=execution or loop.execution,

@@ -157,3 +157,18 @@ def test_recogniser_gate_on_real_people(hri_path):
         for frame in rec.streams["human"]:
             a.observe(frame)
         assert a.open() == (action == "hand_shake"), action
+
+
+def test_target_distance_stops_the_pull_short_of_the_wrist():
+    yumi, q = Yumi(), facts().home.copy()
+    tool = yumi.tool_position(q)
+    a = ReachAssist(radius_m=0.25, gain=0.5, max_step_rad=1.0, target_m=0.05)
+    near = tool + np.array([0.0, 0.08, 0.0])
+    out = a(_frame(near), q)       # half of the 0.03 m beyond the target: 0.065 m from the wrist
+    assert np.linalg.norm(near - yumi.tool_position(out)) == pytest.approx(0.065, rel=0.05)
+    inside = tool + np.array([0.0, 0.04, 0.0])
+    np.testing.assert_array_equal(a(_frame(inside), q), q)          # already within the target: left alone
+    assert a.steps == 1
+    for bad in (-0.01, 0.10, 0.2):
+        with pytest.raises(ValueError, match="target_m"):
+            ReachAssist(radius_m=0.25, target_m=bad)

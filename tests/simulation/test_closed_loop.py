@@ -240,9 +240,9 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     # the reach assist from [loop]: the budget in steps at the run's rate; a tiny positive budget is one step
     import dataclasses
 
-    loop = run.variant.loop                                       # paper.toml's: 0.15 m, gated by the recogniser
-    assert run_policy(run).assist.radius == loop.reach_radius_m == 0.15 and loop.reach_gate == "recognised"
-    assert run_policy(run, reach_radius_m=0).assist is None       # 0: off
+    loop = run.variant.loop                                       # paper.toml's: off, gated by the recogniser when on
+    assert run_policy(run).assist is None and loop.reach_radius_m == 0 and loop.reach_gate == "recognised"
+    assert run_policy(run, reach_radius_m=0.15).assist.radius == 0.15
     with pytest.raises(ValueError, match="reach_radius_m"):
         run_policy(run, reach_radius_m=-0.1)
     assert run_policy(run, reach_radius_m=0.25).assist.budget == round(run.variant.loop.reach_budget_s * run.rate_hz)
