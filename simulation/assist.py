@@ -12,7 +12,8 @@ when, the commanded tool point is already near the person's wrist:
 with ``R`` the capture radius (``radius_m``: no correction beyond it), ``r0`` the distance
 at which the pull is full (``full_m``), ``g`` the gain: a smooth ramp, so that entering the
 radius does not jerk the arm; ``a`` (``target_m``, default 0: onto the wrist) the distance from
-the wrist the pull aims at -- it stops there, so a tool already that close is left alone. Left unlimited the pull holds on: the model observes the
+the wrist the pull aims at -- it stops there, so a tool already that close is left alone.
+Left unlimited the pull holds on: the model observes the
 corrected joints and continues from them, and the tool follows the retreating hand. A
 budget (``budget_steps``) ends it: the assist acts on at most that many steps of an episode
 (one touch per greeting), then the method's own motion takes the arm away. The joint change per step is capped
@@ -25,7 +26,7 @@ same placement the scene uses), as a real robot knows its camera's extrinsics; t
 position is relative to the shoulder of the first frame received (causal). It is not told
 the gesture and never sees the recorded robot. It is an engineering layer on top of any
 trained method (declared in ``[loop]``: ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``,
-``reach_budget_s``, ``reach_gate``), not part of
+``reach_budget_s``, ``reach_target_m``, ``reach_gate``), not part of
 the paper's method, and the benchmark's tables say so when it is on.
 
 Ungated, it cannot tell an offered hand from a waving one (measured: it reached into the

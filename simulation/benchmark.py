@@ -71,6 +71,7 @@ class Episode:
     beyond_limits: int = 0           # steps whose command the policy clipped to the position limits
     assisted: int = 0                # steps whose command the reach assist corrected (simulation.assist)
     after_probe: np.ndarray | None = None   # (T-1,) bool: a predictive probe ran just before this step
+    gated: int = 0                   # steps within the assist's reach on which its gesture gate held it back
 
 
 def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int = 0, snapshot_every: int = 0,
@@ -107,7 +108,8 @@ def run_episode(env: HumanRobotEnv, policy, trial: int, start: str, *, seed: int
     return Episode(policy.name, start, str(env.rec.trial), env.rec.action, np.asarray(executed),
                    np.asarray(commands), np.asarray(sent), np.asarray(dist), counts, np.asarray(lat) * 1e3,
                    guard.report() if guard is not None else {}, snaps, int(getattr(policy, "beyond_limits", 0)),
-                   int(getattr(getattr(policy, "assist", None), "steps", 0)), np.asarray(after, bool))
+                   int(getattr(getattr(policy, "assist", None), "steps", 0)), np.asarray(after, bool),
+                   int(getattr(getattr(policy, "assist", None), "gated", 0)))
 
 
 class ReplayPolicy:
@@ -228,7 +230,8 @@ def episode_metrics(ep: Episode, recorded: np.ndarray, ranges: np.ndarray, rate_
            "position_clamps": ep.safety.get("position", 0), "safety_interventions": int(sum(ep.safety.values())),
            "safety": ep.safety, "jerk_ratio": mean_jerk(ex) / max(mean_jerk(rec), 1e-12),
            "closest_approach_m": float(ep.tool_wrist_m.min()), "imputed_human_frames": ep.imputed.get("imputed", 0),
-           "commands_beyond_limits": ep.beyond_limits, "assisted_steps": ep.assisted}
+           "commands_beyond_limits": ep.beyond_limits, "assisted_steps": ep.assisted,
+           "assist_gated_steps": ep.gated}
     contact = first_contact_s(ep.tool_wrist_m, rate_hz)
     out["contact_time_s"] = contact
     ref = None if replay is None else first_contact_s(replay.tool_wrist_m, rate_hz)
@@ -264,7 +267,8 @@ def aggregate(rows: list[dict]) -> dict:
                 "closest_approach_mean_m": float(np.mean([r["closest_approach_m"] for r in rs])),
                 "imputed_human_frames": int(sum(r["imputed_human_frames"] for r in rs)),
                 "commands_beyond_limits": int(sum(r["commands_beyond_limits"] for r in rs)),
-                "assisted_steps": int(sum(r.get("assisted_steps", 0) for r in rs))}
+                "assisted_steps": int(sum(r.get("assisted_steps", 0) for r in rs)),
+                "assist_gated_steps": int(sum(r.get("assist_gated_steps", 0) for r in rs))}
     out = agg(rows)
     out["per_gesture"] = {a: agg([r for r in rows if r["action"] == a]) for a in dict.fromkeys(r["action"] for r in rows)}
     out["per_trial"] = rows
