@@ -82,7 +82,12 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
         "contact_threshold_m": CONTACT_M, "tool_wrist_distance_m": dist.round(4).tolist(),
         "nrmsd_mean": m["nrmsd"], "nrmsd_dtw": m["nrmsd_dtw"], "nrmsd_wrapped": m["nrmsd_wrapped"], "dtw_lag_s": m["dtw_lag_s"],
         "contact_delay_s": m["contact_delay_s"], "jerk_ratio": m["jerk_ratio"],
-        "imputed": ep.imputed, "video": video, **(meta or {}),
+        "imputed": ep.imputed, "video": video,
+        "reach_assist": None if policy.assist is None else {      # ours, not the paper's method: say when it acted
+            "radius_m": policy.assist.radius, "target_m": policy.assist.target,
+            "gate": "recognised" if policy.assist.gate is not None else "none",
+            "assisted_steps": ep.assisted, "gated_steps": ep.gated},
+        **(meta or {}),
     }
     if out_dir is not None:
         Path(out_dir).mkdir(parents=True, exist_ok=True)

@@ -135,6 +135,12 @@ def test_the_loop_survives_its_sensor(run, trials, tmp_path):
     assert imp["missing"] == 1 + 10 + (T - int(0.8 * T)) - (1 if T - 1 >= int(0.8 * T) else 0)
     assert imp["duplicate"] == 1 and imp["outlier"] >= 1
     assert json.loads((tmp_path / "interact.json").read_text())["imputed"]["imputed"] == imp["imputed"]
+    assert res["reach_assist"] is None                       # paper.toml: off
+    # the gated assist reads the same faulty stream (NaN, missing, repeated, jumping frames) without failing
+    assisted = interact(run, rec, sensor_stream=stream, render="none", reach_radius_m=0.15)
+    ra = assisted["reach_assist"]
+    assert ra["gate"] == "recognised" and ra["radius_m"] == 0.15 and ra["assisted_steps"] >= 0 and ra["gated_steps"] >= 0
+    assert assisted["commands_within_limits"] and np.isfinite(assisted["nrmsd_mean"])
     # the model was driven from the frames it accepted: without faults the commands differ
     clean = interact(run, rec, render="none")
     assert clean["imputed"]["imputed"] == 0 and clean["nrmsd_mean"] != res["nrmsd_mean"]
