@@ -110,6 +110,12 @@ class ReachAssist:
         if self.gate is not None:
             self.gate.observe(frame)
 
+    def settings(self) -> dict:
+        """What the assist was set to, as ``closed_loop.json`` and ``interact.json`` report it."""
+        return {"radius_m": self.radius, "gain": self.gain, "max_step_rad": self.max_step,
+                "budget_steps": self.budget, "target_m": self.target,
+                "gate": "recognised" if self.gate is not None else "none"}
+
     def open(self) -> bool:
         """Whether the gate lets the pull act now (always, without a gate)."""
         return self.gate is None or self.gate.estimate()[0] in self.contact_gestures

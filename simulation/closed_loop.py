@@ -190,11 +190,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
-                         "reach_assist": {n: {"radius_m": p.assist.radius, "gain": p.assist.gain,
-                                              "max_step_rad": p.assist.max_step, "budget_steps": p.assist.budget,
-                                              "target_m": p.assist.target,
-                                              "gate": "recognised" if p.assist.gate is not None else "none"}
-                                          for n, p in policies.items() if p.assist is not None},
+                         "reach_assist": {n: p.assist.settings() for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,
                          "calibration": {role: loop_calibration(r)[1] for role, r in by_role.items()

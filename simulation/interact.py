@@ -84,9 +84,7 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
         "contact_delay_s": m["contact_delay_s"], "jerk_ratio": m["jerk_ratio"],
         "imputed": ep.imputed, "video": video,
         "reach_assist": None if policy.assist is None else {      # ours, not the paper's method: say when it acted
-            "radius_m": policy.assist.radius, "target_m": policy.assist.target,
-            "gate": "recognised" if policy.assist.gate is not None else "none",
-            "assisted_steps": ep.assisted, "gated_steps": ep.gated},
+            **policy.assist.settings(), "assisted_steps": ep.assisted, "gated_steps": ep.gated},
         **(meta or {}),
     }
     if out_dir is not None:

@@ -118,6 +118,8 @@ def test_gate_holds_the_pull_back_unless_the_recognised_gesture_touches():
     wave = ReachAssist(radius_m=0.25, gate=_Gate("hand_wave"))
     np.testing.assert_array_equal(wave(near, q), q)       # a waving hand is never reached into
     assert wave.steps == 0 and wave.gated == 1 and not wave.open()
+    assert wave.settings()["gate"] == "recognised" and ReachAssist(radius_m=0.25).settings() == {
+        "radius_m": 0.25, "gain": 0.2, "max_step_rad": 0.02, "budget_steps": None, "target_m": 0.0, "gate": "none"}
     shake = ReachAssist(radius_m=0.25, gate=_Gate("hand_shake"))
     assert not np.array_equal(shake(near, q), q) and shake.steps == 1 and shake.gated == 0
     # out of reach the gate is not consulted: nothing is counted as held back
