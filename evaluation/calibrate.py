@@ -7,7 +7,10 @@ parameter update), with ``samples`` posterior-predictive draws per anchor; by de
 over the horizon, is fitted to the errors of that mean (:func:`inference.calibration.fit_residual`;
 chosen on validation: as well covered as ``scale`` and as smooth as real motion); with
 ``method="scale"`` per-step, per-joint spread scales are moment-matched to them
-(:func:`inference.calibration.fit_spread`). Written to ``RUN/calibration.json``.
+(:func:`inference.calibration.fit_spread`). With ``heteroscedastic`` the residual error model is
+scaled, future by future and joint by joint, by a power of the model's own spread (fitted with it by
+likelihood on the same validation futures; 0 where the spread says nothing). Written to
+``RUN/calibration.json``.
 From then on :meth:`inference.trained.TrainedRun.predictor` applies it, so ``ibg
 evaluate``, ``ibg ppc`` and ``ibg interact`` report the calibrated predictive (and, in
 ``metrics.json`` / ``calibration.json``, the model's own under ``raw``). The test
@@ -25,9 +28,15 @@ from inference.trained import load_run
 
 from .protocol import ProtocolSpec, run_protocols
 
+#: the default of ``calibrate_run(heteroscedastic=...)`` and ``ibg calibrate``: the residual error model
+#: scaled, future by future, by a fitted power of the model's own spread (docs/evaluation.md
+#: "Wider where the model is unsure")
+HETEROSCEDASTIC = False
+
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
-                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None):
+                  every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
+                  heteroscedastic: bool = HETEROSCEDASTIC):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -50,7 +59,7 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     say = print if progress else (lambda *a, **k: None)
     tr = load_run(run)
     kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
-              collect=collect, say=say)
+              collect=collect, say=say, heteroscedastic=heteroscedastic)
     if tr.is_ensemble:       # each member on its own validation trials; the run's predictive is their mixture
         cals = []
         for i, m in enumerate(tr.member_runs):
@@ -60,7 +69,7 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     return _calibrate(tr, **kw)
 
 
-def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, collect, say):
+def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, collect, say, heteroscedastic):
     """One single fit's calibration (see :func:`calibrate_run`), written into its directory."""
     run = tr.path
     loop = collect is not None
@@ -92,7 +101,8 @@ def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, colle
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
             "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
     args = (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
-    cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info)
+    cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info,
+                                                                                           heteroscedastic=heteroscedastic)
     path = cal.save(tr.path, loop=loop)
     if method == "scale":
         say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "
@@ -100,5 +110,6 @@ def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, colle
     else:
         sd = np.sqrt(np.einsum("jhk,jhk->jh", cal.chol, cal.chol))
         say(f"wrote {path}: residual error model, std step 1 {sd[:, 0].mean():.3f} rad, "
-            f"step {sd.shape[1]} {sd[:, -1].mean():.3f} rad (mean over joints)")
+            f"step {sd.shape[1]} {sd[:, -1].mean():.3f} rad (mean over joints)"
+            + (f", times the model's own spread to the power {cal.info['spread_power']}" if heteroscedastic else ""))
     return cal

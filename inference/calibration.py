@@ -101,7 +101,11 @@ class ResidualCalibration:
     with ``tails=True``) each path is scaled by ``amplitude / sqrt(chi2_df / df)``: a
     multivariate t whose central 50 % and 90 % intervals both match the validation errors
     (heavier-tailed than a Gaussian). The model then contributes its mean, not its spread:
-    a post-hoc predictive, stated as such (``method = "residual"``)."""
+    a post-hoc predictive, stated as such (``method = "residual"``) -- unless ``info["spread_power"]
+    = a > 0`` (fitted by :func:`fit_residual` with ``heteroscedastic=True``): then each future's
+    error model is scaled, per joint, by ``(its own samples' sd / spread_ref) ** a`` (the geometric
+    mean over the steps of the ratio to the validation futures' median sd at that step): the model's
+    spread says *where* it is less sure, the validation errors say how much that is worth."""
 
     chol: np.ndarray
     info: dict = field(default_factory=dict)
@@ -131,7 +135,16 @@ class ResidualCalibration:
             w = rng.chisquare(float(df), size=samples.shape[:-2] + (1, J)) / float(df)
             eps = eps / np.sqrt(w)
         L = self.chol[:, :H, :H]                       # a leading block of a Cholesky factor is the block's
-        return m[None] + amp * np.einsum("jhk,...kj->...hj", L, eps)
+        dev = amp * np.einsum("jhk,...kj->...hj", L, eps)
+        if self.info.get("spread_power"):              # wider where the model itself is less sure
+            dev = dev * self.spread_factor(samples)[None, ..., None, :]
+        return m[None] + dev
+
+    def spread_factor(self, samples: np.ndarray) -> np.ndarray:
+        """``samples (S, ..., H, J)`` (the model's own) -> ``(..., J)``: how much wider than usual the
+        model's own spread is for this future, ``(geometric mean over steps of sd / spread_ref) **
+        spread_power``, clipped to ``[0.1, 10]`` (1 everywhere without ``spread_power``)."""
+        return _spread_factor(samples, self.info.get("spread_ref"), float(self.info.get("spread_power") or 0.0))
 
     def to_dict(self) -> dict:
         return {"schema": SCHEMA, "method": self.method,
@@ -223,25 +236,81 @@ def fit_spread(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None =
                                      **(info or {})})
 
 
-DFS = (2.5, 3.0, 4.0, 5.0, 7.0, 10.0, 20.0, 50.0)
+#: the heaviest tails :func:`fit_tails` fits: a t with fewer degrees of freedom has no finite mean,
+#: and with it neither the CRPS nor the energy score of its samples would be defined
+DF_MIN = 1.5
+#: beyond this many degrees of freedom the t is taken for the Gaussian it then nearly is
+DF_MAX = 200.0
+
+
+def _t_ratio(df: float | None) -> float:
+    """The ratio of the 90 % to the 50 % central half-width of a t with ``df`` degrees of freedom
+    (``None``: of the Gaussian, 2.44); it falls from 4.25 at 1.5 to the Gaussian's as ``df`` grows."""
+    from scipy import stats
+
+    d = stats.norm if df is None else stats.t(df)
+    return float(d.ppf(0.95) / d.ppf(0.75))
 
 
 def fit_tails(r: np.ndarray, sd: np.ndarray) -> tuple[float | None, float]:
     """``(df, amplitude)`` of a scaled t over the standardised errors ``r / sd`` (pooled):
-    ``df`` (None: Gaussian) from the ratio of their 90 % and 50 % central quantiles, the
-    amplitude so that the 90 % one matches. ``r (n, H, J)``, ``sd (H, J)``."""
-    from scipy import stats
+    ``df`` (None: Gaussian) solves "the t's ratio of its 90 % to its 50 % central half-width
+    is the errors' ratio of their 90 % to their 50 % absolute quantile", continuously in
+    ``[DF_MIN, DF_MAX]`` (clamped at the ends: a ratio below the t's at ``DF_MAX`` is
+    Gaussian); the amplitude then makes the 90 % one match. ``r (n, H, J)``, ``sd (H, J)``.
+
+    (Until 2026-12-24 ``df`` was the nearest of a grid that stopped at 2.5 degrees of
+    freedom; the errors of most ensemble members wanted heavier tails than that, and their
+    50 % interval came out wide: docs/evaluation.md "Tails as heavy as the errors'".)"""
+    from scipy import optimize, stats
 
     u = np.abs(r / np.maximum(sd, 1e-12)[None]).ravel()
     q50, q90 = np.quantile(u, [0.5, 0.9])
     ratio = q90 / max(q50, 1e-12)
-    cands = [(None, stats.norm)] + [(df, stats.t(df)) for df in DFS]
-    df, d = min(cands, key=lambda c: abs(c[1].ppf(0.95) / c[1].ppf(0.75) - ratio))
+    if ratio <= _t_ratio(DF_MAX):
+        df = None
+    elif ratio >= _t_ratio(DF_MIN):
+        df = DF_MIN
+    else:       # the ratio falls monotonically in df: one root in log df
+        ld = optimize.brentq(lambda x: _t_ratio(float(np.exp(x))) - ratio, np.log(DF_MIN), np.log(DF_MAX),
+                             xtol=1e-6)
+        df = float(np.exp(ld))
+    d = stats.norm if df is None else stats.t(df)
     return df, float(q90 / d.ppf(0.95))
 
 
+def _sample_sd(samples: np.ndarray) -> np.ndarray:
+    """``(S, ..., H, J)`` -> ``(..., H, J)``: the samples' standard deviation (ddof 1)."""
+    return np.sqrt(np.maximum(samples.var(0, ddof=1), 0.0))
+
+
+def _spread_factor(samples, ref, power: float) -> np.ndarray:
+    """See :meth:`ResidualCalibration.spread_factor`; ``ref (Hf, J)`` or None."""
+    shape = samples.shape[1:-2] + samples.shape[-1:]
+    if not power or ref is None or samples.shape[0] < 2:
+        return np.ones(shape)
+    ref = np.asarray(ref, float)
+    H = min(samples.shape[-2], len(ref))
+    sd = _sample_sd(samples)[..., :H, :]
+    rel = np.exp(np.mean(np.log(np.maximum(sd, 1e-12) / np.maximum(ref[:H], 1e-12)), axis=-2))
+    return np.clip(rel ** power, 0.1, 10.0)
+
+
+#: the exponents of the model's spread that :func:`fit_residual` chooses from (heteroscedastic)
+SPREAD_POWERS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
+
+
+def _t_loglik(r: np.ndarray, scale: np.ndarray, df: float | None) -> float:
+    """Sum of the log densities of ``r`` under a centred t (``df``; None: Gaussian) of ``scale``."""
+    from scipy import stats
+
+    d = stats.norm if df is None else stats.t(df)
+    return float(np.sum(d.logpdf(r / scale) - np.log(scale)))
+
+
 def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
-                 info: dict | None = None, tails: bool = True) -> ResidualCalibration:
+                 info: dict | None = None, tails: bool = True,
+                 heteroscedastic: bool = False) -> ResidualCalibration:
     """The error model of :class:`ResidualCalibration` from ``samples (S, N, H, J)`` and
     ``truth (N, H, J)``; only futures observed over the whole horizon are used. ``tails``:
     also fit a t's degrees of freedom and amplitude (:func:`fit_tails`), so that the 50 %
@@ -252,13 +321,27 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
     if full.sum() < 2:
         raise ValueError("the residual calibration needs at least 2 futures observed over the whole horizon")
     r = truth[full] - samples[:, full].mean(0)                                 # (n, H, J)
-    second = np.einsum("nhj,nkj->jhk", r, r) / len(r)                         # (J, H, H)
+
+    def model(k):       # the error model of the errors divided by each future's factor k (n, J)
+        rk = r / k[:, None, :]
+        second = np.einsum("nhj,nkj->jhk", rk, rk) / len(rk)                  # (J, H, H)
+        sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))            # (H, J)
+        df, amp = fit_tails(rk, sd) if tails else (None, 1.0)
+        loglik = _t_loglik(r, np.maximum(amp * sd[None] * k[:, None, :], 1e-12), df)
+        return loglik, second, df, amp
+
+    extra, k = {}, np.ones((len(r), J))
+    if heteroscedastic:
+        ref = np.median(_sample_sd(samples[:, full]), axis=0)                  # (H, J)
+        fits = [(a, _spread_factor(samples[:, full], ref, a)) for a in SPREAD_POWERS]
+        scored = [(model(kk)[0], a, kk) for a, kk in fits]
+        _, a, k = max(scored, key=lambda x: x[0])
+        extra = {"spread_power": a, "spread_ref": ref.tolist(),
+                 "spread_power_loglik": {str(b): round(ll, 1) for ll, b, _ in scored}}
+    _, second, df, amp = model(k)
     jitter = 1e-9 * np.trace(second, axis1=1, axis2=2)[:, None, None] / H + 1e-12
     chol = np.linalg.cholesky(second + jitter * np.eye(H))
-    extra = {}
     if tails:
-        sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))           # (H, J)
-        df, amp = fit_tails(r, sd)
-        extra = {"df": df, "amplitude": amp}
+        extra.update({"df": df, "amplitude": amp})
     return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **extra,
                                       **(info or {})})

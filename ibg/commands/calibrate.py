@@ -19,6 +19,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="residual (default): samples replaced by a Gaussian error model around their mean, correlated "
                         "over the horizon (smooth samples); scale: the model's samples widened or narrowed per step "
                         "and joint")
+    p.add_argument("--heteroscedastic", action=argparse.BooleanOptionalAction, default=None,
+                   help="residual: scale the error model of each future by a power of the model's own spread "
+                        "there (fitted with it on the same trials; 0 where the spread tells nothing), so the "
+                        "predictive is wider where the model is less sure (default: "
+                        "evaluation.calibrate.HETEROSCEDASTIC)")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
@@ -38,6 +43,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.loop:          # the simulator is loaded only for the closed loop's calibration
         from simulation.predictive import loop_probes as collect
 
+    from evaluation.calibrate import HETEROSCEDASTIC
+
+    het = HETEROSCEDASTIC if args.heteroscedastic is None else args.heteroscedastic
     calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet, collect=collect)
+                  progress=not args.quiet, collect=collect, heteroscedastic=het)
     return 0

@@ -126,6 +126,83 @@ def test_heavy_tailed_errors_get_a_t_error_model():
     assert back.info["df"] == heavy.info["df"] and back.info["amplitude"] == heavy.info["amplitude"]
 
 
+def test_tails_heavier_than_any_former_grid_point_are_fitted():
+    """Errors from a t with 1.8 degrees of freedom (heavier than the 2.5 at which the former grid of
+    candidates stopped): the fitted df is near 1.8, and on fresh futures of the same world both
+    the 50 % and the 90 % interval cover nominally; a t clamped at 2.5 with its amplitude matched at
+    90 % covers too much at 50 %."""
+    from scipy import stats
+
+    from inference.calibration import DF_MIN, _t_ratio, fit_residual, fit_tails
+
+    assert _t_ratio(DF_MIN) > _t_ratio(2.5) > _t_ratio(None)
+    rng = np.random.default_rng(11)
+    H, J, S = 20, 2, 60
+
+    def world(n):
+        t = np.arange(1, H + 1)[None, :, None] / H
+        mu = rng.normal(size=(n, 1, J))
+        truth = mu + rng.standard_t(1.8, size=(n, 1, J)) * t
+        return mu[None] + 1e-4 * rng.normal(size=(S, n, H, J)), truth
+
+    fit_s, fit_y = world(4000)
+    cal = fit_residual(fit_s, fit_y)
+    assert 1.5 <= cal.info["df"] <= 2.2
+    s, y = world(2000)
+    ref50, ref90 = finite_sample_coverage(0.5, S), finite_sample_coverage(0.9, S)
+    cov = {lv: M.central_interval_coverage(cal.apply(s, rng=np.random.default_rng(2)), y, lv)["overall"]
+           for lv in (0.5, 0.9)}
+    assert abs(cov[0.5] - ref50) < 0.04 and abs(cov[0.9] - ref90) < 0.03
+    # the former grid's heaviest t, amplitude matched at 90 %: too wide in the middle
+    r = fit_y - fit_s.mean(0)
+    sd = np.sqrt((r ** 2).mean(0))
+    u = np.abs(r / sd).ravel()
+    amp25 = np.quantile(u, 0.9) / stats.t(2.5).ppf(0.95)
+    clamped = type(cal)(cal.chol, {**cal.info, "df": 2.5, "amplitude": amp25})
+    wide50 = M.central_interval_coverage(clamped.apply(s, rng=np.random.default_rng(2)), y, 0.5)["overall"]
+    assert wide50 > cov[0.5] + 0.03
+    # the ends clamp: errors no heavier than a Gaussian's give the Gaussian, a Cauchy's the floor
+    g = rng.normal(size=(5000, 1, 1))
+    assert fit_tails(g, np.ones((1, 1)))[0] is None or fit_tails(g, np.ones((1, 1)))[0] > 50
+    assert fit_tails(rng.standard_cauchy(size=(5000, 1, 1)), np.ones((1, 1)))[0] == DF_MIN
+
+
+def test_a_heteroscedastic_error_model_follows_the_models_own_spread():
+    """Futures whose error size varies and whose samples' spread knows it (the spread proportional to
+    the error's scale, but 5x too small): the homoscedastic error model gives every future the same
+    width; the heteroscedastic one fits a power of the model's spread near 1, covers nominally at 50 %
+    and 90 % on fresh futures, has a lower CRPS, and ignores a spread that carries no information."""
+    from inference.calibration import calibration_from_dict, fit_residual
+    from evaluation.scores import crps
+
+    rng = np.random.default_rng(21)
+    H, J, S = 20, 2, 40
+
+    def world(n, informative=True):
+        t = np.arange(1, H + 1)[None, :, None] / H
+        mu = rng.normal(size=(n, 1, J))
+        size = np.exp(rng.normal(0.0, 0.6, size=(n, 1, J)))                  # each future's error scale
+        truth = mu + size * t * rng.normal(size=(n, 1, J))
+        told = size if informative else np.exp(rng.normal(0.0, 0.6, size=(n, 1, J)))
+        samples = mu[None] + 0.2 * told[None] * t * rng.normal(size=(S, n, H, J))
+        return samples, truth
+
+    fit_s, fit_y = world(1500)
+    homo, het = fit_residual(fit_s, fit_y), fit_residual(fit_s, fit_y, heteroscedastic=True)
+    assert 0.75 <= het.info["spread_power"] <= 1.25 and "spread_power" not in homo.info
+    s, y = world(1000)
+    ref50, ref90 = finite_sample_coverage(0.5, S), finite_sample_coverage(0.9, S)
+    a, b = het.apply(s, rng=np.random.default_rng(3)), homo.apply(s, rng=np.random.default_rng(3))
+    for lv, ref in ((0.5, ref50), (0.9, ref90)):
+        assert abs(M.central_interval_coverage(a, y, lv)["overall"] - ref) < 0.03
+    assert crps(a, y)["mean"] < 0.95 * crps(b, y)["mean"]
+    back = calibration_from_dict(json.loads(json.dumps(het.to_dict())))
+    assert np.allclose(back.apply(s, rng=np.random.default_rng(3)), a)
+    # a spread that says nothing about the error: no power is chosen
+    n_s, n_y = world(1500, informative=False)
+    assert fit_residual(n_s, n_y, heteroscedastic=True).info["spread_power"] <= 0.25
+
+
 def test_an_unknown_calibration_method_is_named(tmp_path):
     (tmp_path / "calibration.json").write_text(json.dumps({"schema": "ibg.calibration/1", "method": "magic"}))
     with pytest.raises(RunError, match="unknown calibration method 'magic'"):
