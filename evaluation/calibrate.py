@@ -31,7 +31,7 @@ from .protocol import ProtocolSpec, run_protocols
 #: the default of ``calibrate_run(heteroscedastic=...)`` and ``ibg calibrate``: the residual error model
 #: scaled, future by future, by a fitted power of the model's own spread (docs/evaluation.md
 #: "Wider where the model is unsure")
-HETEROSCEDASTIC = False
+HETEROSCEDASTIC = True
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
