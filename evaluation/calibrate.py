@@ -32,11 +32,14 @@ from .protocol import ProtocolSpec, run_protocols
 #: scaled, future by future, by a fitted power of the model's own spread (docs/evaluation.md
 #: "Wider where the model is unsure")
 HETEROSCEDASTIC = True
+#: ... and ``step_quantiles``: each horizon step's deviations mapped onto the validation errors' quantiles
+#: at that step (inference.calibration.fit_residual)
+STEP_QUANTILES = False
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
-                  heteroscedastic: bool = HETEROSCEDASTIC):
+                  heteroscedastic: bool = HETEROSCEDASTIC, step_quantiles: bool = STEP_QUANTILES):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -59,7 +62,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     say = print if progress else (lambda *a, **k: None)
     tr = load_run(run)
     kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
-              collect=collect, say=say, heteroscedastic=heteroscedastic)
+              collect=collect, say=say, heteroscedastic=heteroscedastic,
+              step_quantiles=step_quantiles)
     if tr.is_ensemble:       # each member on its own validation trials; the run's predictive is their mixture
         cals = []
         for i, m in enumerate(tr.member_runs):
@@ -69,7 +73,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     return _calibrate(tr, **kw)
 
 
-def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, collect, say, heteroscedastic):
+def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, collect, say, heteroscedastic,
+               step_quantiles):
     """One single fit's calibration (see :func:`calibrate_run`), written into its directory."""
     run = tr.path
     loop = collect is not None
@@ -102,7 +107,8 @@ def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, colle
             "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
     args = (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
     cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info,
-                                                                                           heteroscedastic=heteroscedastic)
+                                                                                           heteroscedastic=heteroscedastic,
+                                                                                           step_quantiles=step_quantiles)
     path = cal.save(tr.path, loop=loop)
     if method == "scale":
         say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "

@@ -136,6 +136,8 @@ class ResidualCalibration:
             eps = eps / np.sqrt(w)
         L = self.chol[:, :H, :H]                       # a leading block of a Cholesky factor is the block's
         dev = amp * np.einsum("jhk,...kj->...hj", L, eps)
+        if self.info.get("step_quantiles"):           # each step's deviations onto its validation quantiles
+            dev = _map_steps(dev / amp, self.chol, self.info["step_quantiles"])
         if self.info.get("spread_power"):              # wider where the model itself is less sure
             dev = dev * self.spread_factor(samples)[None, ..., None, :]
         return m[None] + dev
@@ -296,6 +298,49 @@ def _spread_factor(samples, ref, power: float) -> np.ndarray:
     return np.clip(rel ** power, 0.1, 10.0)
 
 
+#: the probabilities at which :func:`fit_residual` (``step_quantiles``) matches each step's absolute
+#: standardised deviation to the validation errors'
+STEP_PROBS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 0.98)
+#: ... with the errors' quantiles averaged over this many neighbouring steps (1: none; each step's own: a
+#: step whose sd is inflated by a few large errors would otherwise borrow its neighbours' shape)
+STEP_SMOOTH = 1
+
+
+def _fit_step_quantiles(rk: np.ndarray, sd: np.ndarray, df: float | None, amp: float) -> dict:
+    """Per horizon step, the quantiles of ``|rk| / sd`` (pooled over futures and joints, averaged over
+    :data:`STEP_SMOOTH` neighbouring steps) at :data:`STEP_PROBS`, beside those of the fitted
+    ``amp * |t_df|`` (the model's): the knots of a monotone map from one to the other."""
+    from scipy import stats
+
+    d = stats.norm if df is None else stats.t(df)
+    probs = np.asarray(STEP_PROBS)
+    model = amp * d.ppf((1 + probs) / 2)
+    u = np.abs(rk) / np.maximum(sd, 1e-12)[None]                                # (n, H, J)
+    errs = np.quantile(np.moveaxis(u, 1, 0).reshape(u.shape[1], -1), probs, axis=1).T   # (H, P)
+    errs = np.maximum.accumulate(_smooth(errs, STEP_SMOOTH), axis=1)              # monotone in p
+    return {"p": probs.tolist(), "model": model.tolist(), "errors": errs.tolist()}
+
+
+def _map_steps(dev: np.ndarray, chol: np.ndarray, q: dict) -> np.ndarray:
+    """``dev (S, ..., H, J)``: deviations of the error model before its amplitude -> the same, each value's
+    ``|dev| / sd`` moved from the model's quantile to the validation errors' at that step (piecewise
+    linear between the knots, through the origin below the first, with the last slope above the last:
+    monotone, so a path keeps its order and its smoothness), times ``sd``."""
+    sd = np.sqrt(np.einsum("jhk,jhk->hj", chol, chol))                           # (Hf, J)
+    x = np.asarray(q["model"], float) / float(q.get("amplitude", 1.0) or 1.0)
+    y = np.asarray(q["errors"], float)
+    H = dev.shape[-2]
+    out = np.empty_like(dev)
+    for h in range(H):
+        yh = y[min(h, len(y) - 1)]
+        a = np.abs(dev[..., h, :]) / np.maximum(sd[h], 1e-12)
+        slope = (yh[-1] - yh[-2]) / max(x[-1] - x[-2], 1e-12)
+        v = np.where(a <= x[0], a * yh[0] / max(x[0], 1e-12),
+                     np.where(a >= x[-1], yh[-1] + (a - x[-1]) * slope, np.interp(a, x, yh)))
+        out[..., h, :] = np.sign(dev[..., h, :]) * v * sd[h]
+    return out
+
+
 #: the exponents of the model's spread that :func:`fit_residual` chooses from (heteroscedastic)
 SPREAD_POWERS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5)
 
@@ -310,11 +355,15 @@ def _t_loglik(r: np.ndarray, scale: np.ndarray, df: float | None) -> float:
 
 def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None, *,
                  info: dict | None = None, tails: bool = True,
-                 heteroscedastic: bool = False) -> ResidualCalibration:
+                 heteroscedastic: bool = False, step_quantiles: bool = False) -> ResidualCalibration:
     """The error model of :class:`ResidualCalibration` from ``samples (S, N, H, J)`` and
     ``truth (N, H, J)``; only futures observed over the whole horizon are used. ``tails``:
     also fit a t's degrees of freedom and amplitude (:func:`fit_tails`), so that the 50 %
-    and the 90 % intervals both match; ``False``: Gaussian, second moments only."""
+    and the 90 % intervals both match; ``False``: Gaussian, second moments only.
+    ``heteroscedastic``: each future's error model scaled by a power of the model's own spread
+    (:class:`ResidualCalibration`). ``step_quantiles``: then, step by step, the deviations' sizes
+    mapped monotonically onto the validation errors' quantiles at that step (:data:`STEP_PROBS`),
+    so that every central interval matches at every step, not only the 50 % and 90 % pooled."""
     samples, truth, mask = _checked(samples, truth, mask)
     full = mask.all(1)
     N, H, J = truth.shape
@@ -343,5 +392,9 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
     chol = np.linalg.cholesky(second + jitter * np.eye(H))
     if tails:
         extra.update({"df": df, "amplitude": amp})
+    if step_quantiles:
+        sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))
+        extra["step_quantiles"] = {**_fit_step_quantiles(r / k[:, None, :], sd, df if tails else None, amp),
+                                   "amplitude": amp}
     return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **extra,
                                       **(info or {})})

@@ -24,6 +24,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "there (fitted with it on the same trials; 0 where the spread tells nothing), so the "
                         "predictive is wider where the model is less sure (default: "
                         "evaluation.calibrate.HETEROSCEDASTIC)")
+    p.add_argument("--step-quantiles", action=argparse.BooleanOptionalAction, default=None,
+                   help="residual: then map each horizon step's deviations monotonically onto the calibration "
+                        "errors' quantiles at that step, so that every central interval matches at every step "
+                        "(default: evaluation.calibrate.STEP_QUANTILES)")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
@@ -43,9 +47,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.loop:          # the simulator is loaded only for the closed loop's calibration
         from simulation.predictive import loop_probes as collect
 
-    from evaluation.calibrate import HETEROSCEDASTIC
+    from evaluation.calibrate import HETEROSCEDASTIC, STEP_QUANTILES
 
     het = HETEROSCEDASTIC if args.heteroscedastic is None else args.heteroscedastic
+    sq = STEP_QUANTILES if args.step_quantiles is None else args.step_quantiles
     calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet, collect=collect, heteroscedastic=het)
+                  progress=not args.quiet, collect=collect, heteroscedastic=het,
+                  step_quantiles=sq)
     return 0

@@ -203,6 +203,40 @@ def test_a_heteroscedastic_error_model_follows_the_models_own_spread():
     assert fit_residual(n_s, n_y, heteroscedastic=True).info["spread_power"] <= 0.25
 
 
+def test_step_quantiles_match_every_step_where_the_error_shape_changes_over_the_horizon():
+    """Errors heavy-tailed (a t with 3 degrees of freedom) at the first steps and Gaussian from step 8 on:
+    one t for the whole horizon covers too much at 50 % early and too little late; mapped step by step
+    onto the errors' own quantiles, every step covers nominally at 50 % and 90 % on fresh futures, and a
+    sampled path keeps its order (the map is monotone)."""
+    from inference.calibration import calibration_from_dict, fit_residual
+
+    rng = np.random.default_rng(8)
+    H, J, S = 20, 2, 60
+
+    def world(n):
+        t = np.arange(1, H + 1)[None, :, None] / H
+        mu = rng.normal(size=(n, 1, J))
+        w = np.clip(1 - np.arange(H) / 8, 0, 1)[None, :, None]
+        e = w * rng.standard_t(3, size=(n, H, J)) + (1 - w) * rng.normal(size=(n, H, J))
+        return mu[None] + 1e-4 * rng.normal(size=(S, n, H, J)), mu + (0.3 * t + 0.05) * e
+
+    fit_s, fit_y = world(2000)
+    one, steps = fit_residual(fit_s, fit_y), fit_residual(fit_s, fit_y, step_quantiles=True)
+    s, y = world(1500)
+    ref50, ref90 = finite_sample_coverage(0.5, S), finite_sample_coverage(0.9, S)
+    a = steps.apply(s, rng=np.random.default_rng(4))
+    b = one.apply(s, rng=np.random.default_rng(4))
+    for lv, ref in ((0.5, ref50), (0.9, ref90)):
+        per_step = np.asarray(M.central_interval_coverage(a, y, lv)["per_step"])
+        assert np.all(np.abs(per_step - ref) < 0.04), (lv, per_step)
+    before = np.asarray(M.central_interval_coverage(b, y, 0.5)["per_step"])
+    assert before[0] > ref50 + 0.05 and before[-1] < ref50 - 0.02
+    # the same draws, mapped: the order of the paths at every step and joint is kept
+    assert np.array_equal(np.argsort(a[:, 0], axis=0), np.argsort(b[:, 0], axis=0))
+    back = calibration_from_dict(json.loads(json.dumps(steps.to_dict())))
+    assert np.allclose(back.apply(s, rng=np.random.default_rng(4)), a)
+
+
 def test_an_unknown_calibration_method_is_named(tmp_path):
     (tmp_path / "calibration.json").write_text(json.dumps({"schema": "ibg.calibration/1", "method": "magic"}))
     with pytest.raises(RunError, match="unknown calibration method 'magic'"):
