@@ -28,10 +28,14 @@ from inference.trained import load_run
 
 from .protocol import ProtocolSpec, run_protocols
 
-#: the default of ``calibrate_run(heteroscedastic=...)`` and ``ibg calibrate``: the residual error model
+#: the default of ``calibrate_run(heteroscedastic=None)`` and ``ibg calibrate``: the residual error model
 #: scaled, future by future, by a fitted power of the model's own spread (docs/evaluation.md
-#: "Wider where the model is unsure")
+#: "Wider where the model is unsure": chosen on validation splits open loop) ...
 HETEROSCEDASTIC = True
+#: ... and for the closed loop's calibration (``collect``, ``ibg calibrate --loop``), where it was not
+#: better on the same splits (the loop's errors are where the robot drove itself, which the model's
+#: spread does not know)
+HETEROSCEDASTIC_LOOP = False
 #: ... and ``step_quantiles``: each horizon step's deviations mapped onto the validation errors' quantiles
 #: at that step (inference.calibration.fit_residual)
 STEP_QUANTILES = False
@@ -39,7 +43,7 @@ STEP_QUANTILES = False
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
-                  heteroscedastic: bool = HETEROSCEDASTIC, step_quantiles: bool = STEP_QUANTILES):
+                  heteroscedastic: bool | None = None, step_quantiles: bool = STEP_QUANTILES):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -60,6 +64,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     if method not in CALIBRATIONS:
         raise ValueError(f"method must be one of {sorted(CALIBRATIONS)}, got {method!r}")
     say = print if progress else (lambda *a, **k: None)
+    if heteroscedastic is None:
+        heteroscedastic = HETEROSCEDASTIC_LOOP if collect is not None else HETEROSCEDASTIC
     tr = load_run(run)
     kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
               collect=collect, say=say, heteroscedastic=heteroscedastic,

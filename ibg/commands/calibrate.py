@@ -22,8 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--heteroscedastic", action=argparse.BooleanOptionalAction, default=None,
                    help="residual: scale the error model of each future by a power of the model's own spread "
                         "there (fitted with it on the same trials; 0 where the spread tells nothing), so the "
-                        "predictive is wider where the model is less sure (default: "
-                        "evaluation.calibrate.HETEROSCEDASTIC)")
+                        "predictive is wider where the model is less sure (default: on, but off with --loop: "
+                        "evaluation.calibrate.HETEROSCEDASTIC, HETEROSCEDASTIC_LOOP)")
     p.add_argument("--step-quantiles", action=argparse.BooleanOptionalAction, default=None,
                    help="residual: then map each horizon step's deviations monotonically onto the calibration "
                         "errors' quantiles at that step, so that every central interval matches at every step "
@@ -47,11 +47,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.loop:          # the simulator is loaded only for the closed loop's calibration
         from simulation.predictive import loop_probes as collect
 
-    from evaluation.calibrate import HETEROSCEDASTIC, STEP_QUANTILES
+    from evaluation.calibrate import STEP_QUANTILES
 
-    het = HETEROSCEDASTIC if args.heteroscedastic is None else args.heteroscedastic
     sq = STEP_QUANTILES if args.step_quantiles is None else args.step_quantiles
     calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet, collect=collect, heteroscedastic=het,
+                  progress=not args.quiet, collect=collect, heteroscedastic=args.heteroscedastic,
                   step_quantiles=sq)
     return 0

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 from pathlib import Path
 
@@ -180,6 +181,8 @@ def test_closed_loop_and_calibration_act_through_the_members(ensemble_run, tmp_p
     cal = save_hri(InteractionDataset(list(synth_human_robot(seed=41, scale=0.1))[:2]), tmp_path / "cal.npz")
     calibrate_run(run, hri=str(cal), samples=4, every=20, progress=False)      # smoke data hold no validation trials
     assert (run / "calibration.json").exists() and (member_dir(run, 1) / "calibration.json").exists()
+    stored = json.loads((run / "calibration.json").read_text())
+    assert "spread_power" in stored and "spread_ref" in stored          # heteroscedastic by default (open loop)
     test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:1]), tmp_path / "test.npz")
     res = closed_loop([run], str(test), tmp_path / "cl", methods=("hme",), fit_missing=False, progress=False,
                       videos=False, figures=False, predictive_samples=0, starts=("home",))
