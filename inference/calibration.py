@@ -377,7 +377,7 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
         sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))            # (H, J)
         df, amp = fit_tails(rk, sd) if tails else (None, 1.0)
         loglik = _t_loglik(r, np.maximum(amp * sd[None] * k[:, None, :], 1e-12), df)
-        return loglik, second, df, amp
+        return loglik, second, sd, df, amp
 
     extra, k = {}, np.ones((len(r), J))
     if heteroscedastic:
@@ -387,13 +387,12 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
         _, a, k = max(scored, key=lambda x: x[0])
         extra = {"spread_power": a, "spread_ref": ref.tolist(),
                  "spread_power_loglik": {str(b): round(ll, 1) for ll, b, _ in scored}}
-    _, second, df, amp = model(k)
+    _, second, sd, df, amp = model(k)
     jitter = 1e-9 * np.trace(second, axis1=1, axis2=2)[:, None, None] / H + 1e-12
     chol = np.linalg.cholesky(second + jitter * np.eye(H))
     if tails:
         extra.update({"df": df, "amplitude": amp})
     if step_quantiles:
-        sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))
         extra["step_quantiles"] = {**_fit_step_quantiles(r / k[:, None, :], sd, df if tails else None, amp),
                                    "amplitude": amp}
     return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **extra,
