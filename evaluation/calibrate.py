@@ -37,13 +37,14 @@ HETEROSCEDASTIC = True
 #: spread does not know)
 HETEROSCEDASTIC_LOOP = False
 #: ... and ``step_quantiles``: each horizon step's deviations mapped onto the validation errors' quantiles
-#: at that step (inference.calibration.fit_residual)
-STEP_QUANTILES = False
+#: at that step (inference.calibration.fit_residual; docs/evaluation.md "Every step its own quantiles": chosen
+#: on validation splits open loop, not measured in the loop, where it stays off)
+STEP_QUANTILES = True
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
-                  heteroscedastic: bool | None = None, step_quantiles: bool = STEP_QUANTILES):
+                  heteroscedastic: bool | None = None, step_quantiles: bool | None = None):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -66,6 +67,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     say = print if progress else (lambda *a, **k: None)
     if heteroscedastic is None:
         heteroscedastic = HETEROSCEDASTIC_LOOP if collect is not None else HETEROSCEDASTIC
+    if step_quantiles is None:
+        step_quantiles = STEP_QUANTILES and collect is None
     tr = load_run(run)
     kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
               collect=collect, say=say, heteroscedastic=heteroscedastic,

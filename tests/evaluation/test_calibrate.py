@@ -78,6 +78,7 @@ def test_the_closed_loop_gets_its_own_calibration(tmp_path, smoke_run):
     stored = json.loads((run / LOOP_FILE).read_text())
     assert stored["setting"] == "closed_loop" and stored["method"] == "residual"
     assert "spread_power" not in stored        # the loop's calibration is homoscedastic by default (HETEROSCEDASTIC_LOOP)
+    assert "step_quantiles" not in stored
     assert not (run / "calibration.json").exists()
     tr = load_run(run)
     assert tr.loop_calibration is not None and tr.calibration is None

@@ -183,6 +183,7 @@ def test_closed_loop_and_calibration_act_through_the_members(ensemble_run, tmp_p
     assert (run / "calibration.json").exists() and (member_dir(run, 1) / "calibration.json").exists()
     stored = json.loads((run / "calibration.json").read_text())
     assert "spread_power" in stored and "spread_ref" in stored          # heteroscedastic by default (open loop)
+    assert "step_quantiles" in stored                                   # and mapped step by step
     test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:1]), tmp_path / "test.npz")
     res = closed_loop([run], str(test), tmp_path / "cl", methods=("hme",), fit_missing=False, progress=False,
                       videos=False, figures=False, predictive_samples=0, starts=("home",))
