@@ -262,8 +262,8 @@ def fit_tails(r: np.ndarray, sd: np.ndarray) -> tuple[float | None, float]:
     Gaussian); the amplitude then makes the 90 % one match. ``r (n, H, J)``, ``sd (H, J)``.
 
     (Until 2026-12-24 ``df`` was the nearest of a grid that stopped at 2.5 degrees of
-    freedom; the errors of most ensemble members wanted heavier tails than that, and their
-    50 % interval came out wide: docs/evaluation.md "Tails as heavy as the errors'".)"""
+    freedom, where half the members of the held-out runs sat; solving for it changed their coverage by
+    less than 0.01: docs/evaluation.md "Tails as heavy as the errors'".)"""
     from scipy import optimize, stats
 
     u = np.abs(r / np.maximum(sd, 1e-12)[None]).ravel()
