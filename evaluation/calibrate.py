@@ -38,8 +38,10 @@ HETEROSCEDASTIC = True
 HETEROSCEDASTIC_LOOP = False
 #: ... and ``step_quantiles``: each horizon step's deviations mapped onto the validation errors' quantiles
 #: at that step (inference.calibration.fit_residual; docs/evaluation.md "Every step its own quantiles": chosen
-#: on validation splits open loop, not measured in the loop, where it stays off)
+#: on validation splits open loop) ...
 STEP_QUANTILES = True
+#: ... and for the closed loop's calibration, where it was not measured
+STEP_QUANTILES_LOOP = False
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
@@ -64,11 +66,15 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
     if method not in CALIBRATIONS:
         raise ValueError(f"method must be one of {sorted(CALIBRATIONS)}, got {method!r}")
+    if method == "scale" and (heteroscedastic or step_quantiles):
+        raise ValueError("--heteroscedastic and --step-quantiles shape the residual error model; --method scale has "
+                         "none (use --method residual, or leave them unset)")
     say = print if progress else (lambda *a, **k: None)
+    loop = collect is not None
     if heteroscedastic is None:
-        heteroscedastic = HETEROSCEDASTIC_LOOP if collect is not None else HETEROSCEDASTIC
+        heteroscedastic = HETEROSCEDASTIC_LOOP if loop else HETEROSCEDASTIC
     if step_quantiles is None:
-        step_quantiles = STEP_QUANTILES and collect is None
+        step_quantiles = STEP_QUANTILES_LOOP if loop else STEP_QUANTILES
     tr = load_run(run)
     kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
               collect=collect, say=say, heteroscedastic=heteroscedastic,
@@ -115,9 +121,10 @@ def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, colle
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
             "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
     args = (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
-    cal = fit_spread(*args, smooth=smooth, info=info) if method == "scale" else fit_residual(*args, info=info,
-                                                                                           heteroscedastic=heteroscedastic,
-                                                                                           step_quantiles=step_quantiles)
+    if method == "scale":
+        cal = fit_spread(*args, smooth=smooth, info=info)
+    else:
+        cal = fit_residual(*args, info=info, heteroscedastic=heteroscedastic, step_quantiles=step_quantiles)
     path = cal.save(tr.path, loop=loop)
     if method == "scale":
         say(f"wrote {path}: spread scales {cal.scale.min():.2f} .. {cal.scale.max():.2f} "

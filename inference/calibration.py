@@ -135,9 +135,11 @@ class ResidualCalibration:
             w = rng.chisquare(float(df), size=samples.shape[:-2] + (1, J)) / float(df)
             eps = eps / np.sqrt(w)
         L = self.chol[:, :H, :H]                       # a leading block of a Cholesky factor is the block's
-        dev = amp * np.einsum("jhk,...kj->...hj", L, eps)
+        dev = np.einsum("jhk,...kj->...hj", L, eps)
         if self.info.get("step_quantiles"):           # each step's deviations onto its validation quantiles
-            dev = _map_steps(dev / amp, self.chol, self.info["step_quantiles"])
+            dev = _map_steps(dev, self.chol, self.info["step_quantiles"])
+        else:
+            dev = amp * dev
         if self.info.get("spread_power"):              # wider where the model itself is less sure
             dev = dev * self.spread_factor(samples)[None, ..., None, :]
         return m[None] + dev
@@ -306,15 +308,15 @@ STEP_PROBS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 0.9
 STEP_SMOOTH = 1
 
 
-def _fit_step_quantiles(rk: np.ndarray, sd: np.ndarray, df: float | None, amp: float) -> dict:
+def _fit_step_quantiles(rk: np.ndarray, sd: np.ndarray, df: float | None) -> dict:
     """Per horizon step, the quantiles of ``|rk| / sd`` (pooled over futures and joints, averaged over
-    :data:`STEP_SMOOTH` neighbouring steps) at :data:`STEP_PROBS`, beside those of the fitted
-    ``amp * |t_df|`` (the model's): the knots of a monotone map from one to the other."""
+    :data:`STEP_SMOOTH` neighbouring steps) at :data:`STEP_PROBS`, beside those of ``|t_df|`` (the
+    error model's standardised deviation; None: Gaussian): the knots of a monotone map from one to the other."""
     from scipy import stats
 
     d = stats.norm if df is None else stats.t(df)
     probs = np.asarray(STEP_PROBS)
-    model = amp * d.ppf((1 + probs) / 2)
+    model = d.ppf((1 + probs) / 2)
     u = np.abs(rk) / np.maximum(sd, 1e-12)[None]                                # (n, H, J)
     errs = np.quantile(np.moveaxis(u, 1, 0).reshape(u.shape[1], -1), probs, axis=1).T   # (H, P)
     errs = np.maximum.accumulate(_smooth(errs, STEP_SMOOTH), axis=1)              # monotone in p
@@ -322,12 +324,12 @@ def _fit_step_quantiles(rk: np.ndarray, sd: np.ndarray, df: float | None, amp: f
 
 
 def _map_steps(dev: np.ndarray, chol: np.ndarray, q: dict) -> np.ndarray:
-    """``dev (S, ..., H, J)``: deviations of the error model before its amplitude -> the same, each value's
-    ``|dev| / sd`` moved from the model's quantile to the validation errors' at that step (piecewise
-    linear between the knots, through the origin below the first, with the last slope above the last:
-    monotone, so a path keeps its order and its smoothness), times ``sd``."""
+    """``dev (S, ..., H, J)``: deviations of the error model before its amplitude (``L eps / sqrt(w)``) ->
+    the same, each value's ``|dev| / sd`` moved from the model's quantile to the validation errors' at that
+    step (piecewise linear between the knots, through the origin below the first, with the last slope above
+    the last: monotone, so a path keeps its order and its smoothness), times ``sd``."""
     sd = np.sqrt(np.einsum("jhk,jhk->hj", chol, chol))                           # (Hf, J)
-    x = np.asarray(q["model"], float) / float(q.get("amplitude", 1.0) or 1.0)
+    x = np.asarray(q["model"], float)
     y = np.asarray(q["errors"], float)
     H = dev.shape[-2]
     out = np.empty_like(dev)
@@ -376,24 +378,26 @@ def fit_residual(samples: np.ndarray, truth: np.ndarray, mask: np.ndarray | None
         second = np.einsum("nhj,nkj->jhk", rk, rk) / len(rk)                  # (J, H, H)
         sd = np.sqrt(np.maximum(np.einsum("jhh->hj", second), 0.0))            # (H, J)
         df, amp = fit_tails(rk, sd) if tails else (None, 1.0)
-        loglik = _t_loglik(r, np.maximum(amp * sd[None] * k[:, None, :], 1e-12), df)
-        return loglik, second, sd, df, amp
+        return second, sd, df, amp
+
+    def loglik(k):      # the errors' likelihood under the error model of factor k
+        _, sd, df, amp = model(k)
+        return _t_loglik(r, np.maximum(amp * sd[None] * k[:, None, :], 1e-12), df)
 
     extra, k = {}, np.ones((len(r), J))
     if heteroscedastic:
         ref = np.median(_sample_sd(samples[:, full]), axis=0)                  # (H, J)
         fits = [(a, _spread_factor(samples[:, full], ref, a)) for a in SPREAD_POWERS]
-        scored = [(model(kk)[0], a, kk) for a, kk in fits]
+        scored = [(loglik(kk), a, kk) for a, kk in fits]
         _, a, k = max(scored, key=lambda x: x[0])
         extra = {"spread_power": a, "spread_ref": ref.tolist(),
                  "spread_power_loglik": {str(b): round(ll, 1) for ll, b, _ in scored}}
-    _, second, sd, df, amp = model(k)
+    second, sd, df, amp = model(k)
     jitter = 1e-9 * np.trace(second, axis1=1, axis2=2)[:, None, None] / H + 1e-12
     chol = np.linalg.cholesky(second + jitter * np.eye(H))
     if tails:
         extra.update({"df": df, "amplitude": amp})
     if step_quantiles:
-        extra["step_quantiles"] = {**_fit_step_quantiles(r / k[:, None, :], sd, df if tails else None, amp),
-                                   "amplitude": amp}
+        extra["step_quantiles"] = _fit_step_quantiles(r / k[:, None, :], sd, df)
     return ResidualCalibration(chol, {"samples": int(samples.shape[0]), "futures": int(full.sum()), **extra,
                                       **(info or {})})

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--step-quantiles", action=argparse.BooleanOptionalAction, default=None,
                    help="residual: then map each horizon step's deviations monotonically onto the calibration "
                         "errors' quantiles at that step, so that every central interval matches at every step "
-                        "(default: on, but off with --loop: evaluation.calibrate.STEP_QUANTILES)")
+                        "(default: on, but off with --loop: evaluation.calibrate.STEP_QUANTILES, STEP_QUANTILES_LOOP)")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
@@ -47,7 +48,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     if args.loop:          # the simulator is loaded only for the closed loop's calibration
         from simulation.predictive import loop_probes as collect
 
-    calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every, smooth=args.smooth, seed=args.seed,
-                  progress=not args.quiet, collect=collect, heteroscedastic=args.heteroscedastic,
-                  step_quantiles=args.step_quantiles)
+    try:
+        calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every,
+                      smooth=args.smooth, seed=args.seed, progress=not args.quiet, collect=collect,
+                      heteroscedastic=args.heteroscedastic, step_quantiles=args.step_quantiles)
+    except ValueError as e:         # options that do not go together, a bad --samples: said, nothing written
+        print(f"ibg calibrate: error: {e}", file=sys.stderr)
+        return 2
     return 0

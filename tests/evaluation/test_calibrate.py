@@ -23,6 +23,10 @@ def test_calibrate_writes_applies_and_reports_raw(tmp_path, smoke_run, capsys):
     assert not len(load_run_trials(run, "val"))
     assert main(["calibrate", str(run), "--quiet"]) == 2
     assert "--hri" in capsys.readouterr().err
+    # the residual model's options with the scale method: refused by name, nothing written
+    for opt in ("--heteroscedastic", "--step-quantiles"):
+        assert main(["calibrate", str(run), "--hri", "synthetic", "--method", "scale", opt, "--quiet"]) == 2
+        assert opt in capsys.readouterr().err and not (run / "calibration.json").exists()
     # trials the run never saw, named explicitly (synthetic: another seed than training)
     assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "6", "--every", "20",
                  "--method", "scale", "--quiet"]) == 0

@@ -97,19 +97,23 @@ def test_the_residual_error_model_is_calibrated_and_smooth():
         cal.apply(np.zeros((2, 1, 25, J)))
 
 
+def _t_errors_world(rng, n, *, df, H=20, J=2, S=60):
+    """``(samples (S, n, H, J), truth (n, H, J))``: the samples sit (to 1e-4) on each future's mean, the truth
+    is off it by one t draw (``df`` degrees of freedom) per future and joint, growing linearly over the horizon."""
+    t = np.arange(1, H + 1)[None, :, None] / H
+    mu = rng.normal(size=(n, 1, J))
+    truth = mu + rng.standard_t(df, size=(n, 1, J)) * t
+    return mu[None] + 1e-4 * rng.normal(size=(S, n, H, J)), truth
+
+
 def test_heavy_tailed_errors_get_a_t_error_model():
     """Errors whose size varies from future to future (a t with 3 degrees of freedom): the
     Gaussian error model covers too much with its 50 % interval; the fitted t matches 50 % and 90 %."""
     from inference.calibration import calibration_from_dict, fit_residual
 
     rng = np.random.default_rng(5)
-    H, J, S = 20, 2, 60
-
-    def world(n):
-        t = np.arange(1, H + 1)[None, :, None] / H
-        mu = rng.normal(size=(n, 1, J))
-        truth = mu + rng.standard_t(3, size=(n, 1, J)) * t
-        return mu[None] + 1e-4 * rng.normal(size=(S, n, H, J)), truth
+    S = 60
+    world = lambda n: _t_errors_world(rng, n, df=3, S=S)
 
     fit_s, fit_y = world(3000)
     gauss, heavy = fit_residual(fit_s, fit_y, tails=False), fit_residual(fit_s, fit_y)
@@ -137,13 +141,8 @@ def test_tails_heavier_than_any_former_grid_point_are_fitted():
 
     assert _t_ratio(DF_MIN) > _t_ratio(2.5) > _t_ratio(None)
     rng = np.random.default_rng(11)
-    H, J, S = 20, 2, 60
-
-    def world(n):
-        t = np.arange(1, H + 1)[None, :, None] / H
-        mu = rng.normal(size=(n, 1, J))
-        truth = mu + rng.standard_t(1.8, size=(n, 1, J)) * t
-        return mu[None] + 1e-4 * rng.normal(size=(S, n, H, J)), truth
+    S = 60
+    world = lambda n: _t_errors_world(rng, n, df=1.8, S=S)
 
     fit_s, fit_y = world(4000)
     cal = fit_residual(fit_s, fit_y)
