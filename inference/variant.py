@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate``, ``feedback`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -274,6 +274,10 @@ class LoopSpec:
     #: (open-end DTW against the run's training people, told nothing) names a gesture that greets by
     #: touching (the shake, the fist bumps), so that it never reaches into a waving hand; "none": never held
     reach_gate: str = choice("none", "recognised", default="none")
+    #: what the run reads as the robot's own past in the loop: "readings" (the arm's joint readings) or
+    #: "commands" (its own previous command, an efference copy: a late reading -- a real arm's actuation
+    #: delay -- then does not enter its anchoring; simulation.policies)
+    feedback: str = choice("readings", "commands", default="readings")
 
 
 @dataclass(frozen=True)

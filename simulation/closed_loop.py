@@ -53,7 +53,7 @@ def select_trials(tests: InteractionDataset, spec: str | None) -> list[int]:
 def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | None, ensemble_m: float | None,
                    samples: int, sample_index: int, methods=METHODS, chunk_frames: int | None = None,
                    prime_frames: int | None = None, reach_radius_m: float | None = None, reach_gate: str | None = None,
-                   placement=None) -> dict:
+                   placement=None, feedback: str | None = None) -> dict:
     """``{name: MethodPolicy}`` for the benchmark's methods (baselines fitted on ``train``)."""
     out = {}
     rep = main.online_representation
@@ -62,7 +62,7 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
             out[role] = run_policy(runs[role], rate_hz=rate_hz, execution=execution, ensemble_m=ensemble_m,
                                    chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
                                    prime_frames=prime_frames, reach_radius_m=reach_radius_m, reach_gate=reach_gate,
-                                   placement=placement)
+                                   placement=placement, feedback=feedback)
     # the ProMP is conditioned on the person alone: its robot channels would read the robot's own executed past, which
     # in closed loop is no demonstration (validation splits 100-102: 0.225 / 0.225 / 0.211 -> 0.177 / 0.155 / 0.158)
     baselines = {"promp": lambda: InteractionProMP(refresh=5, condition_robot=False),
@@ -72,7 +72,7 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
     for name, make in baselines.items():
         if name in methods:
             out[name] = MethodPolicy(make().fit(train), representation=rep(), rate_hz=rate_hz,
-                                     execution="receding")
+                                     execution="receding", feedback=feedback or "readings")
     return out
 
 
@@ -82,7 +82,7 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                 progress: bool = True, sensor=None, video_fps: float = 20.0, predictive_samples: int = 50,
                 predictive_every: int = 10, chunk_frames: int | None = None, average_runs: bool = False,
                 prime_frames: int | None = None, reach_radius_m: float | None = None,
-                reach_gate: str | None = None) -> dict:
+                reach_gate: str | None = None, feedback: str | None = None, actuation_delay: int = 0) -> dict:
     """Run the benchmark and write its outputs; returns ``closed_loop.json``'s content.
 
     ``average_runs``: every run given in the main run's part (its role: the paper's method,
@@ -92,6 +92,9 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
 
     ``execution``/``ensemble_m``/``chunk_frames``/``prime_frames``/``reach_radius_m``/``reach_gate`` (``None``: each run's
     ``[loop]`` declaration) apply to the trained runs; baselines command the first frame of their newest prediction.
+    ``feedback`` (``None``: each run's ``[loop] feedback``; the baselines read the readings unless it is given)
+    and ``actuation_delay`` (steps before a command reaches the simulated controller, for every method and the
+    replayed references alike) as :mod:`simulation.policies` and :class:`~simulation.env.HumanRobotEnv` state them.
     ``predictive_samples`` (0: off) draws per probe of the closed-loop posterior predictive
     (:class:`~simulation.predictive.LoopPredictive`, every ``predictive_every`` frames, over
     the run's horizon) for every method that samples: ``predictive.<method>.<start>``.
@@ -99,6 +102,13 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     if predictive_samples and predictive_samples < 2:
         raise DataError(f"predictive samples must be 0 (off) or >= 2, got {predictive_samples}",
                         field="--predictive-samples")
+    from .policies import FEEDBACKS
+
+    if feedback is not None and feedback not in FEEDBACKS:
+        raise DataError(f"feedback must be one of {FEEDBACKS}, got {feedback!r}", field="--feedback")
+    if isinstance(actuation_delay, bool) or not isinstance(actuation_delay, (int, np.integer)) or actuation_delay < 0:
+        raise DataError(f"actuation delay must be a whole number of steps >= 0, got {actuation_delay!r}",
+                        field="--actuation-delay")
     if predictive_every < 1:
         raise DataError(f"predictive_every must be >= 1, got {predictive_every}", field="--predictive-every")
     t_start = time.perf_counter()
@@ -123,12 +133,13 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     picks = select_trials(tests, trials)
     train = main.training_trials()
     ranges = main.joint_ranges
-    env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor)
+    env = HumanRobotEnv(list(tests), home_pose=main.home_pose, ranges=ranges, sensor=sensor,
+                        actuation_delay=int(actuation_delay))
     policies = build_policies({**by_role, part: members} if len(members) > 1 else by_role, main, train,
                               rate_hz=main.rate_hz, execution=execution,
                               ensemble_m=ensemble_m, samples=samples, sample_index=sample_index, methods=methods,
                               chunk_frames=chunk_frames, prime_frames=prime_frames, reach_radius_m=reach_radius_m,
-                              reach_gate=reach_gate, placement=env.placement)
+                              reach_gate=reach_gate, placement=env.placement, feedback=feedback)
     say(f"closed loop: {len(policies)} methods x {len(starts)} starts x {len(picks)} trials")
     replays = {k: run_episode(env, ReplayPolicy(env), k, "recorded") for k in picks}
     result = {"schema": SCHEMA, "methods": {}, "told_gesture": {}, "reference": {}, "predictive": {}}
@@ -190,6 +201,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "ensemble_m": {n: p.m for n, p in policies.items() if p.execution == "ensemble"},
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
+                         "feedback": {n: p.feedback for n, p in policies.items()},
+                         "actuation_delay_steps": int(actuation_delay),
                          "reach_assist": {n: p.assist.settings() for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,
                          "predictive_samples": predictive_samples, "predictive_every": predictive_every,

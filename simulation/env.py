@@ -22,11 +22,21 @@ recorded robot pose; ``home`` -- one pose for every gesture (the run's home pose
 mean first pose of the training shakes and fist bumps), so the gesture must be read from
 the person. ``reset(options={"trial": k})`` picks the trial (default: one drawn with the
 environment's seeded generator).
+
+**Actuation delay** (``actuation_delay = D`` steps, default 0): the command sent at step ``t``
+reaches the simulated controller (through the safety filter) at step ``t + D``, as a real
+arm's commands take effect only after its transport and controller delay (one step here is
+25 ms). The simulated arm itself tracks its set-points without lag. For the first ``D`` steps of an episode the
+controller holds the start pose; the readings always show where the arm is, so a policy that
+reads them sees its commands come back ``D`` steps late. ``info["sent"]`` is the safe command
+executed this step (sent ``D`` steps before).
 """
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from collections import deque
+
 from gymnasium import spaces
 
 from robot.safety import SafetyLimits
@@ -49,14 +59,18 @@ class HumanRobotEnv(gym.Env):
         sensor: ``trial index -> (T, Dh)`` human stream the tracker delivers (faults
             injected), default the recorded one; the scene always shows the recorded person.
         render_mode: ``None`` or ``"rgb_array"``.
+        actuation_delay: steps between sending a command and its reaching the controller (module doc).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, trials, *, home_pose=None, ranges=None, start: str = "recorded",
                  placement: HumanPlacement | None = None, limits: SafetyLimits | None = None, sensor=None,
-                 render_mode: str | None = None, camera: str = "side"):
+                 render_mode: str | None = None, camera: str = "side", actuation_delay: int = 0):
         self.trials = list(trials)
+        if isinstance(actuation_delay, bool) or not isinstance(actuation_delay, (int, np.integer)) or actuation_delay < 0:
+            raise ValueError(f"actuation_delay must be a whole number of steps >= 0, got {actuation_delay!r}")
+        self.actuation_delay = int(actuation_delay)
         if not self.trials:
             raise ValueError("HumanRobotEnv needs at least one trial")
         if start not in STARTS:
@@ -104,6 +118,7 @@ class HumanRobotEnv(gym.Env):
         else:
             q0 = self.recorded[0]
         self.q0 = self.sim.reset(q0)
+        self._pipe = deque([self.q0.copy()] * self.actuation_delay)     # commands on their way to the controller
         set_human(self.scene, self.points[0], half_lengths=human_half_lengths(self.points))
         self.t = 0
         return self._obs(), self._info(self.q0, {})
@@ -126,7 +141,11 @@ class HumanRobotEnv(gym.Env):
         if self.t >= self.n_frames - 1:
             raise RuntimeError("the episode has ended: call reset()")
         before = {k: sum(v) for k, v in self.sim.safety.report.counts.items()}
-        sent = self.sim.step(np.asarray(action, float), self.points[self.t + 1])
+        action = np.asarray(action, float)
+        if self.actuation_delay:
+            self._pipe.append(action)
+            action = self._pipe.popleft()
+        sent = self.sim.step(action, self.points[self.t + 1])
         after = self.sim.safety.report.counts
         safety = {k: int(sum(after[k]) - before[k]) for k in after}
         self.t += 1

@@ -28,7 +28,7 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
              out_dir: str | Path | None = None, render: str = "mp4", camera: str = "side", fps: float = 20.0,
              warmup: int = 20, meta: dict | None = None, chunk_frames: int | None = None,
              average_with=(), prime_frames: int | None = None, reach_radius_m: float | None = None,
-             reach_gate: str | None = None) -> dict:
+             reach_gate: str | None = None, feedback: str | None = None, actuation_delay: int = 0) -> dict:
     """Run the closed loop over one recorded trial; returns (and writes) ``interact.json``.
 
     Args:
@@ -40,15 +40,19 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
         samples, sample_index: ``0``: command the predictive mean; else path ``k`` of ``S``.
         execution, ensemble_m, chunk_frames, prime_frames, reach_radius_m, reach_gate: how the windows become commands
             (default: the run's ``[loop]``).
+        feedback: what the run reads as the robot's past, ``"readings"`` or ``"commands"`` (default: the run's
+            ``[loop] feedback``; :mod:`simulation.policies`).
+        actuation_delay: steps before a command reaches the simulated controller (:class:`~simulation.env.HumanRobotEnv`).
         average_with: further trained runs; with them the robot is commanded the mean of every
             run's prediction (:class:`~inference.ensemble.EnsemblePredictor`).
     """
     env = HumanRobotEnv([rec], home_pose=run.home_pose, ranges=run.joint_ranges,
-                        sensor=None if sensor_stream is None else (lambda k: sensor_stream))
+                        sensor=None if sensor_stream is None else (lambda k: sensor_stream),
+                        actuation_delay=actuation_delay)
     policy = run_policy([run, *average_with] if average_with else run, rate_hz=rec.rate_hz, execution=execution,
                         ensemble_m=ensemble_m, chunk_frames=chunk_frames, samples=samples, sample_index=sample_index,
                         prime_frames=prime_frames, reach_radius_m=reach_radius_m, reach_gate=reach_gate,
-                        placement=env.placement)
+                        placement=env.placement, feedback=feedback)
     stride = frame_stride(rec.rate_hz, fps) if out_dir is not None and render != "none" else 0
     ep = run_episode(env, policy, 0, start, snapshot_every=stride, warmup=warmup)
     replay = run_episode(env, ReplayPolicy(env), 0, "recorded")
@@ -69,7 +73,7 @@ def interact(run, rec, *, start: str = "recorded", samples: int = 0, sample_inde
     dist = ep.tool_wrist_m
     result = {
         "steps": int(len(ep.commands)), "rate_hz": float(rec.rate_hz), "action": rec.action, "start": start,
-        "execution": policy.execution,
+        "execution": policy.execution, "feedback": policy.feedback, "actuation_delay_steps": env.actuation_delay,
         "latency_ms": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
                        "max": float(lat.max()), "mean": float(lat.mean())},
         "samples": int(samples), "sample_index": int(sample_index) if samples else None,

@@ -30,6 +30,16 @@ a command beyond the robot's declared position limits is clipped to them before 
 (and counted, ``beyond_limits``: how often the method itself asked for too much). The
 safety filter behind it stays the guarantee.
 
+**Feedback** (what the method reads as the robot's own past): ``"readings"`` -- the
+simulator's joint readings (the measured arm); ``"commands"`` -- the policy's own previous
+command (an efference copy: what it asked the arm to do, after its limits), the readings
+used only before the first command. A model anchored on its last observed frame
+(``model.anchor_frames``) carries the difference between what it observed and what it
+predicted into its next command; fed readings that come back late (a real arm's actuation
+delay, :class:`~simulation.env.HumanRobotEnv`'s ``actuation_delay``) that difference is
+the delay's, and the loop oscillates. Fed its commands, the model's loop does not see the
+delay (nor, then, what the safety filter changed: the filter stays the guarantee).
+
 With ``samples = S`` a model commands posterior-predictive path ``sample_index`` of ``S``
 (one coherent behaviour: its latent draws are kept for the whole episode) instead of the
 mean. Only methods that are told the gesture (the ``gesture_mean`` floor) receive it.
@@ -43,6 +53,8 @@ from pgm.kernels import njit
 from .sensor import HumanGuard
 
 EXECUTIONS = ("receding", "ensemble", "chunk")
+#: what the method reads as the robot's past (module doc)
+FEEDBACKS = ("readings", "commands")
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -74,14 +86,18 @@ class MethodPolicy:
         assist: a :class:`~simulation.assist.ReachAssist` correcting each command near the person's hand
             (before the limits; ``None``: off).
         samples, sample_index: command posterior-predictive path ``sample_index`` of ``samples``.
+        feedback: ``"readings"`` or ``"commands"`` (:data:`FEEDBACKS`, module doc).
     """
 
     def __init__(self, method, *, representation=None, guard: HumanGuard | None = None, rate_hz: float = 40.0,
                  execution: str = "receding", ensemble_m: float = 0.1, samples: int = 0, sample_index: int = 0,
                  window: int | None = None, limits=None, chunk_frames: int | None = None, prime_frames: int = 0,
-                 assist=None):
+                 assist=None, feedback: str = "readings"):
         if execution not in EXECUTIONS:
             raise ValueError(f"execution must be one of {EXECUTIONS}, got {execution!r}")
+        if feedback not in FEEDBACKS:
+            raise ValueError(f"feedback must be one of {FEEDBACKS}, got {feedback!r}")
+        self.feedback = feedback
         if samples < 0 or (samples and not 0 <= sample_index < samples):
             raise ValueError(f"sample_index must be in 0..samples-1 (samples={samples}), got {sample_index}")
         if samples and not getattr(method, "samples", False):
@@ -115,6 +131,7 @@ class MethodPolicy:
         self._windows: list[tuple[int, np.ndarray]] = []     # (step predicted, (w, 7) window)
         self._current, self._next = None, 0                  # chunk: the window being executed, its next frame
         self.t = 0
+        self._sent = None                                    # the previous command (feedback "commands")
         self.beyond_limits = 0
         self._primed = not self.prime
         if self.assist is not None:
@@ -132,12 +149,17 @@ class MethodPolicy:
         return out["robot_samples"][self.k] if self.samples else out["robot"]
 
     def select_action(self, obs: dict) -> np.ndarray:
-        """The command for the next frame (rad) from the tracker's frame and the joint readings."""
+        """The command for the next frame (rad) from the tracker's frame and the joint readings
+        (with ``feedback = "commands"``: the previous command in their place, after the first)."""
+        if self._sent is not None:
+            obs = {"human": obs["human"], "robot": self._sent}
         cmd = self._command(obs)
         if self.assist is not None:
             cmd = self.assist(obs["human"], cmd)
         out, beyond = _within(np.asarray(cmd, float), self.lower, self.upper)
         self.beyond_limits += int(beyond)
+        if self.feedback == "commands":
+            self._sent = out.copy()
         return out
 
     def _command(self, obs: dict) -> np.ndarray:
@@ -195,12 +217,12 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
                ensemble_m: float | None = None, chunk_frames: int | None = None, samples: int = 0,
                sample_index: int = 0, seed: int | None = None, prime_frames: int | None = None,
                reach_radius_m: float | None = None, reach_gate: str | None = None,
-               placement=None) -> MethodPolicy:
+               placement=None, feedback: str | None = None) -> MethodPolicy:
     """A trained run (:class:`~inference.trained.TrainedRun`) as a closed-loop policy: its numpy
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
-    not given; with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
+    not given (``feedback``: the run's ``[loop] feedback``); with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
     ``reach_max_step_rad``, ``reach_budget_s``; the tracker-to-robot ``placement``, default the scene's)
     corrects the commands near the hand (``reach_target_m`` from the wrist at most); ``reach_gate`` (default the run's ``[loop] reach_gate``):
     ``"recognised"`` lets it act only while a gesture recogniser fitted on the run's training people
@@ -247,4 +269,5 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
                         ensemble_m=loop.ensemble_m if ensemble_m is None else ensemble_m,
                         samples=samples, sample_index=sample_index, window=run.variant.window,
                         chunk_frames=chunk_frames or loop.chunk_frames or None,
-                        prime_frames=loop.prime_frames if prime_frames is None else prime_frames)
+                        prime_frames=loop.prime_frames if prime_frames is None else prime_frames,
+                        feedback=loop.feedback if feedback is None else feedback)

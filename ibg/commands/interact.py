@@ -45,6 +45,13 @@ def _loop_options(p: argparse.ArgumentParser) -> None:
                    help="what holds the reach assist back: recognised: it acts only while a gesture recogniser "
                         "(fitted on the run's training people, told nothing) names the shake or a fist bump; none: "
                         "never (default: the run's [loop] reach_gate)")
+    p.add_argument("--feedback", choices=("readings", "commands"), default=None,
+                   help="what the run reads as the robot's own past: the simulator's joint readings, or its own "
+                        "previous command (an efference copy, which a late reading does not disturb); default: the "
+                        "run's [loop] feedback")
+    p.add_argument("--actuation-delay", type=_at_least_zero(int), default=0, metavar="D",
+                   help="steps (25 ms each at 40 Hz) before a command reaches the simulated controller, as a real "
+                        "arm's transport and controller delay (default 0)")
     p.add_argument("--samples", type=int, default=0,
                    help="posterior-predictive paths per step (default 0: command the mean)")
     p.add_argument("--sample", type=int, default=0, help="which path to command (default 0)")
@@ -147,7 +154,7 @@ def cmd_interact(args: argparse.Namespace) -> int:
                    ensemble_m=run.variant.loop.ensemble_m if args.ensemble_m is None else args.ensemble_m,
                    sensor_stream=stream, out_dir=args.out, chunk_frames=args.chunk_frames,
                    prime_frames=args.prime_frames, reach_radius_m=args.reach_radius, reach_gate=args.reach_gate,
-                   render=args.render, camera=args.camera, fps=args.fps,
+                   feedback=args.feedback, actuation_delay=args.actuation_delay, render=args.render, camera=args.camera, fps=args.fps,
                    average_with=[load_run(r) for r in args.average_with],
                    meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
                          "faults": bool(args.faults), "average_with": list(args.average_with)})
@@ -169,7 +176,8 @@ def cmd_closed_loop(args: argparse.Namespace) -> int:
                       videos=not args.no_videos, fit_missing=not args.no_fit, methods=methods,
                       progress=not args.quiet, predictive_samples=args.predictive_samples, chunk_frames=args.chunk_frames,
                       predictive_every=args.predictive_every, average_runs=args.average_runs,
-                      prime_frames=args.prime_frames, reach_radius_m=args.reach_radius, reach_gate=args.reach_gate)
+                      prime_frames=args.prime_frames, reach_radius_m=args.reach_radius, reach_gate=args.reach_gate,
+                      feedback=args.feedback, actuation_delay=args.actuation_delay)
     print((Path(args.out) / "table.md").read_text())
     print(f"wrote {Path(args.out) / 'closed_loop.json'} ({res['seconds']} s)")
     return 0
