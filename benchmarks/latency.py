@@ -1,6 +1,6 @@
 """Per-step latency of a trained run as a closed-loop policy, with and without the compiled kernels.
 
-    python benchmarks/latency.py RUN --hri TEST [--trials 0,1] [--samples 100] [--repeats 2]
+    python benchmarks/latency.py RUN --hri TEST [--trials 0,1] [--samples 100] [--repeats 2] [--feedback commands]
 
 Drives the simulated YuMi (``simulation.HumanRobotEnv``) over the test trials from both
 starts, one thread, and times every step (after a warm-up), as ``ibg closed-loop`` does:
@@ -36,14 +36,15 @@ def _episode(env, policy, trial, start, *, model_only: bool, samples: int = 0):
     for _ in range(3):                       # warm-up: every code path once, then the episode from the start
         policy.select_action(obs)
     policy.reset(action=info["action"], seed=0)
-    out, done = [], False
+    out, done, a = [], False, None
     method = policy.method
     while not done:
         if model_only and policy.primed:
             frame = policy.guard(obs["human"])
             frame = policy.rep(frame) if frame is not None and policy.rep is not None else frame
+            robot = a if policy.feedback == "commands" and a is not None else obs["robot"]    # as the policy reads it
             t0 = time.perf_counter()
-            method.observe(frame, obs["robot"])
+            method.observe(frame, robot)
             a = method.next_window()[0]
             if samples:
                 method.next_window(samples=samples)
@@ -65,6 +66,8 @@ def main() -> int:
     ap.add_argument("--trials", default=None, help="indices, e.g. 0,1 (default: all)")
     ap.add_argument("--samples", type=int, default=100, help="posterior-predictive paths for the 'samples' path (0: skip)")
     ap.add_argument("--repeats", type=int, default=1, help="passes over the trials")
+    ap.add_argument("--feedback", choices=("readings", "commands"), default=None,
+                    help="what the run reads as the robot's past (default: the run's [loop] feedback)")
     args = ap.parse_args()
     import torch
     from threadpoolctl import threadpool_limits
@@ -84,7 +87,7 @@ def main() -> int:
     env = HumanRobotEnv(list(tests), home_pose=run.home_pose, ranges=run.joint_ranges)
     members = run.member_runs
     make = lambda **kw: run_policy(members if len(members) > 1 else run, rate_hz=run.rate_hz,
-                                   placement=env.placement, **kw)
+                                   placement=env.placement, feedback=args.feedback, **kw)
     paths = {"policy": (make(), False, 0), "model": (make(), True, 0)}
     if args.samples:
         paths["samples"] = (make(samples=args.samples, sample_index=0), False, 0)
