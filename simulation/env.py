@@ -26,17 +26,17 @@ environment's seeded generator).
 **Actuation delay** (``actuation_delay = D`` steps, default 0): the command sent at step ``t``
 reaches the simulated controller (through the safety filter) at step ``t + D``, as a real
 arm's commands take effect only after its transport and controller delay (one step here is
-25 ms). The simulated arm itself tracks its set-points without lag. For the first ``D`` steps of an episode the
-controller holds the start pose; the readings always show where the arm is, so a policy that
-reads them sees its commands come back ``D`` steps late. ``info["sent"]`` is the safe command
+25 ms; the simulated arm itself tracks its set-points without lag). For the first ``D`` steps
+of an episode the controller holds the start pose; the readings always show where the arm
+is, so a policy that reads them sees its commands come back ``D`` steps late. ``info["sent"]`` is the safe command
 executed this step (sent ``D`` steps before).
 """
 from __future__ import annotations
 
-import gymnasium as gym
-import numpy as np
 from collections import deque
 
+import gymnasium as gym
+import numpy as np
 from gymnasium import spaces
 
 from robot.safety import SafetyLimits

@@ -152,7 +152,7 @@ class MethodPolicy:
         """The command for the next frame (rad) from the tracker's frame and the joint readings
         (with ``feedback = "commands"``: the previous command in their place, after the first)."""
         if self._sent is not None:
-            obs = {"human": obs["human"], "robot": self._sent}
+            obs = {**obs, "robot": self._sent}
         cmd = self._command(obs)
         if self.assist is not None:
             cmd = self.assist(obs["human"], cmd)
