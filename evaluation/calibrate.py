@@ -42,11 +42,18 @@ HETEROSCEDASTIC_LOOP = False
 STEP_QUANTILES = True
 #: ... and for the closed loop's calibration, where it was not measured
 STEP_QUANTILES_LOOP = False
+#: ... and ``pool_members``: an ensemble's members share one error model fitted on all their validation futures
+#: (each member's on its own validation trials: 3-4 trials each are too few to fix a spread; docs/evaluation.md
+#: "The members' calibration futures pooled") ...
+POOL_MEMBERS = False
+#: ... and for the closed loop's calibration, where it was not measured
+POOL_MEMBERS_LOOP = False
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
-                  heteroscedastic: bool | None = None, step_quantiles: bool | None = None):
+                  heteroscedastic: bool | None = None, step_quantiles: bool | None = None,
+                  pool_members: bool | None = None):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -61,7 +68,10 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     stored validation trials are kept in the run's human representation, which the loop's
     online representation leaves as it is (shoulder frame and arm scale are already applied);
     ``hri`` trials enter the loop as recorded. An ensemble run (``members = K``): every member
-    is calibrated on its own validation trials (member 0's calibration is returned)."""
+    is calibrated on its own validation trials (member 0's calibration is returned); with
+    ``pool_members`` (default :data:`POOL_MEMBERS`, :data:`POOL_MEMBERS_LOOP` with ``collect``) one error
+    model is fitted on every member's futures together (each member's errors on its own validation
+    trials: K times the futures for one shared model) and stored in every member."""
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
     if method not in CALIBRATIONS:
@@ -76,21 +86,39 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     if step_quantiles is None:
         step_quantiles = STEP_QUANTILES_LOOP if loop else STEP_QUANTILES
     tr = load_run(run)
-    kw = dict(hri=hri, method=method, samples=samples, every=every, smooth=smooth, seed=seed, progress=progress,
-              collect=collect, say=say, heteroscedastic=heteroscedastic,
-              step_quantiles=step_quantiles)
-    if tr.is_ensemble:       # each member on its own validation trials; the run's predictive is their mixture
-        cals = []
-        for i, m in enumerate(tr.member_runs):
-            say(f"member {i + 1} of {len(tr.member_runs)}: {m.path}")
-            cals.append(_calibrate(m, **kw))
-        return cals[0]
-    return _calibrate(tr, **kw)
+    if pool_members is None:
+        pool_members = POOL_MEMBERS_LOOP if loop else POOL_MEMBERS
+    gather = dict(hri=hri, samples=samples, every=every, seed=seed, progress=progress, collect=collect, say=say)
+    fit = dict(method=method, smooth=smooth, loop=loop, say=say, heteroscedastic=heteroscedastic,
+               step_quantiles=step_quantiles)
+    members = tr.member_runs if tr.is_ensemble else [tr]
+    gathered = []
+    for i, m in enumerate(members):      # each member's futures on its own validation trials
+        if len(members) > 1:
+            say(f"member {i + 1} of {len(members)}: {m.path}")
+        gathered.append(_collect(m, **gather))
+        if not (pool_members and len(members) > 1):
+            gathered[-1] = _fit_and_save(m, *gathered[-1], **fit)
+    if pool_members and len(members) > 1:   # one error model from every member's futures, stored in every member
+        args, info = _pooled([g[0] for g in gathered], [g[1] for g in gathered], [m.path for m in members])
+        cal = None
+        for m in members:
+            cal = _fit_and_save(m, args, info, **fit) if cal is None else _saved(cal, m, loop=loop, say=say)
+        return cal
+    return gathered[0]
 
 
-def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, collect, say, heteroscedastic,
-               step_quantiles):
-    """One single fit's calibration (see :func:`calibrate_run`), written into its directory."""
+def _saved(cal, tr, *, loop: bool, say):
+    """``cal`` written into ``tr``'s directory as well (a pooled calibration: the same for every member)."""
+    say(f"wrote {cal.save(tr.path, loop=loop)} (the pooled calibration)")
+    return cal
+
+
+
+
+def _collect(tr, *, hri, samples, every, seed, progress, collect, say):
+    """One single fit's calibration futures (see :func:`calibrate_run`): ``(samples (S, N, H, J), truth (N, H, J),
+    mask (N, H)), info``."""
     run = tr.path
     loop = collect is not None
     from inference.run import load_run_trials
@@ -120,7 +148,27 @@ def _calibrate(tr, *, hri, method, samples, every, smooth, seed, progress, colle
                        source=hri or str(Path(run) / "hri_val.npz"))
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
             "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
-    args = (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"))
+    return (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")), info
+
+
+def _pooled(parts: list, infos: list, paths: list) -> tuple:
+    """The members' futures one after another along ``N`` (each member's errors on its own validation trials) and
+    an ``info`` saying whose: ``(samples, truth, mask), info``."""
+    S = {p[0].shape[0] for p in parts}
+    if len(S) != 1:
+        raise ValueError(f"pooled calibration: the members drew different numbers of samples {sorted(S)}")
+    args = tuple(np.concatenate([p[k] for p in parts], axis=1 if k == 0 else 0) for k in range(3))
+    info = dict(infos[0])
+    info["pooled_members"] = [{"run": str(path), "trials": i["trials"], "futures": int(p[1].shape[0])}
+                              for path, i, p in zip(paths, infos, parts)]
+    info["trials"] = [t for i in infos for t in i["trials"]]
+    info["fitted_on"] = (f"{infos[0]['fitted_on']}, every member's own, pooled over the {len(parts)} members "
+                         "(each member's errors on trials it did not fit)")
+    return args, info
+
+
+def _fit_and_save(tr, args, info, *, method, smooth, loop, say, heteroscedastic, step_quantiles):
+    """Fit the calibration on ``args`` and write it into ``tr``'s directory."""
     if method == "scale":
         cal = fit_spread(*args, smooth=smooth, info=info)
     else:

@@ -29,6 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="residual: then map each horizon step's deviations monotonically onto the calibration "
                         "errors' quantiles at that step, so that every central interval matches at every step "
                         "(default: on, but off with --loop: evaluation.calibrate.STEP_QUANTILES, STEP_QUANTILES_LOOP)")
+    p.add_argument("--pool-members", action=argparse.BooleanOptionalAction, default=None,
+                   help="an ensemble run: fit one error model on every member's validation futures together (each "
+                        "member's errors on its own validation trials) and store it in every member, instead of one "
+                        "per member on its own few trials (default: evaluation.calibrate.POOL_MEMBERS, "
+                        "POOL_MEMBERS_LOOP with --loop)")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
@@ -51,7 +56,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     try:
         calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every,
                       smooth=args.smooth, seed=args.seed, progress=not args.quiet, collect=collect,
-                      heteroscedastic=args.heteroscedastic, step_quantiles=args.step_quantiles)
+                      heteroscedastic=args.heteroscedastic, step_quantiles=args.step_quantiles,
+                      pool_members=args.pool_members)
     except ValueError as e:         # options that do not go together, a bad --samples: said, nothing written
         print(f"ibg calibrate: error: {e}", file=sys.stderr)
         return 2

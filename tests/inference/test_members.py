@@ -257,3 +257,32 @@ def test_the_workers_stop_when_ibg_train_is_killed(tmp_path):
         for k in set(kids) | set(workers()):
             if alive(k):
                 os.kill(k, signal.SIGKILL)
+
+
+def test_a_pooled_calibration_is_one_error_model_from_every_members_futures(ensemble_run, tmp_path):
+    """``pool_members``: the futures each member predicts on its calibration trials, one member's after the other's,
+    fitted once (what :func:`inference.calibration.fit_residual` gives on them by hand) and stored in every member;
+    unpooled, each member keeps its own."""
+    from evaluation import calibrate as C
+    from inference.calibration import fit_residual, load_calibration
+
+    run = tmp_path / "run"
+    shutil.copytree(ensemble_run, run)
+    cal = save_hri(InteractionDataset(list(synth_human_robot(seed=41, scale=0.1))[:2]), tmp_path / "cal.npz")
+    kw = dict(hri=str(cal), samples=4, every=20, progress=False)
+    C.calibrate_run(run, pool_members=True, **kw)
+    pooled = [json.loads((d / "calibration.json").read_text()) for d in (run, member_dir(run, 1))]
+    assert pooled[0] == pooled[1]
+    assert [m["run"] for m in pooled[0]["pooled_members"]] == [str(run), str(member_dir(run, 1))]
+    tr = load_run(run)
+    parts = [C._collect(m, hri=str(cal), samples=4, every=20, seed=0, progress=False, collect=None, say=print)[0]
+             for m in tr.member_runs]
+    n = [p[1].shape[0] for p in parts]
+    assert [m["futures"] for m in pooled[0]["pooled_members"]] == n
+    by_hand = fit_residual(np.concatenate([p[0] for p in parts], axis=1), np.concatenate([p[1] for p in parts]),
+                           np.concatenate([p[2] for p in parts]), heteroscedastic=C.HETEROSCEDASTIC,
+                           step_quantiles=C.STEP_QUANTILES)
+    np.testing.assert_allclose(load_calibration(run).chol, by_hand.chol, rtol=1e-6, atol=1e-9)
+    C.calibrate_run(run, pool_members=False, **kw)          # each member its own again: the two differ
+    own = [load_calibration(d).chol for d in (run, member_dir(run, 1))]
+    assert not np.allclose(own[0], own[1])
