@@ -43,8 +43,8 @@ STEP_QUANTILES = True
 #: ... and for the closed loop's calibration, where it was not measured
 STEP_QUANTILES_LOOP = False
 #: ... and ``pool_members``: an ensemble's members share one error model fitted on all their validation futures
-#: (each member's on its own validation trials: 3-4 trials each are too few to fix a spread; docs/evaluation.md
-#: "The members' calibration futures pooled") ...
+#: (each member's on its own validation trials, four times the futures of one); measured on validation splits and
+#: not adopted: no effect on coverage or CRPS (docs/evaluation.md "The members' calibration futures pooled") ...
 POOL_MEMBERS = False
 #: ... and for the closed loop's calibration, where it was not measured
 POOL_MEMBERS_LOOP = False
