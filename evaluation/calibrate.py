@@ -114,8 +114,6 @@ def _saved(cal, tr, *, loop: bool, say):
     return cal
 
 
-
-
 def _collect(tr, *, hri, samples, every, seed, progress, collect, say):
     """One single fit's calibration futures (see :func:`calibrate_run`): ``(samples (S, N, H, J), truth (N, H, J),
     mask (N, H)), info``."""
