@@ -92,25 +92,19 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     fit = dict(method=method, smooth=smooth, loop=loop, say=say, heteroscedastic=heteroscedastic,
                step_quantiles=step_quantiles)
     members = tr.member_runs if tr.is_ensemble else [tr]
-    gathered = []
-    for i, m in enumerate(members):      # each member's futures on its own validation trials
+
+    def futures(i, m):          # member m's futures on its own validation trials
         if len(members) > 1:
             say(f"member {i + 1} of {len(members)}: {m.path}")
-        gathered.append(_collect(m, **gather))
-        if not (pool_members and len(members) > 1):
-            gathered[-1] = _fit_and_save(m, *gathered[-1], **fit)
-    if pool_members and len(members) > 1:   # one error model from every member's futures, stored in every member
-        args, info = _pooled([g[0] for g in gathered], [g[1] for g in gathered], [m.path for m in members])
-        cal = None
-        for m in members:
-            cal = _fit_and_save(m, args, info, **fit) if cal is None else _saved(cal, m, loop=loop, say=say)
-        return cal
-    return gathered[0]
+        return _collect(m, **gather)
 
-
-def _saved(cal, tr, *, loop: bool, say):
-    """``cal`` written into ``tr``'s directory as well (a pooled calibration: the same for every member)."""
-    say(f"wrote {cal.save(tr.path, loop=loop)} (the pooled calibration)")
+    if not (pool_members and len(members) > 1):      # each its own error model; member 0's is returned
+        return [_fit_and_save(m, *futures(i, m), **fit) for i, m in enumerate(members)][0]
+    gathered = [futures(i, m) for i, m in enumerate(members)]
+    args, info = _pooled([g[0] for g in gathered], [g[1] for g in gathered], [m.path for m in members])
+    cal = _fit_and_save(members[0], args, info, **fit)
+    for m in members[1:]:       # the same model in every member
+        say(f"wrote {cal.save(m.path, loop=loop)} (the pooled calibration)")
     return cal
 
 

@@ -154,7 +154,8 @@ def cmd_interact(args: argparse.Namespace) -> int:
                    ensemble_m=run.variant.loop.ensemble_m if args.ensemble_m is None else args.ensemble_m,
                    sensor_stream=stream, out_dir=args.out, chunk_frames=args.chunk_frames,
                    prime_frames=args.prime_frames, reach_radius_m=args.reach_radius, reach_gate=args.reach_gate,
-                   feedback=args.feedback, actuation_delay=args.actuation_delay, render=args.render, camera=args.camera, fps=args.fps,
+                   feedback=args.feedback, actuation_delay=args.actuation_delay,
+                   render=args.render, camera=args.camera, fps=args.fps,
                    average_with=[load_run(r) for r in args.average_with],
                    meta={"run": str(args.run), "human_source": args.human, "trial": str(rec.trial),
                          "faults": bool(args.faults), "average_with": list(args.average_with)})

@@ -6,7 +6,6 @@ import json
 import numpy as np
 import pytest
 
-from inference.trained import load_run
 from recordings import InteractionDataset, save_hri
 from recordings.synthetic import synth_human_robot
 from robot import SafetyLimits
@@ -15,16 +14,6 @@ from simulation.benchmark import (Episode, ReplayPolicy, aggregate, dtw_lag_s, e
 from simulation.env import HumanRobotEnv
 from simulation.policies import MethodPolicy
 from simulation.sensor import HumanGuard, SensorFaults
-
-
-@pytest.fixture(scope="module")
-def run(smoke_run):
-    return load_run(smoke_run)
-
-
-@pytest.fixture(scope="module")
-def trials():
-    return list(synth_human_robot(seed=31, scale=0.1))[:2]
 
 
 def test_environment_follows_the_gymnasium_api(run, trials):

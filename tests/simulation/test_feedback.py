@@ -6,21 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from inference.trained import load_run
 from recordings import InteractionDataset, save_hri
 from recordings.synthetic import synth_human_robot
 from simulation.env import HumanRobotEnv
 from simulation.policies import FEEDBACKS, MethodPolicy, run_policy
-
-
-@pytest.fixture(scope="module")
-def run(smoke_run):
-    return load_run(smoke_run)
-
-
-@pytest.fixture(scope="module")
-def trials():
-    return list(synth_human_robot(seed=31, scale=0.1))[:2]
 
 
 def _replay(env, trial, steps):
