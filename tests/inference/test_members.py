@@ -286,3 +286,64 @@ def test_a_pooled_calibration_is_one_error_model_from_every_members_futures(ense
     C.calibrate_run(run, pool_members=False, **kw)          # each member its own again: the two differ
     own = [load_calibration(d).chol for d in (run, member_dir(run, 1))]
     assert not np.allclose(own[0], own[1])
+
+
+def _same(a, b) -> bool:
+    """Nested state dicts (dicts, lists, arrays, tensors, numbers) equal element by element."""
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and not (a and isinstance(a[0], (int, float))):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, str) or a is None:
+        return a == b
+    return np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_members_that_share_the_human_stages_fit_only_their_own_robot_stages(ensemble_run, tmp_path, monkeypatch):
+    """``members_share = "human"``: member 0 is fitted first; the others take its stages 1-2
+    (bit-identical files, its human normalisation in every later checkpoint) and fit their
+    own stages 3-4 with their own seeds, two at a time here; the run acts as one ensemble.
+    Taking the stages from a run that has not fitted them is refused by name."""
+    import torch
+
+    from inference.checkpoint import load_stage, stage_path
+    from inference.run import take_human_stages
+
+    cfg = tmp_path / "shared.toml"
+    cfg.write_text(f'base = "{ROOT / "configs" / "smoke.toml"}"\nmembers = 3\nmembers_share = "human"\n'
+                   "[train]\nsteps = 6\neval_every = 3\n[train.stage2]\nsteps = 6\neval_every = 3\n"
+                   "[train.stage4]\nsteps = 6\neval_every = 3\n")
+    run = tmp_path / "run"
+    pools = _count_pools(monkeypatch)
+    res = train_run(load_variant(cfg), run, hhi="synthetic", hri="synthetic", progress=False, workers=2)
+    assert pools == [(2, 2)]                                  # members 2 and 3 at once, after member 0
+    assert sorted(res) == [1, 2, 3, 4] and res[2].steps > 0   # member 0's own fit of every stage
+    human0 = load_stage(run, 2)["normalisers"]["human"]
+    for i in (1, 2):
+        m = member_dir(run, i)
+        assert read_config(m).seed == 1000 * i and read_config(m).members_share == "human"
+        for stage in (1, 2):
+            assert stage_path(m, stage).read_bytes() == stage_path(run, stage).read_bytes()
+        for stage in (3, 4):
+            a, b = load_stage(run, stage)["state_dict"], load_stage(m, stage)["state_dict"]
+            assert any(not torch.equal(a[k], b[k]) for k in a)              # its own fit
+            norm = load_stage(m, stage)["normalisers"]["human"]
+            assert _same(norm, human0)
+        man = read_manifest(m)
+        assert man["shared_stages"] == {"stages": [1, 2], "from": str(run.resolve())}
+        assert man["trials"]["human_train"] == read_manifest(run)["trials"]["human_train"]
+        assert json.loads((m / "log.jsonl").read_text().splitlines()[0])["stage"] == 3   # no stage 1-2 steps
+    assert "shared_stages" not in read_manifest(run)
+    own = [load_stage(d, 3)["normalisers"]["human"] for d in (ensemble_run, member_dir(ensemble_run, 1))]
+    assert not _same(*own)          # members that share nothing: each its own split, its own normalisation
+    ens = load_run(run)
+    assert ens.is_ensemble and len(ens.member_runs) == 3
+    rec = next(iter(ens.training_trials()))
+    pred = ens.predictor()
+    pred.reset(seed=0)
+    pred.observe_many(rec.streams["human"][:25], rec.streams["robot"][:25])
+    assert np.isfinite(pred.predict(15)["robot"]).all()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(RunError, match="stage 1 is shared"):
+        take_human_stages(empty, tmp_path / "other", None)
