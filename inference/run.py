@@ -67,48 +67,45 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
         mdir = member_dir(out, i)
         _check_resume(mdir, mv, resume)
         jobs.append((mv, mdir))
-    first: dict[int, FitResult | None] = {}
     shared = out if v_res.members > 1 and v_res.members_share == "human" else None
-    if shared is not None:        # member 0's stages 1-2 first; then every member's stages 3-4, the others on its 1-2
-        own = [s for s in stages if s in SHARED_STAGES]
-        if own:
-            say(f"stages {', '.join(map(str, own))} of member 1 (seed {v_res.seed}), shared by all "
-                f"{v_res.members} members (members_share = \"human\") -> {out}", flush=True)
-            first = _train_one(v_res, out, hhi, hri, stages=own, resume=resume, progress=progress,
-                               allow_pickle=allow_pickle)
-        stages = [s for s in stages if s not in SHARED_STAGES]
-        if not stages:
-            return first
-    if n_workers > 1:
+    if shared is not None:        # member 0 first: the others take its stages 1-2
+        say(f"member 1 of {v_res.members} (seed {v_res.seed}) -> {out}; members 2-{v_res.members} share its "
+            "stages 1-2 (members_share = \"human\")", flush=True)
+        first = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=progress,
+                           allow_pickle=allow_pickle)
+        jobs = jobs[1:]
+    if n_workers > 1 and len(jobs) > 1:
         res = _train_members_parallel(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
-                                      allow_pickle=allow_pickle, shared_from=shared)
-        return {**res, **first}
+                                      allow_pickle=allow_pickle, shared_from=shared, offset=int(shared is not None))
+        return first if shared is not None else res
     results = []
-    for i, (mv, mdir) in enumerate(jobs):
+    for i, (mv, mdir) in enumerate(jobs, start=int(shared is not None)):
         if v_res.members > 1:
             say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
         results.append(_train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress,
-                                  allow_pickle=allow_pickle, shared_from=None if i == 0 else shared))
-    return {**results[0], **first}
+                                  allow_pickle=allow_pickle, shared_from=shared))
+    return first if shared is not None else results[0]
 
 
 def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say,
-                            allow_pickle: bool, shared_from: Path | None = None) -> dict[int, FitResult | None]:
+                            allow_pickle: bool, shared_from: Path | None = None,
+                            offset: int = 0) -> dict[int, FitResult | None]:
     """Fit the ``(variant, directory)`` jobs in ``n_workers`` worker processes
     (:func:`inference.workers.run_in_workers`); the first job's results. ``shared_from``: the
-    directory whose stages 1-2 every job but the first (its own) takes (``members_share = "human"``)."""
+    directory whose stages 1-2 every job takes (``members_share = "human"``); ``offset``: the
+    members already fitted before the first job (for the progress lines)."""
     threads = worker_threads(n_workers)
-    K = len(jobs)
-    say(f"fitting {K} members, {n_workers} at a time ({threads} thread{'s' * (threads > 1)} each; "
-        f"progress per member)", flush=True)
+    K = len(jobs) + offset
+    say(f"fitting {len(jobs)} member{'s' * (len(jobs) > 1)}, {n_workers} at a time ({threads} "
+        f"thread{'s' * (threads > 1)} each; progress per member)", flush=True)
 
     finished: set[int] = set()
 
     def done(i, _res, seconds, peak):
         finished.add(i)
         mem = "" if peak is None else f", peak {peak:.0f} MB"
-        say(f"member {i + 1} of {K} (seed {jobs[i][0].seed}) fitted in {seconds:.0f} s{mem} -> {jobs[i][1]}",
-            flush=True)
+        say(f"member {i + offset + 1} of {K} (seed {jobs[i][0].seed}) fitted in {seconds:.0f} s{mem} "
+            f"-> {jobs[i][1]}", flush=True)
 
     import threading
 
@@ -120,8 +117,7 @@ def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: b
 
     beat = threading.Thread(target=heartbeat, name="ibg-members-progress", daemon=True)
     beat.start()
-    calls = [(mv, mdir, hhi, hri, list(stages), resume, allow_pickle, None if i == 0 else shared_from)
-             for i, (mv, mdir) in enumerate(jobs)]
+    calls = [(mv, mdir, hhi, hri, list(stages), resume, allow_pickle, shared_from) for mv, mdir in jobs]
     try:
         return run_in_workers(_fit_member, calls, n_workers, on_done=done)[0]
     finally:
