@@ -9,7 +9,6 @@ from typing import Iterable
 import numpy as np
 
 from recordings import InteractionDataset, Normaliser
-from recordings.atomic import atomic_path
 from recordings.dataset import channel_ranges
 from recordings.importers._common import StreamKey, load_back_to_back, save_back_to_back
 
@@ -67,45 +66,34 @@ def train_run(v: Variant, out: str | Path, *, hhi=None, hri=None, stages: Iterab
         mdir = member_dir(out, i)
         _check_resume(mdir, mv, resume)
         jobs.append((mv, mdir))
-    shared = out if v_res.members > 1 and v_res.members_share == "human" else None
-    if shared is not None:        # member 0 first: the others take its stages 1-2
-        say(f"member 1 of {v_res.members} (seed {v_res.seed}) -> {out}; members 2-{v_res.members} share its "
-            "stages 1-2 (members_share = \"human\")", flush=True)
-        first = _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=progress,
-                           allow_pickle=allow_pickle)
-        jobs = jobs[1:]
-    if n_workers > 1 and len(jobs) > 1:
-        res = _train_members_parallel(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
-                                      allow_pickle=allow_pickle, shared_from=shared, offset=int(shared is not None))
-        return first if shared is not None else res
+    if n_workers > 1:
+        return _train_members_parallel(jobs, n_workers, hhi, hri, stages=stages, resume=resume, say=say,
+                                       allow_pickle=allow_pickle)
     results = []
-    for i, (mv, mdir) in enumerate(jobs, start=int(shared is not None)):
+    for i, (mv, mdir) in enumerate(jobs):
         if v_res.members > 1:
             say(f"member {i + 1} of {v_res.members} (seed {mv.seed}) -> {mdir}", flush=True)
         results.append(_train_one(mv, mdir, hhi, hri, stages=stages, resume=resume, progress=progress,
-                                  allow_pickle=allow_pickle, shared_from=shared))
-    return first if shared is not None else results[0]
+                                  allow_pickle=allow_pickle))
+    return results[0]
 
 
 def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: bool, say,
-                            allow_pickle: bool, shared_from: Path | None = None,
-                            offset: int = 0) -> dict[int, FitResult | None]:
+                            allow_pickle: bool) -> dict[int, FitResult | None]:
     """Fit the ``(variant, directory)`` jobs in ``n_workers`` worker processes
-    (:func:`inference.workers.run_in_workers`); the first job's results. ``shared_from``: the
-    directory whose stages 1-2 every job takes (``members_share = "human"``); ``offset``: the
-    members already fitted before the first job (for the progress lines)."""
+    (:func:`inference.workers.run_in_workers`); the first job's results."""
     threads = worker_threads(n_workers)
-    K = len(jobs) + offset
-    say(f"fitting {len(jobs)} member{'s' * (len(jobs) > 1)}, {n_workers} at a time ({threads} "
-        f"thread{'s' * (threads > 1)} each; progress per member)", flush=True)
+    K = len(jobs)
+    say(f"fitting {K} members, {n_workers} at a time ({threads} thread{'s' * (threads > 1)} each; "
+        f"progress per member)", flush=True)
 
     finished: set[int] = set()
 
     def done(i, _res, seconds, peak):
         finished.add(i)
         mem = "" if peak is None else f", peak {peak:.0f} MB"
-        say(f"member {i + offset + 1} of {K} (seed {jobs[i][0].seed}) fitted in {seconds:.0f} s{mem} "
-            f"-> {jobs[i][1]}", flush=True)
+        say(f"member {i + 1} of {K} (seed {jobs[i][0].seed}) fitted in {seconds:.0f} s{mem} -> {jobs[i][1]}",
+            flush=True)
 
     import threading
 
@@ -117,7 +105,7 @@ def _train_members_parallel(jobs, n_workers: int, hhi, hri, *, stages, resume: b
 
     beat = threading.Thread(target=heartbeat, name="ibg-members-progress", daemon=True)
     beat.start()
-    calls = [(mv, mdir, hhi, hri, list(stages), resume, allow_pickle, shared_from) for mv, mdir in jobs]
+    calls = [(mv, mdir, hhi, hri, list(stages), resume, allow_pickle) for mv, mdir in jobs]
     try:
         return run_in_workers(_fit_member, calls, n_workers, on_done=done)[0]
     finally:
@@ -159,10 +147,9 @@ def _last_record(path: Path) -> dict | None:
 
 
 def _fit_member(v_res: Variant, out: Path, hhi, hri, stages, resume: bool,
-                allow_pickle: bool, shared_from: Path | None = None) -> dict[int, FitResult | None]:
+                allow_pickle: bool) -> dict[int, FitResult | None]:
     """One member, in a worker process."""
-    return _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=False, allow_pickle=allow_pickle,
-                      shared_from=shared_from)
+    return _train_one(v_res, out, hhi, hri, stages=stages, resume=resume, progress=False, allow_pickle=allow_pickle)
 
 
 #: member ``i`` of an ensemble run with seed ``s`` is fitted with seed ``s + MEMBER_SEED_STRIDE * i``: the
@@ -189,36 +176,12 @@ def _check_resume(out: Path, v_res: Variant, resume: bool) -> None:
 
 
 def _train_one(v_res: Variant, out: Path, hhi, hri, *, stages, resume: bool, progress: bool,
-               allow_pickle: bool, shared_from: Path | None = None) -> dict[int, FitResult | None]:
-    """One fit into ``out``; ``shared_from``: a run directory whose stages 1-2 (and their human
-    normalisation) this fit takes instead of fitting its own (``members_share = "human"``)."""
+               allow_pickle: bool) -> dict[int, FitResult | None]:
     out.mkdir(parents=True, exist_ok=True)
     ckpt.write_config(out, dump_variant(v_res))
     data, hri_raw = load_run_data(v_res, hhi=hhi, hri=hri, allow_pickle=allow_pickle)
-    if shared_from is not None:
-        data = take_human_stages(shared_from, out, data)
-        stages = [s for s in stages if s not in SHARED_STAGES]
-    write_run_data(out, v_res, data, hri_raw, shared_from=shared_from)
+    write_run_data(out, v_res, data, hri_raw)
     return train_stages(v_res, data, out, stages=stages, resume=resume, progress=progress)
-
-
-#: the stages an ensemble's members share under ``members_share = "human"``
-SHARED_STAGES = (1, 2)
-
-
-def take_human_stages(src: Path, out: Path, data: Prepared) -> Prepared:
-    """Copy ``src``'s fitted stages 1-2 into ``out`` (bit-identical, each through a temporary file)
-    and return ``data`` with ``src``'s human normalisation, the one those stages were fitted in."""
-    src, out = Path(src), Path(out)
-    for stage in SHARED_STAGES:
-        path = ckpt.stage_path(src, stage)
-        if not path.exists():
-            raise ckpt.RunError(f"stage {stage} is shared by the ensemble's members (members_share = \"human\") "
-                                "but member 0 has not fitted it", source=str(path))
-        with atomic_path(ckpt.stage_path(out, stage)) as tmp:
-            shutil.copyfile(path, tmp)
-    norm = Normaliser.from_state_dict(ckpt.load_stage(src, SHARED_STAGES[-1])["normalisers"]["human"])
-    return dataclasses.replace(data, human_norm=norm)
 
 
 def load_sources(v: Variant, *, hhi=None, hri=None, allow_pickle: bool = False):
@@ -255,9 +218,8 @@ def home_pose(trials) -> list[float]:
     return np.mean(np.asarray(firsts, float), 0).tolist()
 
 
-def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw, *, shared_from: Path | None = None) -> None:
-    """``RUN/run.json`` and the stored HRI trials (see :mod:`inference.checkpoint`); ``shared_from``:
-    the run whose stages 1-2 this one takes (recorded as ``shared_stages``, with that run's human trial counts)."""
+def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw) -> None:
+    """``RUN/run.json`` and the stored HRI trials (see :mod:`inference.checkpoint`)."""
     run = Path(run)
     keys = _stream_keys(data)
     train = list(data.hri_train) + list(data.hri_val)
@@ -267,13 +229,6 @@ def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw, *, shared_fro
         else:
             (run / f"{name}.npz").unlink(missing_ok=True)
     digests = sorted({ckpt.trial_digest(r, "robot") for r in hri_raw if "robot" in r.streams and r.split != "test"})
-    trials = {"hri_train": len(data.hri_train), "hri_val": len(data.hri_val),
-              "human_train": len(data.human_train), "human_val": len(data.human_val)}
-    shared = {}
-    if shared_from is not None:
-        src = ckpt.read_manifest(shared_from)["trials"]
-        trials.update(human_train=src["human_train"], human_val=src["human_val"])
-        shared = {"shared_stages": {"stages": list(SHARED_STAGES), "from": str(Path(shared_from).resolve())}}
     ckpt.write_manifest(run, {
         "channels": {"human": list(keys[0].default_columns), "robot": list(keys[1].default_columns)},
         "channel_counts": {"human": keys[0].width, "robot": keys[1].width},
@@ -286,11 +241,11 @@ def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw, *, shared_fro
         "joint_ranges_rad": channel_ranges(train, "robot").tolist(),
         "home_pose_rad": home_pose(train),
         "gestures": sorted({r.action for r in train}),
-        "trials": trials,
+        "trials": {"hri_train": len(data.hri_train), "hri_val": len(data.hri_val),
+                   "human_train": len(data.human_train), "human_val": len(data.human_val)},
         "training_digests": {"hri_robot": digests},
         "sources": {"hhi": v.data.hhi, "hri": v.data.hri},
         "files": {"hri_train": "hri_train.npz", "hri_val": "hri_val.npz"},
-        **shared,
     })
 
 

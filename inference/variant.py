@@ -6,7 +6,7 @@ is typed and has a default; a bad field gets an error naming it and the allowed 
 
 Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 
-* top level: ``name``, ``seed``, ``members``, ``members_share``, ``members_predictive``, ``rate_hz``, ``window``, ``horizon``
+* top level: ``name``, ``seed``, ``members``, ``members_predictive``, ``rate_hz``, ``window``, ``horizon``
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``canonical_arm``, ``robot_turns``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
@@ -289,10 +289,6 @@ class Variant:
     #: ``RUN/members/<i>/``): every use of the run commands the mean of the members'
     #: predictions and draws from the mixture of their predictives (inference.ensemble)
     members: int = bounded(1, lo=1)
-    #: what an ensemble's members share: "none" (K complete fits) or "human" (members 1 .. K-1 take member 0's
-    #: stages 1-2, the human embedding and the task dynamics, fitted once, with its human normalisation, and fit
-    #: their own stages 3-4 with their own seeds; a member costs stages 3-4 only; inference.run)
-    members_share: str = choice("none", "human", default="none")
     #: an ensemble run's predictive: "mixture" (each member's draws around its own mean, the mixture of
     #: the members' predictives) or "centred" (each member's draws, with its calibration, moved onto the
     #: ensemble's mean: the members' spreads without the spread between their means; inference.ensemble)
