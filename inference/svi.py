@@ -4,7 +4,8 @@
 where model and guide sites are both Gaussian) on one stage's model and guide, shows a
 progress bar with the loss, logs every step, evaluates the validation loss every
 ``eval_every`` steps, keeps the best parameters and stops early after ``patience``
-evaluations without improvement. ``ema_decay > 0`` keeps an exponential moving
+evaluations without improvement (``keep = "last"``: the last step's parameters are returned instead
+of the best's). ``ema_decay > 0`` keeps an exponential moving
 average of the parameters (torch's ``swa_utils.AveragedModel``) that validation, early
 stopping and the returned parameters use, while the optimiser steps the raw ones. A NaN or exploding loss stops the stage with
 :class:`TrainingDiverged` and restores the last good parameters.
@@ -116,10 +117,11 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
         if stopped:
             break
     bar.close()
-    if val_args is not None and math.isfinite(best_val):
+    if val_args is not None and math.isfinite(best_val) and spec.keep == "best":
         module.load_state_dict(best_state)
     else:
-        best_val = None
+        if val_args is None or not math.isfinite(best_val):
+            best_val = None
         if ema is not None:
             module.load_state_dict(ema.module.state_dict())
     return FitResult(stage=stage, steps=step, best_val=best_val, final_train=loss, stopped_early=stopped,

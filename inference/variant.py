@@ -17,7 +17,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
-  ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``
+  ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``, ``keep``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate``, ``feedback`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
@@ -244,6 +244,11 @@ class TrainSpec:
     #: Validation, early stopping and the stored stage use the averaged parameters (torch's
     #: ``swa_utils.AveragedModel``); the optimiser keeps stepping the raw ones
     ema_decay: float = bounded(0.0, lo=0.0, hi=0.9999)
+    #: which parameters the fit keeps: "best" (those of the lowest validation loss, evaluated every
+    #: ``eval_every`` steps) or "last" (the last step's; validation is still computed and logged, and
+    #: early stopping still applies). Where the validation split is a few trials (stage 4: the HRI
+    #: trials' ``data.val_fraction``), the lowest of its losses is mostly noise
+    keep: str = choice("best", "last", default="best")
 
 
 @dataclass(frozen=True)

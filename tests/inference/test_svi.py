@@ -1,4 +1,4 @@
-"""inference.svi.fit_stage: Polyak averaging of the parameters (``train.ema_decay``)."""
+"""inference.svi.fit_stage: Polyak averaging of the parameters (``train.ema_decay``) and which parameters it keeps (``train.keep``)."""
 from __future__ import annotations
 
 import pyro
@@ -76,3 +76,39 @@ def test_ema_decay_is_bounded():
     from inference.variant import VariantError, variant_from_dict
     with pytest.raises(VariantError, match="ema_decay"):
         variant_from_dict({"train": {"ema_decay": 1.0}})
+
+
+def test_keep_last_returns_the_last_steps_parameters_and_best_those_of_the_lowest_validation_loss():
+    """Validated on data whose optimum lies a little way along the path to the training optimum,
+    the validation loss falls, then rises: ``keep = "best"`` returns the parameters of its lowest
+    evaluation, ``keep = "last"`` those of step 30; the optimiser's path is the same either way."""
+    x, y = _data()
+    g = torch.Generator().manual_seed(2)
+    xv = torch.randn(64, 3, generator=g)
+    yv = xv @ torch.tensor([0.2, -0.3, 0.1])        # between the initial weights and the training ones
+    out = {}
+    for keep in ("best", "last"):
+        m, snaps, vals = Regression(), [], []
+        spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=5, patience=0, keep=keep)
+
+        def log(rec):
+            snaps.append({k: v.detach().clone() for k, v in m.state_dict().items()})
+            if "val_loss" in rec:
+                vals.append((rec["val_loss"], rec["step"]))
+        res = fit_stage(9, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
+                        val_args=lambda: ((xv, yv), {}), train_units=64, val_units=64, spec=spec, seed=0,
+                        log=log, progress=False)
+        out[keep] = (m.state_dict(), snaps, vals, res)
+    (best, s_best, v_best, r_best), (last, s_last, v_last, r_last) = out["best"], out["last"]
+    for a, b in zip(s_best, s_last):
+        for k in a:
+            torch.testing.assert_close(a[k], b[k])
+    lowest, at = min(v_best)
+    assert at < 30 and r_best.best_val == r_last.best_val == lowest     # the loss rose again after `at`
+    for k in best:
+        torch.testing.assert_close(best[k], s_best[at - 1][k])
+        torch.testing.assert_close(last[k], s_last[-1][k])
+        assert not torch.allclose(best[k], last[k])
+    from inference.variant import VariantError, variant_from_dict
+    with pytest.raises(VariantError, match="keep"):
+        variant_from_dict({"train": {"stage4": {"keep": "final"}}})
