@@ -117,11 +117,11 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
         if stopped:
             break
     bar.close()
-    if val_args is not None and math.isfinite(best_val) and spec.keep == "best":
+    validated = val_args is not None and math.isfinite(best_val)
+    if validated and spec.keep == "best":
         module.load_state_dict(best_state)
-    else:
-        if val_args is None or not math.isfinite(best_val):
-            best_val = None
+    else:                            # no validation, or keep = "last": the last step's (averaged) parameters
+        best_val = best_val if validated else None
         if ema is not None:
             module.load_state_dict(ema.module.state_dict())
     return FitResult(stage=stage, steps=step, best_val=best_val, final_train=loss, stopped_early=stopped,

@@ -1,4 +1,5 @@
-"""inference.svi.fit_stage: Polyak averaging of the parameters (``train.ema_decay``) and which parameters it keeps (``train.keep``)."""
+"""inference.svi.fit_stage: Polyak averaging of the parameters (``train.ema_decay``) and which
+parameters it keeps (``train.keep``)."""
 from __future__ import annotations
 
 import pyro
@@ -99,7 +100,7 @@ def test_keep_last_returns_the_last_steps_parameters_and_best_those_of_the_lowes
                         val_args=lambda: ((xv, yv), {}), train_units=64, val_units=64, spec=spec, seed=0,
                         log=log, progress=False)
         out[keep] = (m.state_dict(), snaps, vals, res)
-    (best, s_best, v_best, r_best), (last, s_last, v_last, r_last) = out["best"], out["last"]
+    (best, s_best, v_best, r_best), (last, s_last, _, r_last) = out["best"], out["last"]
     for a, b in zip(s_best, s_last):
         for k in a:
             torch.testing.assert_close(a[k], b[k])
