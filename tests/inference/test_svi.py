@@ -36,22 +36,30 @@ def _data():
     return x, y
 
 
-def _fit(ema_decay, validate):
+def _fit(ema_decay, validate, *, val=None, keep="best", eval_every=10):
+    """The fitted module, its parameters after every step, the fit's result and its ``(val_loss, step)``
+    evaluations (on ``val``, ``(x, y)``, default the training data)."""
     x, y = _data()
+    xv, yv = val if val is not None else (x, y)
     m = Regression()
-    raw = []
-    spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=10, patience=0, ema_decay=ema_decay)
-    fit_stage(9, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
-              val_args=(lambda: ((x, y), {})) if validate else None, train_units=64, val_units=64, spec=spec,
-              seed=0, log=lambda rec: raw.append({k: v.detach().clone() for k, v in m.state_dict().items()}),
-              progress=False)
-    return m, raw
+    raw, vals = [], []
+    spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=eval_every, patience=0, ema_decay=ema_decay,
+                     keep=keep)
+
+    def log(rec):
+        raw.append({k: v.detach().clone() for k, v in m.state_dict().items()})
+        if "val_loss" in rec:
+            vals.append((rec["val_loss"], rec["step"]))
+    res = fit_stage(9, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
+                    val_args=(lambda: ((xv, yv), {})) if validate else None, train_units=64, val_units=64,
+                    spec=spec, seed=0, log=log, progress=False)
+    return m, raw, res, vals
 
 
 def test_ema_is_the_moving_average_of_the_raw_parameters():
     decay = 0.8
-    plain, raw = _fit(0.0, validate=False)
-    averaged, raw_ema = _fit(decay, validate=False)
+    plain, raw, *_ = _fit(0.0, validate=False)
+    averaged, raw_ema, *_ = _fit(decay, validate=False)
     for a, b in zip(raw, raw_ema):                      # the optimiser's path is the same
         for k in a:
             torch.testing.assert_close(a[k], b[k])
@@ -65,8 +73,8 @@ def test_ema_is_the_moving_average_of_the_raw_parameters():
 
 
 def test_validation_sees_the_average_but_the_optimiser_goes_on_from_the_raw_parameters():
-    _, raw_plain = _fit(0.0, validate=True)
-    _, raw_ema = _fit(0.9, validate=True)
+    _, raw_plain, *_ = _fit(0.0, validate=True)
+    _, raw_ema, *_ = _fit(0.9, validate=True)
     assert len(raw_plain) == len(raw_ema) == 30
     for a, b in zip(raw_plain, raw_ema):
         for k in a:
@@ -83,24 +91,12 @@ def test_keep_last_returns_the_last_steps_parameters_and_best_those_of_the_lowes
     """Validated on data whose optimum lies a little way along the path to the training optimum,
     the validation loss falls, then rises: ``keep = "best"`` returns the parameters of its lowest
     evaluation, ``keep = "last"`` those of step 30; the optimiser's path is the same either way."""
-    x, y = _data()
     g = torch.Generator().manual_seed(2)
     xv = torch.randn(64, 3, generator=g)
     yv = xv @ torch.tensor([0.2, -0.3, 0.1])        # between the initial weights and the training ones
-    out = {}
-    for keep in ("best", "last"):
-        m, snaps, vals = Regression(), [], []
-        spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=5, patience=0, keep=keep)
-
-        def log(rec):
-            snaps.append({k: v.detach().clone() for k, v in m.state_dict().items()})
-            if "val_loss" in rec:
-                vals.append((rec["val_loss"], rec["step"]))
-        res = fit_stage(9, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
-                        val_args=lambda: ((xv, yv), {}), train_units=64, val_units=64, spec=spec, seed=0,
-                        log=log, progress=False)
-        out[keep] = (m.state_dict(), snaps, vals, res)
-    (best, s_best, v_best, r_best), (last, s_last, _, r_last) = out["best"], out["last"]
+    m_best, s_best, r_best, v_best = _fit(0.0, True, val=(xv, yv), keep="best", eval_every=5)
+    m_last, s_last, r_last, _ = _fit(0.0, True, val=(xv, yv), keep="last", eval_every=5)
+    best, last = m_best.state_dict(), m_last.state_dict()
     for a, b in zip(s_best, s_last):
         for k in a:
             torch.testing.assert_close(a[k], b[k])
