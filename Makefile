@@ -12,10 +12,12 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-# torch first: a bare requirement could pull a multi-GB CUDA build.
+# torch first: a bare requirement could pull a multi-GB CUDA build. Then the training kernels are
+# compiled once (ibg/warm.py, ~20 s), so that the first fit does not compile them itself (+~130 MB).
 $(RUN_STAMP): $(BIN)/python pyproject.toml
 	@$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/python -m pip install --quiet "$(TORCH_PIN)"
 	$(BIN)/python -m pip install --quiet -e .
+	$(BIN)/python -m ibg.warm
 	@touch $@
 
 $(DEV_STAMP): $(RUN_STAMP)
