@@ -18,12 +18,16 @@ rollouts are also split between them, :mod:`pgm.segment_roll`). Peak memory
 is the process's maximum resident set size. One fit is timed: a variant with ``members = K``
 (paper.toml: 4) fits K of them, which the output states.
 
+``--compare-blas`` fits the same variant a second time with the training kernels' BLAS at its own thread
+count (:data:`pgm.kernels.TRAINING_ONE_BLAS` off, the code path before 2026-12-24).
+
 ``--workers N`` times the whole ensemble run instead (``inference.run.train_run``, all stages):
 its K members one after another (``workers = 1``, the previous code path) and N at a time in
 worker processes, in the same run, with the ratio and the largest worker's peak memory.
 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
     python benchmarks/train.py --compare-previous
+    python benchmarks/train.py --compare-blas
     python benchmarks/train.py --workers 2 [--config configs/paper.toml]
 """
 from __future__ import annotations
@@ -150,6 +154,9 @@ def main() -> int:
     ap.add_argument("--compare", default=None, help="a second variant file, fitted in the same run")
     ap.add_argument("--compare-previous", action="store_true",
                     help="fit the variant again on the code path before 2026-12-21 (every switch of SWITCHES off)")
+    ap.add_argument("--compare-blas", action="store_true",
+                    help="fit the variant again with the training kernels' BLAS at its own thread count (the code "
+                         "path before 2026-12-24: pgm.kernels.TRAINING_ONE_BLAS off)")
     ap.add_argument("--hhi", default=str(DATA / "nuisi" / "hhi.npz"))
     ap.add_argument("--hri", default=str(DATA / "buetepage_hri" / "train.npz"))
     ap.add_argument("--stages", default="1,2,3,4")
@@ -165,9 +172,16 @@ def main() -> int:
         return 0
     stages = [int(s) for s in args.stages.split(",")]
     res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
-    if args.compare and args.compare_previous:
-        ap.error("--compare and --compare-previous: choose one")
-    if args.compare_previous:
+    if sum(map(bool, (args.compare, args.compare_previous, args.compare_blas))) > 1:
+        ap.error("--compare, --compare-previous and --compare-blas: choose one")
+    if args.compare_blas:
+        from pgm import kernels
+        kernels.TRAINING_ONE_BLAS = False
+        try:
+            res["compare"] = fit(args.config, args.hhi, args.hri, stages, "blas-threads")
+        finally:
+            kernels.TRAINING_ONE_BLAS = True
+    elif args.compare_previous:
         with previous_code_path():
             res["compare"] = fit(args.config, args.hhi, args.hri, stages, "previous")
     elif args.compare:

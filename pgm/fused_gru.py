@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .kernels import AVAILABLE, njit, sigmoid32, tanh32
+from .kernels import AVAILABLE, njit, sigmoid32, tanh32, training_blas
 from .linear import linear
 
 #: set False to run ``nn.GRU`` everywhere (the code path before these kernels:
@@ -113,7 +113,8 @@ class _GRURecurrence(torch.autograd.Function):
         T, B, G = g.shape
         H = G // 3
         out, r_s, z_s, n_s, ghn_s = (np.empty((T, B, H), np.float32) for _ in range(5))
-        _forward(g, h, np.ascontiguousarray(w.T), b_hh.detach().contiguous().numpy(), out, r_s, z_s, n_s, ghn_s)
+        with training_blas():      # the kernel's np.dot under one BLAS thread (pgm.kernels.TRAINING_ONE_BLAS)
+            _forward(g, h, np.ascontiguousarray(w.T), b_hh.detach().contiguous().numpy(), out, r_s, z_s, n_s, ghn_s)
         ctx.saved = (h, out, w, r_s, z_s, n_s, ghn_s)
         return torch.from_numpy(out).transpose(0, 1).contiguous()
 
@@ -123,8 +124,9 @@ class _GRURecurrence(torch.autograd.Function):
         T, B, H = out.shape
         h_prev = np.concatenate([h0[None], out[:-1]], 0)
         d_gi, d_gh = np.empty((T, B, 3 * H), np.float32), np.empty((T, B, 3 * H), np.float32)
-        d_h0 = _backward(d_out.detach().transpose(0, 1).contiguous().numpy(), h_prev, w, r_s, z_s, n_s, ghn_s,
-                         d_gi, d_gh)
+        with training_blas():
+            d_h0 = _backward(d_out.detach().transpose(0, 1).contiguous().numpy(), h_prev, w, r_s, z_s, n_s, ghn_s,
+                             d_gi, d_gh)
         dgh = torch.from_numpy(d_gh).reshape(T * B, 3 * H)
         return (torch.from_numpy(d_gi), torch.from_numpy(d_h0),
                 dgh.T @ torch.from_numpy(h_prev).reshape(T * B, H), dgh.sum(0))

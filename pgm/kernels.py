@@ -323,6 +323,25 @@ def one_blas_thread():
     return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
+#: the training kernels of :mod:`pgm.fused_gru` and :mod:`pgm.segment_starts` run under one BLAS thread
+#: (:func:`training_blas`). Their per-frame ``np.dot`` (e.g. a (64, 64) x (64, 192) product) calls the BLAS library
+#: numba links (scipy's OpenBLAS), which by default runs as many threads as there are cores; beside torch's own
+#: OpenMP pool, whose threads keep spinning between operations, they contend for this project's two cores. Measured
+#: 2026-12-24 (``python benchmarks/train.py --compare-blas``, one paper.toml fit, two threads): stage 2 37-38 s
+#: -> 17 s, the fit 73 s -> 52 s. The products and their order per element are the same; only where BLAS had more
+#: than one thread (a process with two or more torch threads) do the results move, by float32 rounding. Worker
+#: processes of an ensemble fit already run one BLAS thread (``OPENBLAS_NUM_THREADS=1``, :mod:`inference.workers`):
+#: there nothing changes. False: BLAS's own thread count, the code path before 2026-12-24.
+TRAINING_ONE_BLAS = True
+
+
+def training_blas():
+    """:func:`one_blas_thread` where :data:`TRAINING_ONE_BLAS`, else a context that changes nothing."""
+    import contextlib
+
+    return one_blas_thread() if TRAINING_ONE_BLAS else contextlib.nullcontext()
+
+
 def thread_pool(threads: int):
     """A process-wide ``ThreadPoolExecutor`` of at least ``threads`` workers, for kernels that split
     their batch between threads (they release the GIL: ``nogil=True``)."""

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import numpy as np
 
-from .kernels import AVAILABLE, _affine_into, _gru_into, _mlp32, njit, run_split, split_rows
+from .kernels import AVAILABLE, _affine_into, _gru_into, _mlp32, njit, run_split, split_rows, training_blas
 from .nets import MIN_SCALE
 
 #: set False for the numpy mirrors' ``roll`` (the code path before 2026-12-21's third session;
@@ -132,5 +132,6 @@ def segment_starts(emb, dec, h, last, u_next, n: int, *, relative: bool, stride:
                     use_eps, oh, ol)
         out_h[:, lo:hi], out_last[:, lo:hi] = oh, ol
 
-    run_split(run, split_rows(B, threads))
+    with training_blas():            # the kernels' np.dot under one BLAS thread (pgm.kernels.TRAINING_ONE_BLAS)
+        run_split(run, split_rows(B, threads))
     return [(out_h[i], out_last[i]) for i in range(k)]

@@ -87,3 +87,38 @@ def test_switched_off_recurrent_runs_nn_gru(monkeypatch):
     rec = Recurrent(3, 4, "gru")
     out = rec(torch.randn(2, 5, 3))
     assert out.grad_fn is not None and "Recurrence" not in type(out.grad_fn).__name__
+
+
+
+def test_the_passes_run_under_one_blas_thread_and_compute_what_blas_threads_compute(monkeypatch):
+    """``pgm.kernels.TRAINING_ONE_BLAS``: the kernels' np.dot runs with BLAS held to one thread (beside torch's
+    pool two BLAS threads halved the fit's speed); the outputs and gradients are those of the unlimited path."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from pgm import kernels
+    seen = []
+
+    def spy(real):
+        def call(*args):
+            seen.append(max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"))
+            return real(*args)
+        return call
+    monkeypatch.setattr(fused_gru, "_forward", spy(fused_gru._forward))
+    monkeypatch.setattr(fused_gru, "_backward", spy(fused_gru._backward))
+    torch.manual_seed(3)
+    rnn = torch.nn.GRU(7, 32, batch_first=True)
+    u = torch.randn(48, 50, 7, requires_grad=True)
+    params, inputs = list(rnn.parameters()), [u]
+
+    def f():
+        return gru_sequence(u, None, rnn.weight_ih_l0, rnn.bias_ih_l0, rnn.weight_hh_l0, rnn.bias_hh_l0)
+    with threadpool_limits(limits=2, user_api="blas"):      # as on a 2-core machine, whatever this one has
+        one, g_one = _grads(f, params, inputs)
+        assert seen == [1, 1]                               # forward and backward, each under one BLAS thread
+        seen.clear()
+        monkeypatch.setattr(kernels, "TRAINING_ONE_BLAS", False)
+        free, g_free = _grads(f, params, inputs)
+        assert seen == [2, 2]                               # the switch off: BLAS's own thread count
+    assert torch.allclose(one, free, atol=1e-6, rtol=0)
+    for name, a, b in zip(["weight_ih", "weight_hh", "bias_ih", "bias_hh", "u"], g_one, g_free):
+        assert torch.allclose(a, b, atol=1e-5 * float(b.abs().max()), rtol=0), name
