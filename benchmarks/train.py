@@ -171,16 +171,16 @@ def main() -> int:
         print(json.dumps({"ensemble": ensemble(args.config, args.hhi, args.hri, args.workers)}))
         return 0
     stages = [int(s) for s in args.stages.split(",")]
-    res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
-    if sum(map(bool, (args.compare, args.compare_previous, args.compare_blas))) > 1:
+    if sum(map(bool, (args.compare, args.compare_previous, args.compare_blas))) > 1:    # before a fit is spent
         ap.error("--compare, --compare-previous and --compare-blas: choose one")
+    res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
     if args.compare_blas:
         from pgm import kernels
-        kernels.TRAINING_ONE_BLAS = False
+        saved, kernels.TRAINING_ONE_BLAS = kernels.TRAINING_ONE_BLAS, False
         try:
             res["compare"] = fit(args.config, args.hhi, args.hri, stages, "blas-threads")
         finally:
-            kernels.TRAINING_ONE_BLAS = True
+            kernels.TRAINING_ONE_BLAS = saved
     elif args.compare_previous:
         with previous_code_path():
             res["compare"] = fit(args.config, args.hhi, args.hri, stages, "previous")

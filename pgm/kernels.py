@@ -18,6 +18,7 @@ unstacked mirror is ``K = 1``).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numpy as np
@@ -337,8 +338,6 @@ TRAINING_ONE_BLAS = True
 
 def training_blas():
     """:func:`one_blas_thread` where :data:`TRAINING_ONE_BLAS`, else a context that changes nothing."""
-    import contextlib
-
     return one_blas_thread() if TRAINING_ONE_BLAS else contextlib.nullcontext()
 
 
