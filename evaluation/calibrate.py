@@ -24,6 +24,7 @@ import numpy as np
 
 from inference.calibration import CALIBRATIONS, fit_residual, fit_spread
 from inference.checkpoint import RunError
+from inference.crossfit import FOLD_FRACTION, calibration_fold, fold_dir, needs_fold
 from inference.trained import load_run
 
 from .protocol import ProtocolSpec, run_protocols
@@ -92,6 +93,8 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     fit = dict(method=method, smooth=smooth, loop=loop, say=say, heteroscedastic=heteroscedastic,
                step_quantiles=step_quantiles)
     members = tr.member_runs if tr.is_ensemble else [tr]
+    if hri is None:             # members fitted on all their trials: cross-fitted (inference.crossfit), folds at once
+        _folds([m for m in members if needs_fold(m.path)], progress=progress, say=say)
 
     def futures(i, m):          # member m's futures on its own validation trials
         if len(members) > 1:
@@ -120,6 +123,12 @@ def _collect(tr, *, hri, samples, every, seed, progress, collect, say):
         # the loop puts the person into the run's representation itself, frame by frame
         val = list(raw.resample(tr.rate_hz)) if loop else list(rep)
         where = f"the trials of {hri}"
+    elif needs_fold(run):       # fitted on all its trials: the fold run's errors on the trials its stage 4 never saw
+        fold = calibration_fold(run)
+        val = list(load_run_trials(fold, "val"))
+        where = (f"cross-fitted: the run's stage 4 refitted on {1 - FOLD_FRACTION:.0%} of its training trials "
+                 f"({fold}; stages 1-3 the run's), its errors on the other {FOLD_FRACTION:.0%}")
+        tr = load_run(fold)
     else:
         val = list(load_run_trials(tr.path, "val"))
         where = "validation trials stored in the run (RUN/hri_val.npz)"
@@ -141,6 +150,24 @@ def _collect(tr, *, hri, samples, every, seed, progress, collect, say):
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
             "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
     return (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")), info
+
+
+def _folds(runs: list, *, progress: bool, say) -> None:
+    """The calibration folds (:func:`inference.crossfit.calibration_fold`) of ``runs`` (single fits that hold no
+    validation trials), up to one per core at once in worker processes."""
+    if not runs:
+        return
+    from inference.workers import resolve_workers, run_in_workers
+
+    todo = [r for r in runs if not (fold_dir(r.path) / "fold.json").exists()]
+    say(f"cross-fitted calibration: stage 4 of {len(runs)} fit(s) refitted on {1 - FOLD_FRACTION:.0%} of their "
+        f"training trials ({len(runs) - len(todo)} reused)")
+    n = resolve_workers("auto", len(todo)) if todo else 1
+    if n > 1:
+        run_in_workers(calibration_fold, [(r.path,) for r in todo], n,
+                       on_done=lambda i, _res, sec, _peak: say(f"  fold {i + 1} of {len(todo)}: {sec:.0f} s"))
+    for r in runs:              # sequentially where one worker; reused (complete) otherwise
+        calibration_fold(r.path, progress=progress and n == 1)
 
 
 def _pooled(parts: list, infos: list, paths: list) -> tuple:
