@@ -108,7 +108,7 @@ def fit(config: str, hhi: str, hri: str, stages: list[int], label: str) -> dict:
         rows[stage] = {"seconds": round(dt, 2), "steps": res.steps, "steps_per_s": round(res.steps / dt, 2),
                        "best_val": res.best_val, "peak_rss_mb": round(peak_rss_mb(), 1)}
         print(f"[{label}] stage {stage}: {dt:6.1f} s, {res.steps} steps ({res.steps / dt:.2f}/s), "
-              f"best val {res.best_val:.4g}, peak RSS {peak_rss_mb():.0f} MB", flush=True)
+              f"best val {'-' if res.best_val is None else f'{res.best_val:.4g}'}, peak RSS {peak_rss_mb():.0f} MB", flush=True)
     rows["total_s"] = round(sum(r["seconds"] for r in rows.values() if isinstance(r, dict)), 1)
     rows["run"] = str(out)
     rows["members"] = v.members
