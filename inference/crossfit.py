@@ -2,9 +2,9 @@
 
 A post-hoc calibration (:mod:`inference.calibration`) is fitted on futures the fit never saw:
 normally the run's validation trials (``RUN/hri_val.npz``, ``data.val_fraction``). A run fitted
-on *all* its training trials (``data.val_fraction = 0``, as ``configs/paper.toml`` since
-2026-12-24: every trial is a quarter more data for stages 3-4) holds none. Its calibration is then
-**cross-fitted**: :func:`calibration_fold` builds a *fold run* beside it --
+on *all* its training trials (``data.val_fraction = 0``: a quarter more trials for every stage, at
+the price of early stopping; docs/evaluation.md "Every training trial in every member") holds none.
+Its calibration is then **cross-fitted**: :func:`calibration_fold` builds a *fold run* beside it --
 
 * stages 1-3 copied from the run (frozen, bit-identical; they saw every trial);
 * the run's training trials split, stratified by gesture, into ``1 - fraction`` and a held-out
