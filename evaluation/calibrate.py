@@ -24,7 +24,7 @@ import numpy as np
 
 from inference.calibration import CALIBRATIONS, fit_residual, fit_spread
 from inference.checkpoint import RunError
-from inference.crossfit import FOLD_FRACTION, calibration_fold, fold_dir, needs_fold
+from inference.crossfit import FOLD_FRACTION, calibration_fold, calibration_fold_k, calibration_folds, needs_fold
 from inference.trained import load_run
 
 from .protocol import ProtocolSpec, run_protocols
@@ -54,7 +54,7 @@ POOL_MEMBERS_LOOP = False
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
                   heteroscedastic: bool | None = None, step_quantiles: bool | None = None,
-                  pool_members: bool | None = None):
+                  pool_members: bool | None = None, folds: int = 1):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -72,7 +72,9 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     is calibrated on its own validation trials (member 0's calibration is returned); with
     ``pool_members`` (default :data:`POOL_MEMBERS`, :data:`POOL_MEMBERS_LOOP` with ``collect``) one error
     model is fitted on every member's futures together (each member's errors on its own validation
-    trials: K times the futures for one shared model) and stored in every member."""
+    trials: K times the futures for one shared model) and stored in every member. A fit that holds no validation
+    trials (``data.val_fraction = 0``) and no ``hri`` is cross-fitted (:mod:`inference.crossfit`): one fold
+    holding out 20 % of its trials (``folds = 1``) or ``folds`` folds that hold every trial out once."""
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
     if method not in CALIBRATIONS:
@@ -89,12 +91,15 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     tr = load_run(run)
     if pool_members is None:
         pool_members = POOL_MEMBERS_LOOP if loop else POOL_MEMBERS
-    gather = dict(hri=hri, samples=samples, every=every, seed=seed, progress=progress, collect=collect, say=say)
+    if int(folds) < 1:
+        raise ValueError(f"folds must be >= 1, got {folds}")
+    gather = dict(hri=hri, samples=samples, every=every, seed=seed, progress=progress, collect=collect, say=say,
+                  folds=int(folds))
     fit = dict(method=method, smooth=smooth, loop=loop, say=say, heteroscedastic=heteroscedastic,
                step_quantiles=step_quantiles)
     members = tr.member_runs if tr.is_ensemble else [tr]
     if hri is None:             # members fitted on all their trials: cross-fitted (inference.crossfit), folds at once
-        _folds([m for m in members if needs_fold(m.path)], progress=progress, say=say)
+        _folds([m for m in members if needs_fold(m.path)], folds=folds, progress=progress, say=say)
 
     def futures(i, m):          # member m's futures on its own validation trials
         if len(members) > 1:
@@ -111,30 +116,47 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     return cal
 
 
-def _collect(tr, *, hri, samples, every, seed, progress, collect, say):
+def _collect(tr, *, hri, samples, every, seed, progress, collect, say, folds=1):
     """One single fit's calibration futures (see :func:`calibrate_run`): ``(samples (S, N, H, J), truth (N, H, J),
-    mask (N, H)), info``."""
+    mask (N, H)), info``. A fit that holds no validation trials (and no ``hri``): its ``folds`` fold runs'
+    futures on the trials each held out, one after another along ``N`` (:mod:`inference.crossfit`)."""
     run = tr.path
-    loop = collect is not None
     from inference.run import load_run_trials
     if hri is not None:
         from .evaluate import load_test_trials
         rep, raw = load_test_trials(hri, tr.variant, run=tr, seed_offset=20011)
         # the loop puts the person into the run's representation itself, frame by frame
-        val = list(raw.resample(tr.rate_hz)) if loop else list(rep)
-        where = f"the trials of {hri}"
-    elif needs_fold(run):       # fitted on all its trials: the fold run's errors on the trials its stage 4 never saw
-        fold = calibration_fold(run)
-        val = list(load_run_trials(fold, "val"))
-        where = (f"cross-fitted: the run's stage 4 refitted on {1 - FOLD_FRACTION:.0%} of its training trials "
-                 f"({fold}; stages 1-3 the run's), its errors on the other {FOLD_FRACTION:.0%}")
-        tr = load_run(fold)
-    else:
-        val = list(load_run_trials(tr.path, "val"))
-        where = "validation trials stored in the run (RUN/hri_val.npz)"
+        val = list(raw.resample(tr.rate_hz)) if collect is not None else list(rep)
+        return _futures(tr, val, f"the trials of {hri}", hri, samples=samples, every=every, seed=seed,
+                        progress=progress, collect=collect, say=say)
+    if needs_fold(run):         # fitted on all its trials: the fold runs' errors on the trials their stage 4 never saw
+        dirs = calibration_folds(run, folds=folds)
+        share = (f"{1 - FOLD_FRACTION:.0%} of its training trials, its errors on the other {FOLD_FRACTION:.0%}"
+                 if folds == 1 else f"{folds} folds of its training trials, each fold's errors on the trials it "
+                 "held out (every trial once)")
+        where = (f"cross-fitted: the run's stage 4 refitted on {share} ({', '.join(map(str, dirs))}; stages 1-3 "
+                 "the run's)")
+        parts = [_futures(load_run(d), list(load_run_trials(d, "val")), where, str(d / "hri_val.npz"),
+                          samples=samples, every=every, seed=seed, progress=progress, collect=collect, say=say)
+                 for d in dirs]
+        if len(parts) == 1:
+            return parts[0]
+        args = tuple(np.concatenate([p[0][k] for p in parts], axis=1 if k == 0 else 0) for k in range(3))
+        info = dict(parts[0][1])
+        info["trials"] = [t for p in parts for t in p[1]["trials"]]
+        info["folds"] = [{"run": str(d), "trials": p[1]["trials"]} for d, p in zip(dirs, parts)]
+        return args, info
+    val = list(load_run_trials(tr.path, "val"))
+    return _futures(tr, val, "validation trials stored in the run (RUN/hri_val.npz)", str(Path(run) / "hri_val.npz"),
+                    samples=samples, every=every, seed=seed, progress=progress, collect=collect, say=say)
+
+
+def _futures(tr, val: list, where: str, source: str, *, samples, every, seed, progress, collect, say):
+    """``tr``'s futures on the trials ``val`` (:func:`_collect`'s result for one run)."""
+    loop = collect is not None
     if not val:
         raise RunError("the run holds no validation trials to calibrate on (data.val_fraction = 0, or too few "
-                       "trials per gesture); name held-out trials with --hri", source=str(Path(run) / "hri_val.npz"))
+                       "trials per gesture); name held-out trials with --hri", source=source)
     spec = ProtocolSpec(every=every, horizon=tr.variant.horizon, samples=samples, seed=seed)
     report = (lambda k, rec: say(f"  calibration trial {k + 1}/{len(val)}: {rec.trial} ({rec.action})")) if progress \
         else None
@@ -145,29 +167,29 @@ def _collect(tr, *, hri, samples, every, seed, progress, collect, say):
         pred = tr.predictor(calibration=None)
         c = run_protocols([pred], val, spec, protocols=("anchors",), progress=report)["anchors"][pred.name]
     if c.cat("robot_samples") is None:
-        raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon",
-                       source=hri or str(Path(run) / "hri_val.npz"))
+        raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon", source=source)
     info = {"fitted_on": where, "trials": [str(r.trial) for r in val], "every": every, "seed": seed,
             "predictive": tr.variant.model.predictive, "setting": "closed_loop" if loop else "open_loop"}
     return (c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask")), info
 
 
-def _folds(runs: list, *, progress: bool, say) -> None:
-    """The calibration folds (:func:`inference.crossfit.calibration_fold`) of ``runs`` (single fits that hold no
+def _folds(runs: list, *, folds: int, progress: bool, say) -> None:
+    """The calibration folds (:func:`inference.crossfit.calibration_folds`) of ``runs`` (single fits that hold no
     validation trials), up to one per core at once in worker processes."""
     if not runs:
         return
     from inference.workers import resolve_workers, run_in_workers
 
-    todo = [r for r in runs if not (fold_dir(r.path) / "fold.json").exists()]
-    say(f"cross-fitted calibration: stage 4 of {len(runs)} fit(s) refitted on {1 - FOLD_FRACTION:.0%} of their "
-        f"training trials ({len(runs) - len(todo)} reused)")
-    n = resolve_workers("auto", len(todo)) if todo else 1
+    calls = [(r.path,) for r in runs] if folds == 1 else [(r.path, k, folds) for r in runs for k in range(folds)]
+    fn = calibration_fold if folds == 1 else calibration_fold_k
+    share = f"{1 - FOLD_FRACTION:.0%} of their training trials" if folds == 1 else f"each of {folds} folds"
+    say(f"cross-fitted calibration: stage 4 of {len(runs)} fit(s) refitted on {share} ({len(calls)} fits)")
+    n = resolve_workers("auto", len(calls))
     if n > 1:
-        run_in_workers(calibration_fold, [(r.path,) for r in todo], n,
-                       on_done=lambda i, _res, sec, _peak: say(f"  fold {i + 1} of {len(todo)}: {sec:.0f} s"))
-    for r in runs:              # sequentially where one worker; reused (complete) otherwise
-        calibration_fold(r.path, progress=progress and n == 1)
+        run_in_workers(fn, calls, n, on_done=lambda i, _r, sec, _p: say(f"  fold fit {i + 1} of {len(calls)}: {sec:.0f} s"))
+    else:
+        for c in calls:
+            fn(*c, progress=progress)
 
 
 def _pooled(parts: list, infos: list, paths: list) -> tuple:

@@ -22,6 +22,11 @@ stage 4 is where the answer is learnt, and refitting stages 1-3 would cost a who
 
 ``RUN/calibration_fold/`` holds the fold run (a run directory of its own, loadable with
 :func:`inference.trained.load_run`); a complete fold of the same variant is reused.
+
+With ``folds = K >= 2`` (:func:`calibration_folds`) the trials are instead partitioned, stratified by
+gesture, into ``K`` parts and ``K`` fold runs are fitted (``RUN/calibration_folds/<K>/<k>/``), fold ``k``
+holding out part ``k``: every training trial is held out once, so the calibration is fitted on errors
+on all of them (``K`` times the stage-4 fits; a gesture with a single trial is never held out).
 """
 from __future__ import annotations
 
@@ -29,6 +34,8 @@ import dataclasses
 import json
 import shutil
 from pathlib import Path
+
+import numpy as np
 
 from recordings import InteractionDataset
 from recordings.importers._common import save_back_to_back
@@ -38,6 +45,8 @@ from .variant import dump_variant
 
 #: where a run's calibration fold lives (``RUN/calibration_fold/``)
 FOLD_DIR = "calibration_fold"
+#: where its K-fold calibration runs live (``RUN/calibration_folds/<K>/<k>/``)
+FOLDS_DIR = "calibration_folds"
 #: the share of the run's training trials the fold holds out (what ``data.val_fraction = 0.2`` holds out)
 FOLD_FRACTION = 0.2
 
@@ -53,26 +62,101 @@ def needs_fold(run: str | Path) -> bool:
 
 
 def calibration_fold(run: str | Path, *, fraction: float = FOLD_FRACTION, progress: bool = False) -> Path:
-    """The fold run of ``run`` (a single fit: one member of an ensemble) in :func:`fold_dir`; see the
-    module doc. Returns its directory (reused where complete for the same variant and fraction)."""
+    """The fold run of ``run`` (a single fit: one member of an ensemble) in :func:`fold_dir`, holding out
+    ``fraction`` of every gesture's trials (the run's seed); see the module doc. Returns its directory
+    (reused where complete for the same variant and fraction)."""
+    from .run import load_run_trials
+
+    run = Path(run)
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f"fraction must lie in (0, 1), got {fraction}")
+    out = fold_dir(run)
+    if _complete(run, out, {"fraction": fraction}):
+        return out
+    trials = list(load_run_trials(run, "train"))
+    v = ckpt.read_config(run)
+    sp = InteractionDataset(trials, name="run").split(test=0.0, val=fraction, seed=v.seed)
+    held = sorted(int(r.trial) for r in sp.val)        # load_run_trials numbers the stored trials 0, 1, ...
+    return _build(run, out, held, {"fraction": fraction}, progress=progress)
+
+
+def fold_parts(actions: list[str], folds: int, seed: int) -> list[list[int]]:
+    """A stratified partition of trials ``0 .. len(actions) - 1`` into ``folds`` held-out parts: each
+    gesture's trials shuffled (``default_rng(seed)``) and dealt round the folds, each gesture starting
+    where the previous one stopped (so the parts' sizes differ by at most one); a gesture with a single
+    trial is never held out (its fold would not know it)."""
+    if folds < 2:
+        raise ValueError(f"folds must be >= 2 for a partition, got {folds}")
+    rng = np.random.default_rng(seed)
+    parts: list[list[int]] = [[] for _ in range(folds)]
+    by: dict[str, list[int]] = {}
+    for i, a in enumerate(actions):
+        by.setdefault(a, []).append(i)
+    nxt = 0
+    for a in sorted(by):
+        idx = np.array(by[a])
+        if len(idx) < 2:
+            continue
+        rng.shuffle(idx)
+        for i in idx:
+            parts[nxt % folds].append(int(i))
+            nxt += 1
+    return [sorted(p) for p in parts]
+
+
+def folds_dir(run: str | Path, folds: int) -> Path:
+    """Where ``run``'s ``folds``-fold calibration runs live (``RUN/calibration_folds/<folds>/``)."""
+    return Path(run) / FOLDS_DIR / str(int(folds))
+
+
+def calibration_folds(run: str | Path, *, folds: int, progress: bool = False) -> list[Path]:
+    """``folds`` fold runs of ``run`` (module doc): fold ``k`` holds out part ``k`` of :func:`fold_parts`
+    (the run's seed). ``folds = 1``: ``[calibration_fold(run)]``. Complete folds are reused."""
+    if folds == 1:
+        return [calibration_fold(run, progress=progress)]
+    return [calibration_fold_k(run, k, folds, progress=progress) for k in range(int(folds))]
+
+
+def calibration_fold_k(run: str | Path, k: int, folds: int, *, progress: bool = False) -> Path:
+    """Fold ``k`` of ``folds`` of :func:`calibration_folds` (one stage-4 fit; a worker's unit)."""
+    from .run import load_run_trials
+
+    run = Path(run)
+    out = folds_dir(run, folds) / str(int(k))
+    meta = {"folds": int(folds), "fold": int(k)}
+    if _complete(run, out, meta):
+        return out
+    actions = [r.action for r in load_run_trials(run, "train")]
+    held = fold_parts(actions, int(folds), ckpt.read_config(run).seed)[int(k)]
+    if not held:
+        raise ckpt.RunError(f"fold {k} of {folds} holds no trial out ({len(actions)} training trials); use fewer "
+                            "folds", source=str(run / "hri_train.npz"))
+    return _build(run, out, held, meta, progress=progress)
+
+
+def _complete(run: Path, out: Path, meta: dict) -> bool:
+    done = out / "fold.json"
+    if not (done.exists() and ckpt.stage_path(out, 4).exists() and (out / "config.toml").exists()):
+        return False
+    info = json.loads(done.read_text())
+    v = dataclasses.replace(ckpt.read_config(run), members=1)
+    return all(info.get(key) == val for key, val in meta.items()) and ckpt.read_config(out) == v
+
+
+def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool) -> Path:
+    """The fold run in ``out`` holding out the run's stored training trials at positions ``held``."""
     from .data import Prepared, augmented_hri
     from .run import load_run_trials, stored_prepared
     from .staged import train_stages
 
-    run = Path(run)
-    out = fold_dir(run)
     v = dataclasses.replace(ckpt.read_config(run), members=1)
-    if not 0.0 < fraction < 1.0:
-        raise ValueError(f"fraction must lie in (0, 1), got {fraction}")
-    done = out / "fold.json"
-    if done.exists() and ckpt.stage_path(out, 4).exists() and (out / "config.toml").exists():
-        if json.loads(done.read_text()).get("fraction") == fraction and ckpt.read_config(out) == v:
-            return out
-    trials = load_run_trials(run, "train")
-    sp = trials.split(test=0.0, val=fraction, seed=v.seed)
-    if not len(sp.val):
-        raise ckpt.RunError(f"the run's {len(trials)} training trials are too few to hold {fraction:.0%} of each "
-                            "gesture out for a calibration fold; name held-out trials with --hri",
+    trials = list(load_run_trials(run, "train"))
+    hold = set(held)
+    kept = [r for i, r in enumerate(trials) if i not in hold]
+    out_trials = [r for i, r in enumerate(trials) if i in hold]
+    if not out_trials:
+        raise ckpt.RunError(f"the run's {len(trials)} training trials are too few to hold some of each gesture "
+                            "out for a calibration fold; name held-out trials with --hri",
                             source=str(run / "hri_train.npz"))
     if out.exists():
         shutil.rmtree(out)
@@ -83,23 +167,23 @@ def calibration_fold(run: str | Path, *, fraction: float = FOLD_FRACTION, progre
     for f in ("stage1.pt", "stage2.pt", "stage3.pt"):
         shutil.copyfile(run / f, tmp / f)
     manifest = ckpt.read_manifest(run)
-    manifest["trials"] = {**manifest["trials"], "hri_train": len(sp.train), "hri_val": len(sp.val)}
+    manifest["trials"] = {**manifest["trials"], "hri_train": len(kept), "hri_val": len(out_trials)}
     manifest["calibration_fold_of"] = str(run)
     manifest.pop("schema", None)
     ckpt.write_manifest(tmp, manifest)
     keys = _stored_keys(run)
-    save_back_to_back(InteractionDataset(list(sp.train), name="fold train"), tmp / "hri_train.npz", keys, "run")
-    save_back_to_back(InteractionDataset(list(sp.val), name="fold held out"), tmp / "hri_val.npz", keys, "run")
+    fold_train = InteractionDataset(kept, name="fold train")
+    save_back_to_back(fold_train, tmp / "hri_train.npz", keys, "run")
+    save_back_to_back(InteractionDataset(out_trials, name="fold held out"), tmp / "hri_val.npz", keys, "run")
     ckpt.write_config(tmp, dump_variant(v))
     base = stored_prepared(run, v)                 # the run's normalisations and robot winding
-    fold_train = InteractionDataset(list(sp.train), name="fold train")
     empty = InteractionDataset([], name="(fold: none)")
     data = Prepared(base.human_train, base.human_val, base.human_streams, fold_train, empty, base.human_norm,
                     base.robot_norm, augmented_hri(fold_train, v))
     data = data.with_robot_turns(v, manifest["home_pose_rad"])
     train_stages(v, data, tmp, stages=[4], progress=progress)    # no validation: the run's own procedure
     (tmp / "fold.json").write_text(json.dumps({
-        "fraction": fraction, "of": str(run), "held_out": [int(r.trial) for r in sp.val],
+        **meta, "of": str(run), "held_out": sorted(hold),
         "held_out_note": "positions of the held-out trials in the run's RUN/hri_train.npz (as load_run_trials numbers them)",
         "note": "stages 1-3 copied from the run; stage 4 refitted on the other trials (inference.crossfit)"}, indent=1))
     tmp.rename(out)

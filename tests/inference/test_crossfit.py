@@ -90,3 +90,26 @@ def test_a_run_with_validation_trials_is_calibrated_on_them(tmp_path, all_trials
     stored = json.loads((run / "calibration.json").read_text())
     assert stored["fitted_on"].startswith("validation trials") and not fold_dir(run).exists()
     assert sorted(stored["trials"]) == sorted(str(r.trial) for r in recs[:2])
+
+
+def test_k_folds_hold_every_trial_out_once_and_calibrate_on_all(tmp_path, all_trials_run):
+    from inference.crossfit import calibration_folds, fold_parts
+
+    parts = fold_parts(["a"] * 4 + ["b"] * 3 + ["c"] * 1, 3, seed=0)
+    assert sorted(i for p in parts for i in p) == list(range(7))       # c's single trial is never held out
+    assert all(len({i // 4 if i < 4 else 1 for i in p}) <= 2 for p in parts) and max(map(len, parts)) <= 3
+    with pytest.raises(ValueError, match="folds"):
+        fold_parts(["a", "a"], 1, seed=0)
+    run = tmp_path / "run"
+    shutil.copytree(all_trials_run, run)
+    cal = calibrate_run(run, samples=6, every=20, progress=False, folds=2)
+    dirs = calibration_folds(run, folds=2)
+    held = [load_run_trials(d, "val") for d in dirs]
+    everything = load_run_trials(run, "train")
+    gestures = [r.action for r in everything]
+    singles = {a for a in gestures if gestures.count(a) == 1}
+    assert set().union(*map(_digests, held)) == _digests([r for r in everything if r.action not in singles])
+    assert not _digests(held[0]) & _digests(held[1])
+    stored = json.loads((run / "calibration.json").read_text())
+    assert stored["fitted_on"].startswith("cross-fitted") and len(stored["folds"]) == 2
+    assert len(stored["trials"]) == sum(map(len, held)) and cal is not None
