@@ -13,9 +13,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "RUN/calibration.json. evaluate, ppc and interact then use the calibrated "
                                    "predictive and report the model's own under 'raw'. Delete the file to undo. "
                                    "A run fitted on all its trials (data.val_fraction = 0) holds none: it is "
-                                   "cross-fitted, its stage 4 refitted on 80 %% of its training trials "
+                                   "cross-fitted, its stage 4 refitted on 80 % of its training trials "
                                    "(RUN/calibration_fold/, stages 1-3 the run's) and the calibration fitted on "
-                                   "that fold's errors on the other 20 %% (inference.crossfit).")
+                                   "that fold's errors on the other 20 % (inference.crossfit).")
     p.add_argument("run", metavar="RUN", help="a run directory of ibg train")
     p.add_argument("--hri", metavar="VAL", default=None,
                    help="calibrate on these human-robot trials instead of the run's stored validation trials "
