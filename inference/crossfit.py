@@ -146,7 +146,7 @@ def _complete(run: Path, out: Path, meta: dict) -> bool:
 def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool) -> Path:
     """The fold run in ``out`` holding out the run's stored training trials at positions ``held``."""
     from .data import Prepared, augmented_hri
-    from .run import load_run_trials, stored_prepared
+    from .run import load_run_trials, stored_keys, stored_prepared
     from .staged import train_stages
 
     v = dataclasses.replace(ckpt.read_config(run), members=1)
@@ -171,7 +171,7 @@ def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool)
     manifest["calibration_fold_of"] = str(run)
     manifest.pop("schema", None)
     ckpt.write_manifest(tmp, manifest)
-    keys = _stored_keys(run)
+    keys = stored_keys(run)
     fold_train = InteractionDataset(kept, name="fold train")
     save_back_to_back(fold_train, tmp / "hri_train.npz", keys, "run")
     save_back_to_back(InteractionDataset(out_trials, name="fold held out"), tmp / "hri_val.npz", keys, "run")
@@ -188,13 +188,3 @@ def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool)
         "note": "stages 1-3 copied from the run; stage 4 refitted on the other trials (inference.crossfit)"}, indent=1))
     tmp.rename(out)
     return out
-
-
-def _stored_keys(run: Path):
-    """The stream keys the run's trials are stored with (as :func:`inference.run.load_run_trials` reads them)."""
-    from recordings.importers._common import StreamKey
-
-    m = ckpt.read_manifest(run)
-    ch, n = m["channels"], m["channel_counts"]
-    return (StreamKey("human", "human", n["human"], "human_columns", tuple(ch["human"]), "m"),
-            StreamKey("robot", "robot", n["robot"], "robot_columns", tuple(ch["robot"]), "rad"))

@@ -249,13 +249,19 @@ def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw) -> None:
     })
 
 
+def stored_keys(run: Path) -> tuple[StreamKey, ...]:
+    """The stream keys a run's trials are stored with (``RUN/hri_train.npz``, ``RUN/hri_val.npz``), from its manifest."""
+    m = ckpt.read_manifest(Path(run))
+    ch, n = m["channels"], m["channel_counts"]
+    return (StreamKey("human", "human", n["human"], "human_columns", tuple(ch["human"]), "m"),
+            StreamKey("robot", "robot", n["robot"], "robot_columns", tuple(ch["robot"]), "rad"))
+
+
 def load_run_trials(run: Path, which: str = "both") -> InteractionDataset:
     """The HRI trials stored in a run (``"train"``, ``"val"`` or ``"both"``), in its representation."""
     run = Path(run)
     m = ckpt.read_manifest(run)
-    ch, n = m["channels"], m["channel_counts"]
-    keys = (StreamKey("human", "human", n["human"], "human_columns", tuple(ch["human"]), "m"),
-            StreamKey("robot", "robot", n["robot"], "robot_columns", tuple(ch["robot"]), "rad"))
+    keys = stored_keys(run)
     recs = []
     for name in (("hri_train", "hri_val") if which == "both" else (f"hri_{which}",)):
         path = run / f"{name}.npz"

@@ -74,13 +74,13 @@ def test_a_run_with_validation_trials_is_calibrated_on_them(tmp_path, all_trials
     shutil.copytree(all_trials_run, run)
     # the same run as if it had held two trials out for validation: no fold is made
     trials = load_run_trials(run, "train")
-    from inference.crossfit import _stored_keys
+    from inference.run import stored_keys
     from recordings import InteractionDataset
     from recordings.importers._common import save_back_to_back
 
     recs = list(trials)
-    save_back_to_back(InteractionDataset(recs[2:], name="t"), run / "hri_train.npz", _stored_keys(run), "run")
-    save_back_to_back(InteractionDataset(recs[:2], name="v"), run / "hri_val.npz", _stored_keys(run), "run")
+    save_back_to_back(InteractionDataset(recs[2:], name="t"), run / "hri_train.npz", stored_keys(run), "run")
+    save_back_to_back(InteractionDataset(recs[:2], name="v"), run / "hri_val.npz", stored_keys(run), "run")
     m = ckpt.read_manifest(run)
     m["trials"] = {**m["trials"], "hri_train": len(recs) - 2, "hri_val": 2}
     m.pop("schema")
