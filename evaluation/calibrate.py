@@ -141,7 +141,7 @@ def _collect(tr, *, hri, samples, every, seed, progress, collect, say, folds=1):
                  for d in dirs]
         if len(parts) == 1:
             return parts[0]
-        args = tuple(np.concatenate([p[0][k] for p in parts], axis=1 if k == 0 else 0) for k in range(3))
+        args = _stacked([p[0] for p in parts], "cross-fitted calibration: the folds")
         info = dict(parts[0][1])
         info["trials"] = [t for p in parts for t in p[1]["trials"]]
         info["folds"] = [{"run": str(d), "trials": p[1]["trials"]} for d, p in zip(dirs, parts)]
@@ -192,13 +192,19 @@ def _folds(runs: list, *, folds: int, progress: bool, say) -> None:
             fn(*c, progress=progress)
 
 
+def _stacked(parts: list, who: str) -> tuple:
+    """Futures ``(samples (S, N_i, H, J), truth (N_i, H, J), mask (N_i, H))`` one after another along ``N``;
+    ``who`` names the parts in the error raised where they drew different numbers of samples ``S``."""
+    S = {p[0].shape[0] for p in parts}
+    if len(S) != 1:
+        raise ValueError(f"{who} drew different numbers of samples {sorted(S)}")
+    return tuple(np.concatenate([p[k] for p in parts], axis=1 if k == 0 else 0) for k in range(3))
+
+
 def _pooled(parts: list, infos: list, paths: list) -> tuple:
     """The members' futures one after another along ``N`` (each member's errors on its own validation trials) and
     an ``info`` saying whose: ``(samples, truth, mask), info``."""
-    S = {p[0].shape[0] for p in parts}
-    if len(S) != 1:
-        raise ValueError(f"pooled calibration: the members drew different numbers of samples {sorted(S)}")
-    args = tuple(np.concatenate([p[k] for p in parts], axis=1 if k == 0 else 0) for k in range(3))
+    args = _stacked(parts, "pooled calibration: the members")
     info = dict(infos[0])
     info["pooled_members"] = [{"run": str(path), "trials": i["trials"], "futures": int(p[1].shape[0])}
                               for path, i, p in zip(paths, infos, parts)]

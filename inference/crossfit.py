@@ -145,7 +145,6 @@ def _complete(run: Path, out: Path, meta: dict) -> bool:
 
 def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool) -> Path:
     """The fold run in ``out`` holding out the run's stored training trials at positions ``held``."""
-    from .data import Prepared, augmented_hri
     from .run import load_run_trials, stored_keys, stored_prepared
     from .staged import train_stages
 
@@ -176,12 +175,9 @@ def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool)
     save_back_to_back(fold_train, tmp / "hri_train.npz", keys, "run")
     save_back_to_back(InteractionDataset(out_trials, name="fold held out"), tmp / "hri_val.npz", keys, "run")
     ckpt.write_config(tmp, dump_variant(v))
-    base = stored_prepared(run, v)                 # the run's normalisations and robot winding
-    empty = InteractionDataset([], name="(fold: none)")
-    data = Prepared(base.human_train, base.human_val, base.human_streams, fold_train, empty, base.human_norm,
-                    base.robot_norm, augmented_hri(fold_train, v))
-    data = data.with_robot_turns(v, manifest["home_pose_rad"])
-    train_stages(v, data, tmp, stages=[4], progress=progress)    # no validation: the run's own procedure
+    # the run's normalisations and robot winding; no validation trials: the run's own procedure
+    data = stored_prepared(run, v, train=fold_train, val=InteractionDataset([], name="(fold: none)"))
+    train_stages(v, data, tmp, stages=[4], progress=progress)
     (tmp / "fold.json").write_text(json.dumps({
         **meta, "of": str(run), "held_out": sorted(hold),
         "held_out_note": "positions of the held-out trials in the run's RUN/hri_train.npz (as load_run_trials numbers them)",

@@ -272,19 +272,22 @@ def load_run_trials(run: Path, which: str = "both") -> InteractionDataset:
     return InteractionDataset(recs, name=f"{run} training trials")
 
 
-def stored_prepared(run: Path, v: Variant | None = None) -> Prepared:
+def stored_prepared(run: Path, v: Variant | None = None, *, train: InteractionDataset | None = None,
+                    val: InteractionDataset | None = None) -> Prepared:
     """The run's human-robot data and normalisations as :class:`Prepared` (no human-human
     trials): what fitting stage 4 again needs, without the original files (speed-augmented
-    as ``v``, default the run's variant, declares)."""
+    as ``v``, default the run's variant, declares). ``train`` / ``val``: other trials in the run's
+    representation in place of its stored ones (a calibration fold's, :mod:`inference.crossfit`), with the
+    run's normalisations and home pose."""
     payload = ckpt.load_stage(run, 3)
     norms = {k: Normaliser.from_state_dict(s) for k, s in payload["normalisers"].items()}
     empty = InteractionDataset([], name="(not stored)")
     v = v or ckpt.read_config(run)
-    train = load_run_trials(run, "train")
+    train = load_run_trials(run, "train") if train is None else train
+    val = load_run_trials(run, "val") if val is None else val
     from .data import augmented_hri
     aug = augmented_hri(train, v)
-    data = Prepared(empty, empty, tuple(payload["human_streams"]), train, load_run_trials(run, "val"),
-                    norms["human"], norms["robot"], aug)
+    data = Prepared(empty, empty, tuple(payload["human_streams"]), train, val, norms["human"], norms["robot"], aug)
     return data.with_robot_turns(v, ckpt.read_manifest(run)["home_pose_rad"])
 
 
