@@ -113,3 +113,19 @@ def test_k_folds_hold_every_trial_out_once_and_calibrate_on_all(tmp_path, all_tr
     stored = json.loads((run / "calibration.json").read_text())
     assert stored["fitted_on"].startswith("cross-fitted") and len(stored["folds"]) == 2
     assert len(stored["trials"]) == sum(map(len, held)) and cal is not None
+
+
+def test_a_bad_fold_count_is_refused_by_name_and_nothing_is_written(tmp_path, all_trials_run, capsys):
+    from ibg.cli import main
+
+    run = tmp_path / "run"
+    shutil.copytree(all_trials_run, run)
+    assert main(["calibrate", str(run), "--folds", "0", "--quiet"]) == 2
+    assert "folds" in capsys.readouterr().err
+    assert not (run / "calibration.json").exists() and not fold_dir(run).exists()
+    # more folds than a gesture's trials leave some fold with nothing to hold out: said, with the fold named
+    from inference.crossfit import calibration_fold_k
+
+    with pytest.raises(ckpt.RunError, match="holds no trial out"):
+        calibration_fold_k(run, 11, 12)
+    assert not (run / "calibration_folds" / "12" / "11").exists()
