@@ -37,19 +37,26 @@ def read_complete(d: Path) -> dict | None:
     return t if t.get("status") == "done" else None
 
 
-def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: str, threads: int) -> dict:
-    """Train and evaluate one (variant, seed); returns the task summary (also ``task.json``)."""
+def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: str, threads: int,
+             stages_from: str | None = None) -> dict:
+    """Train and evaluate one (variant, seed); returns the task summary (also ``task.json``).
+
+    ``stages_from``: the run directory of a task whose stages 1-3 are this task's
+    (:mod:`inference.shared_stages`): they are copied and only stage 4 is fitted."""
     import torch
 
     from evaluation.evaluate import evaluate
     from evaluation.protocol import ProtocolSpec
     from inference.run import train_run
+    from inference.shared_stages import copy_stages_1_3
     from inference.variant import variant_from_dict
 
     torch.set_num_threads(max(1, int(threads)))
     t0 = time.perf_counter()
     d = Path(directory)
     v = variant_from_dict(variant)
+    if stages_from is not None:
+        copy_stages_1_3(stages_from, d / "run", v.members)
     train_run(v, d / "run", hhi=data.get("hhi"), hri=data["hri_train"], resume=True, progress=False)
     spec = ProtocolSpec(every=int(evaluation.get("every", 10)), samples=int(evaluation.get("samples", 30)),
                         horizon=int(evaluation.get("horizon", 40)), seed=seed)
@@ -69,7 +76,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
     else:
         summary_cl = None
     summary = {"status": "done", "variant": v.name, "seed": seed, "role": role, "methods": methods,
-               "closed_loop": summary_cl,
+               "closed_loop": summary_cl, "stages_1_3_from": stages_from,
                "seconds": round(time.perf_counter() - t0, 1), "pid": os.getpid()}
     write_text(d / "task.json", json.dumps(summary, indent=1))
     return summary
@@ -156,6 +163,32 @@ def closed_loop_ensembles(out: Path, done: list[dict], hri_test: str, trials, sa
     return res
 
 
+def j_key(task) -> tuple[str, int]:
+    """``(variant name, seed)`` of a task tuple ``(variant, seed, ...)``."""
+    return task[0].name, task[1]
+
+
+def share_plan(tasks: list, out: Path) -> dict[tuple[str, int], tuple[str, int]]:
+    """``{(name, seed): (source name, seed)}``: the tasks whose stages 1-3 are another task's of the
+    same seed (:func:`inference.shared_stages.stages_1_3_key`), each mapped to the first such task
+    of the sweep, which fits them. Tasks already complete are left out (nothing to fit)."""
+    from inference.shared_stages import group_by_stages
+
+    variants = [v for v, _ in tasks]
+    plan = {}
+    for group in group_by_stages(variants):
+        first = tasks[group[0]]
+        for i in group[1:]:
+            if read_complete(task_dir(out, tasks[i][0].name, tasks[i][1])) is None:
+                plan[j_key(tasks[i])] = j_key(first)
+    return plan
+
+
+def _has_stages(run: Path, members: int) -> bool:
+    from inference.shared_stages import STAGE_FILES, fit_dirs
+    return all((d / f).exists() for d in fit_dirs(run, members) for f in STAGE_FILES)
+
+
 def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, num_cpus: int | None = None,
               progress: bool = True) -> dict:
     """Run every (variant, seed) task not yet complete; aggregate into ``OUT/sweep.json``."""
@@ -174,7 +207,12 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
         t = read_complete(d)
         (done.append(t) if t else todo.append((v, seed, d)))
     say(f"sweep {spec.name}: {len(tasks)} tasks, {len(done)} already complete, {len(todo)} to run")
-    failed = []
+    plan = share_plan(tasks, out) if spec.share_stages else {}
+    waiting = {k: [j for j in range(len(todo)) if plan.get(j_key(todo[j])) == k] for k in set(plan.values())}
+    if plan:
+        say(f"  {len(plan)} task(s) share stages 1-3 with another task of their seed and fit stage 4 only "
+            "(inference.shared_stages)")
+    failed, shared = [], []
     t0 = time.perf_counter()
     if todo:
         started = False
@@ -187,19 +225,40 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
         try:
             remote = ray.remote(run_task).options(num_cpus=spec.cpus, num_gpus=spec.gpus, max_retries=1,
                                                   retry_exceptions=True)
-            futures = {remote.remote(v.to_dict(), seed, data, spec.evaluation, str(d), max(1, int(spec.cpus))):
-                       (v.name, seed) for v, seed, d in todo}
-            pending = list(futures)
+            futures = {}
+
+            def submit(j, stages_from=None):
+                v, seed, d = todo[j]
+                ref = remote.remote(v.to_dict(), seed, data, spec.evaluation, str(d), max(1, int(spec.cpus)),
+                                    None if stages_from is None else str(stages_from))
+                futures[ref] = (v.name, seed)
+                if stages_from is not None:
+                    shared.append({"task": f"{v.name} seed {seed}", "stages_1_3_from": str(stages_from)})
+                return ref
+
+            def release(source_key, ok):    # the source's stages exist (or it failed): its sharers may start
+                refs = []
+                for j in waiting.pop(source_key, []):
+                    src = task_dir(out, *source_key) / "run"
+                    refs.append(submit(j, src if ok and _has_stages(src, todo[j][0].members) else None))
+                return refs
+
+            pending = [submit(j) for j in range(len(todo)) if j_key(todo[j]) not in plan]
+            for k in list(waiting):        # sources complete from an earlier sweep
+                if read_complete(task_dir(out, *k)) is not None:
+                    pending += release(k, True)
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
                 name, seed = futures[ready[0]]
                 try:
                     done.append(ray.get(ready[0]))
                     say(f"  done   {name} seed {seed} ({len(done)}/{len(tasks)})")
+                    pending += release((name, seed), True)
                 except Exception as exc:       # the task failed twice (first try + one retry)
                     msg = "".join(traceback.format_exception_only(type(exc), exc)).strip().splitlines()[-1]
                     failed.append({"variant": name, "seed": seed, "error": msg[:500], "attempts": 2})
                     say(f"  FAILED {name} seed {seed}: {msg[:200]}")
+                    pending += release((name, seed), False)
         finally:
             if started:
                 ray.shutdown()
@@ -208,6 +267,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
         result["closed_loop_ensembles"] = closed_loop_ensembles(out, done, data["hri_test"],
                                                                 spec.evaluation.get("closed_loop_trials"), say)
     result["failed"] = failed
+    result["shared_stages"] = shared
     result["wall_s"] = round(time.perf_counter() - t0, 1)
     result["tasks"] = {"total": len(tasks), "run": len(todo), "skipped_complete": len(tasks) - len(todo),
                        "failed": len(failed)}

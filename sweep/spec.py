@@ -29,6 +29,12 @@
     cpus = 1                     # per task
     gpus = 0
 
+``share_stages`` (top level, default true): tasks of one seed whose variants differ only in
+what stage 4, the predictor and the loop read (:mod:`inference.shared_stages`; "Raw HR" and
+"Raw R" against the paper's method) fit stages 1-3 once: the first such task fits them, the
+others start when it is done, copy its checkpoints and fit stage 4 (the same parameters a full
+fit reaches); ``task.json``'s ``stages_1_3_from`` and ``sweep.json``'s ``shared_stages`` say which.
+
 Each (variant, seed) pair is one task; a variant's name is its file's ``name`` (grid
 points get ``<base name>[field=value,...]``).
 """
@@ -46,7 +52,7 @@ DATA_KEYS = {"hhi", "hri", "hri_test", "hhi_test", "test_fraction", "split_seed"
              "dev_seed"}
 EVAL_KEYS = {"every", "samples", "horizon", "closed_loop", "closed_loop_trials", "closed_loop_ensemble"}
 RES_KEYS = {"cpus", "gpus"}
-TOP_KEYS = {"name", "seeds", "variants", "grid", "data", "evaluation", "resources"}
+TOP_KEYS = {"name", "seeds", "variants", "grid", "data", "evaluation", "resources", "share_stages"}
 
 
 @dataclass(frozen=True)
@@ -59,6 +65,9 @@ class SweepSpec:
     evaluation: dict = field(default_factory=dict)
     cpus: float = 1.0
     gpus: float = 0.0
+    #: tasks of one seed whose variants fit the same stages 1-3 (e.g. the paper's method, Raw HR and Raw R)
+    #: fit them once (inference.shared_stages): the others copy them and fit stage 4 only
+    share_stages: bool = True
 
     def tasks(self) -> list[tuple[Variant, int]]:
         """Every (variant, seed) pair, the variant's seed set to the pair's."""
@@ -136,9 +145,13 @@ def load_sweep(path: str | Path) -> SweepSpec:
         if k in data and data[k] not in ("synthetic", "holdout"):
             data[k] = str((path.parent / data[k]).resolve())
     data.setdefault("hri_test", "synthetic")
+    share = raw.get("share_stages", True)
+    if not isinstance(share, bool):
+        raise _err(path, f"'share_stages' must be true or false, got {share!r}")
     res = raw.get("resources", {})
     cpus, gpus = float(res.get("cpus", 1)), float(res.get("gpus", 0))
     if cpus <= 0 or gpus < 0:
         raise _err(path, f"[resources] cpus must be > 0 and gpus >= 0, got {cpus}, {gpus}")
     return SweepSpec(name=str(raw.get("name", path.stem)), path=path, variants=tuple(variants), seeds=tuple(seeds),
-                     data=data, evaluation=dict(raw.get("evaluation", {})), cpus=cpus, gpus=gpus)
+                     data=data, evaluation=dict(raw.get("evaluation", {})), cpus=cpus, gpus=gpus,
+                     share_stages=share)

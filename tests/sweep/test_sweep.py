@@ -46,6 +46,38 @@ def test_sweep_runs_and_restarts(ray_local, tmp_path):
     assert again["variants"] == data["variants"]
 
 
+def test_tasks_that_share_stages_1_3_fit_them_once(ray_local, tmp_path):
+    """Raw R beside the paper's method (configs/smoke.toml): the Raw R task starts when the paper's
+    is done, copies its stages 1-3 and fits stage 4 alone; with share_stages = false it fits all."""
+    smoke = ROOT / "configs" / "smoke.toml"
+    raw_r = tmp_path / "raw_r.toml"
+    raw_r.write_text(f'base = "{smoke}"\nname = "raw_r"\n[model]\nstage4_input = "none"\n')
+    sweep = tmp_path / "s.toml"
+    body = (f'seeds = [0]\nvariants = ["{smoke}", "{raw_r}"]\n[data]\nhhi = "synthetic"\nhri = "synthetic"\n'
+            'hri_test = "synthetic"\n[evaluation]\nevery = 40\nsamples = 4\n')
+    sweep.write_text(body)
+    res = run_sweep(load_sweep(sweep), tmp_path / "out", progress=False)
+    assert res["tasks"]["failed"] == 0
+    src, dst = (tmp_path / "out" / "runs" / n / "seed0" for n in ("smoke", "raw_r"))
+    assert res["shared_stages"] == [{"task": "raw_r seed 0", "stages_1_3_from": str(src / "run")}]
+    assert json.loads((dst / "task.json").read_text())["stages_1_3_from"] == str(src / "run")
+    assert json.loads((src / "task.json").read_text())["stages_1_3_from"] is None
+    for s in (1, 2, 3):
+        assert (dst / "run" / f"stage{s}.pt").read_bytes() == (src / "run" / f"stage{s}.pt").read_bytes()
+    assert (dst / "run" / "stage4.pt").read_bytes() != (src / "run" / "stage4.pt").read_bytes()
+    assert set(res["variants"]) == {"smoke", "raw_r"}
+    (dst / "task.json").unlink()             # restarted: the source complete from before, the sharer not
+    again = run_sweep(load_sweep(sweep), tmp_path / "out", progress=False)
+    assert again["tasks"]["run"] == 1 and again["shared_stages"] == res["shared_stages"]
+    sweep.write_text("share_stages = false\n" + body)
+    assert load_sweep(sweep).share_stages is False
+    res = run_sweep(load_sweep(sweep), tmp_path / "apart", progress=False)
+    assert res["shared_stages"] == [] and res["tasks"]["failed"] == 0
+    sweep.write_text('share_stages = "yes"\n' + body)
+    with pytest.raises(VariantError, match="share_stages"):
+        load_sweep(sweep)
+
+
 def test_failed_task_is_reported(ray_local, tmp_path):
     sweep = tmp_path / "bad.toml"
     sweep.write_text(f'name = "bad"\nseeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n'
