@@ -10,8 +10,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sweep", help="variant sweeps and repeated seeds on Ray",
                        description="Run every (variant, seed) of a sweep file as a Ray task (training, then "
                                    "evaluation, in its own run directory); finished pairs are skipped on restart, "
-                                   "failures retried once and reported. Writes DIR/sweep.json, DIR/table.md, "
-                                   "DIR/sweep.png.")
+                                   "failures retried once and reported. Tasks of one seed whose variants fit the same stages 1-3 "
+                                   "(Raw HR and Raw R beside the paper's method) fit them once: the others copy them "
+                                   "and fit stage 4 (share_stages = false in the sweep file fits every task whole). "
+                                   "Writes DIR/sweep.json, DIR/table.md, DIR/sweep.png.")
     p.add_argument("sweep", metavar="SWEEP.toml")
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--address", default=None, metavar="auto|HOST:PORT",
