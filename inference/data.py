@@ -186,6 +186,35 @@ def hri_person_copies(ds: InteractionDataset, v: Variant) -> list:
                          rng=np.random.default_rng([v.seed, 13]))
 
 
+def hri_blends(ds: InteractionDataset, v: Variant) -> list:
+    """``data.hri_blend_copies`` blends of each human-robot training trial with another training trial
+    of its gesture (:func:`recordings.blend.aligned_blend`: aligned by DTW on the person and the robot,
+    each channel divided by its spread over the trials; the partner drawn at random and weighted
+    uniformly in ``[0, data.hri_blend_weight]``). A gesture with one trial gets no blends. Ids
+    ``<trial>+<partner>@<weight>``."""
+    import dataclasses
+
+    from recordings.blend import aligned_blend
+
+    recs = list(ds)
+    if not recs:
+        return []
+    streams = sorted(recs[0].streams)
+    scales = {s: np.maximum(np.concatenate([np.asarray(r.streams[s], float) for r in recs]).std(0), 1e-6)
+              for s in streams}
+    rng = np.random.default_rng([v.seed, 17])
+    out = []
+    for _ in range(v.data.hri_blend_copies):
+        for r in recs:
+            mates = [m for m in recs if m.action == r.action and m is not r]
+            if not mates:
+                continue
+            m = mates[int(rng.integers(len(mates)))]
+            w = float(rng.uniform(0.0, v.data.hri_blend_weight))
+            out.append(dataclasses.replace(aligned_blend(r, m, w, scales=scales), trial=f"{r.trial}+{m.trial}@{w:.2f}"))
+    return out
+
+
 def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,
                   pitch_deg: float, speed: float, segment_ratio: float, rng, still_s: float = 0.0,
                   speed_centre: float = 1.0, reach: float = 0.0) -> list:
@@ -230,10 +259,12 @@ def augmented_hri(train: InteractionDataset, v: Variant) -> InteractionDataset |
     both of the recorded trials (put back into the canonical arm where ``data.canonical_arm``);
     ``None`` where neither is declared."""
     speed, people = v.data.speed_augment > 0, bool(v.data.hri_augment_copies)
-    if not (speed or people):
+    blends = bool(v.data.hri_blend_copies)
+    if not (speed or people or blends):
         return None
     base = speed_augmented(train, v) if speed else train
-    copies = list(base)[len(train):] + (hri_person_copies(train, v) if people else [])
+    copies = (list(base)[len(train):] + (hri_person_copies(train, v) if people else [])
+              + (hri_blends(train, v) if blends else []))
     name = base.name if not people else f"{train.name} (augmented)" if speed else train.name
     return InteractionDataset(list(train) + _canonical(copies, v), name=name)
 

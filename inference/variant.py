@@ -10,7 +10,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[data]``: ``hhi``, ``hri`` (paths or ``"synthetic"``), ``human_frame``, ``scale_arm``,
   ``arm_scale_frames``, ``canonical_arm``, ``robot_turns``, ``speed_augment``, ``speed_copies``, ``dynamics_augment_copies``,
   ``dynamics_yaw_deg``, ``dynamics_pitch_deg``, ``dynamics_speed``, ``dynamics_speed_centre``, ``dynamics_segment_ratio``, ``dynamics_reach``, ``dynamics_still_s``, ``hri_augment_copies``, ``hri_yaw_deg``, ``hri_pitch_deg``,
-  ``hri_segment_ratio``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
+  ``hri_segment_ratio``, ``hri_blend_copies``, ``hri_blend_weight``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
   ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_tool_scale_m``
@@ -125,6 +125,13 @@ class DataSpec:
     hri_yaw_deg: float = bounded(0.0, lo=0.0, hi=180.0)
     hri_pitch_deg: float = bounded(0.0, lo=0.0, hi=90.0)
     hri_segment_ratio: float = bounded(0.0, lo=0.0, hi=0.5)
+    #: training-time augmentation of the human-robot training trials (stages 3-4; 0: none): this many
+    #: blends of each trial with another training trial of its gesture (drawn at random): the two
+    #: aligned by DTW on person and robot together and averaged, frames and times, with the partner's
+    #: weight uniform in [0, hri_blend_weight] (recordings.blend): interactions between two
+    #: demonstrations, in their timing as in their poses. Validation trials are never blended
+    hri_blend_copies: int = bounded(0, lo=0)
+    hri_blend_weight: float = bounded(0.5, lo=0.0, hi=1.0)
     synthetic_scale: float = bounded(1.0, lo=0.0, lo_open=True)
 
 
