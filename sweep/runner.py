@@ -163,7 +163,7 @@ def closed_loop_ensembles(out: Path, done: list[dict], hri_test: str, trials, sa
     return res
 
 
-def j_key(task) -> tuple[str, int]:
+def task_key(task) -> tuple[str, int]:
     """``(variant name, seed)`` of a task tuple ``(variant, seed, ...)``."""
     return task[0].name, task[1]
 
@@ -180,7 +180,7 @@ def share_plan(tasks: list, out: Path) -> dict[tuple[str, int], tuple[str, int]]
         first = tasks[group[0]]
         for i in group[1:]:
             if read_complete(task_dir(out, tasks[i][0].name, tasks[i][1])) is None:
-                plan[j_key(tasks[i])] = j_key(first)
+                plan[task_key(tasks[i])] = task_key(first)
     return plan
 
 
@@ -208,7 +208,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
         (done.append(t) if t else todo.append((v, seed, d)))
     say(f"sweep {spec.name}: {len(tasks)} tasks, {len(done)} already complete, {len(todo)} to run")
     plan = share_plan(tasks, out) if spec.share_stages else {}
-    waiting = {k: [j for j in range(len(todo)) if plan.get(j_key(todo[j])) == k] for k in set(plan.values())}
+    waiting = {k: [j for j in range(len(todo)) if plan.get(task_key(todo[j])) == k] for k in set(plan.values())}
     if plan:
         say(f"  {len(plan)} task(s) share stages 1-3 with another task of their seed and fit stage 4 only "
             "(inference.shared_stages)")
@@ -243,7 +243,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
                     refs.append(submit(j, src if ok and _has_stages(src, todo[j][0].members) else None))
                 return refs
 
-            pending = [submit(j) for j in range(len(todo)) if j_key(todo[j]) not in plan]
+            pending = [submit(j) for j in range(len(todo)) if task_key(todo[j]) not in plan]
             for k in list(waiting):        # sources complete from an earlier sweep
                 if read_complete(task_dir(out, *k)) is not None:
                     pending += release(k, True)
