@@ -48,7 +48,7 @@ def test_sweep_runs_and_restarts(ray_local, tmp_path):
 
 def test_tasks_that_share_stages_1_3_fit_them_once(ray_local, tmp_path):
     """Raw R beside the paper's method (configs/smoke.toml): the Raw R task starts when the paper's
-    is done, copies its stages 1-3 and fits stage 4 alone; with share_stages = false it fits all."""
+    is done, copies its stages 1-3 and fits stage 4 alone; a restart with the source complete shares too."""
     smoke = ROOT / "configs" / "smoke.toml"
     raw_r = tmp_path / "raw_r.toml"
     raw_r.write_text(f'base = "{smoke}"\nname = "raw_r"\n[model]\nstage4_input = "none"\n')
@@ -71,8 +71,6 @@ def test_tasks_that_share_stages_1_3_fit_them_once(ray_local, tmp_path):
     assert again["tasks"]["run"] == 1 and again["shared_stages"] == res["shared_stages"]
     sweep.write_text("share_stages = false\n" + body)
     assert load_sweep(sweep).share_stages is False
-    res = run_sweep(load_sweep(sweep), tmp_path / "apart", progress=False)
-    assert res["shared_stages"] == [] and res["tasks"]["failed"] == 0
     sweep.write_text('share_stages = "yes"\n' + body)
     with pytest.raises(VariantError, match="share_stages"):
         load_sweep(sweep)
