@@ -22,6 +22,7 @@ from recordings.synthetic import synth_human_human, synth_human_robot
 from recordings.transforms import canonical_arm, scale_arm, shoulder_frame
 
 from .variant import Variant
+from .winding import in_winding
 
 
 def load_source(spec: str, kind: str, *, seed: int, scale: float = 1.0, allow_pickle: bool = False) -> InteractionDataset:
@@ -192,7 +193,7 @@ def hri_blends(ds: InteractionDataset, v: Variant) -> list:
     each channel divided by its spread over the trials; the partner drawn at random and weighted
     uniformly in ``[0, data.hri_blend_weight]``). A gesture with one trial gets no blends. Ids
     ``<trial>+<partner>@<weight>``. The YuMi's wrist joints, which turn more than once, are blended in the
-    trial's winding (:func:`_in_winding_of`)."""
+    trial's winding (:func:`inference.winding.in_winding`)."""
     from recordings.blend import aligned_blend
 
     recs = list(ds)
@@ -208,30 +209,11 @@ def hri_blends(ds: InteractionDataset, v: Variant) -> list:
             mates = [m for m in recs if m.action == r.action and m is not r]
             if not mates:
                 continue
-            m = _in_winding_of(mates[int(rng.integers(len(mates)))], r)
+            # the YuMi's wrist blended in the trial's winding: never two windings of one pose averaged into a third
+            m = in_winding(mates[int(rng.integers(len(mates)))], np.asarray(r.streams["robot"], float)[0])
             w = float(rng.uniform(0.0, v.data.hri_blend_weight))
             out.append(dataclasses.replace(aligned_blend(r, m, w, scales=scales), trial=f"{r.trial}+{m.trial}@{w:.2f}"))
     return out
-
-
-def _in_winding_of(mate, rec):
-    """``mate`` with its robot's joints that turn more than once (the YuMi's wrist) shifted by whole
-    turns into the winding of ``rec``'s first frame, so that a blend never averages two windings of
-    one pose into a third (inference.winding); other robots and streams unchanged."""
-    from robot.model import winding_offset
-
-    from .winding import turn_joints
-
-    if "robot" not in mate.streams:
-        return mate
-    turns = turn_joints(mate.channels["robot"])
-    if not turns.any():
-        return mate
-    q = np.asarray(mate.streams["robot"], float)
-    off = winding_offset(q[0], np.asarray(rec.streams["robot"], float)[0], turns)
-    if not off.any():
-        return mate
-    return mate.with_streams({**mate.streams, "robot": (q + off).astype(np.asarray(mate.streams["robot"]).dtype)})
 
 
 def people_copies(ds: InteractionDataset, streams: tuple[str, ...], *, copies: int, yaw_deg: float,

@@ -37,15 +37,17 @@ def wound(ds: InteractionDataset, home: np.ndarray) -> InteractionDataset:
     """``ds`` with every trial's robot stream ``(T, 7)`` shifted into the winding nearest ``home``
     (:func:`robot.model.winding_offset` of its first frame); the other streams as they are."""
     home = np.asarray(home, float)
+    return InteractionDataset([in_winding(r, home) for r in ds], name=ds.name)
 
-    def one(rec):
-        r = rec.streams["robot"]
-        off = winding_offset(r[0], home, turn_joints(rec.channels["robot"]))
-        if not np.any(off):
-            return rec
-        return rec.with_streams({**rec.streams, "robot": (r + off).astype(r.dtype)})
 
-    return InteractionDataset([one(r) for r in ds], name=ds.name)
+def in_winding(rec, home: np.ndarray):
+    """One trial of :func:`wound`: ``rec`` with its robot stream shifted by whole turns into the winding
+    nearest ``home`` (``rec`` itself where no shift is needed)."""
+    r = rec.streams["robot"]
+    off = winding_offset(r[0], np.asarray(home, float), turn_joints(rec.channels["robot"]))
+    if not np.any(off):
+        return rec
+    return rec.with_streams({**rec.streams, "robot": (r + off).astype(r.dtype)})
 
 
 class Winding:

@@ -49,10 +49,9 @@ def aligned_blend(a: Recording, b: Recording, weight: float, *, scales: dict[str
     path = np.asarray(dtw.best_path(acc))
     i, j = path[:, 0], path[:, 1]
     w = float(weight)
-    t = (1.0 - w) * i + w * j                       # strictly increasing for 0 < w < 1
-    if w in (0.0, 1.0):                             # the path repeats frames of the other trial: keep one each
-        t, keep = np.unique(t, return_index=True)
-        i, j = i[keep], j[keep]
+    # strictly increasing for 0 < w < 1; at w = 0 or 1 the path repeats a frame of the weighted trial: keep one each
+    t, keep = np.unique((1.0 - w) * i + w * j, return_index=True)
+    i, j = i[keep], j[keep]
     frames = int(round((1.0 - w) * (len(fa) - 1) + w * (len(fb) - 1))) + 1
     grid = np.arange(frames, dtype=float)
 

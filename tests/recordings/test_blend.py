@@ -97,7 +97,8 @@ def test_hri_blends_pair_trials_of_one_gesture_only():
 def test_a_partner_a_wrist_turn_away_is_blended_in_the_trials_winding():
     """The YuMi's axes 4 and 6 turn more than once: a partner recorded a full turn away is the same
     motion, and its blend must not average the two windings into a third."""
-    from inference.data import _in_winding_of, hri_blends
+    from inference.data import hri_blends
+    from inference.winding import in_winding
     from inference.variant import load_variant
     from robot.model import RIGHT_ARM_JOINTS, TURN, full_turn_joints
     from tests.conftest import ROOT
@@ -107,8 +108,8 @@ def test_a_partner_a_wrist_turn_away_is_blended_in_the_trials_winding():
 
     a, b = yumi(_trial(40, 200, trial=0)), yumi(_trial(60, 220, trial=1))
     turned = b.with_streams({**b.streams, "robot": b.streams["robot"] + TURN * full_turn_joints()})
-    np.testing.assert_allclose(_in_winding_of(turned, a).streams["robot"], b.streams["robot"], atol=1e-5)
-    assert _in_winding_of(b, a) is b                      # already in a's winding: untouched
+    np.testing.assert_allclose(in_winding(turned, a.streams["robot"][0]).streams["robot"], b.streams["robot"], atol=1e-5)
+    assert in_winding(b, a.streams["robot"][0]) is b                      # already in a's winding: untouched
     v = load_variant(ROOT / "configs" / "paper.toml")
     v = dataclasses.replace(v, data=dataclasses.replace(v.data, hri_blend_copies=1, hri_augment_copies=0))
     plain, wound = hri_blends(InteractionDataset([a, b]), v), hri_blends(InteractionDataset([a, turned]), v)
