@@ -146,6 +146,7 @@ def _complete(run: Path, out: Path, meta: dict) -> bool:
 def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool) -> Path:
     """The fold run in ``out`` holding out the run's stored training trials at positions ``held``."""
     from .run import load_run_trials, stored_keys, stored_prepared
+    from .shared_stages import copy_stages_1_3
     from .staged import train_stages
 
     v = dataclasses.replace(ckpt.read_config(run), members=1)
@@ -162,9 +163,7 @@ def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool)
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    for f in ("stage1.pt", "stage2.pt", "stage3.pt"):
-        shutil.copyfile(run / f, tmp / f)
+    copy_stages_1_3(run, tmp, members=1)
     manifest = ckpt.read_manifest(run)
     manifest["trials"] = {**manifest["trials"], "hri_train": len(kept), "hri_val": len(out_trials)}
     manifest["calibration_fold_of"] = str(run)

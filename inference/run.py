@@ -14,6 +14,7 @@ from recordings.importers._common import StreamKey, load_back_to_back, save_back
 
 from . import checkpoint as ckpt
 from .data import Prepared, load_source, prepare
+from .shared_stages import copy_stages_1_3
 from .staged import STAGES, train_stages
 from .svi import FitResult
 from .variant import Variant, VariantError, dump_variant
@@ -249,9 +250,10 @@ def write_run_data(run: Path, v: Variant, data: Prepared, hri_raw) -> None:
     })
 
 
-def stored_keys(run: Path) -> tuple[StreamKey, ...]:
-    """The stream keys a run's trials are stored with (``RUN/hri_train.npz``, ``RUN/hri_val.npz``), from its manifest."""
-    m = ckpt.read_manifest(Path(run))
+def stored_keys(run: Path, manifest: dict | None = None) -> tuple[StreamKey, ...]:
+    """The stream keys a run's trials are stored with (``RUN/hri_train.npz``, ``RUN/hri_val.npz``), from its manifest
+    (``manifest``: already read)."""
+    m = ckpt.read_manifest(Path(run)) if manifest is None else manifest
     ch, n = m["channels"], m["channel_counts"]
     return (StreamKey("human", "human", n["human"], "human_columns", tuple(ch["human"]), "m"),
             StreamKey("robot", "robot", n["robot"], "robot_columns", tuple(ch["robot"]), "rad"))
@@ -261,7 +263,7 @@ def load_run_trials(run: Path, which: str = "both") -> InteractionDataset:
     """The HRI trials stored in a run (``"train"``, ``"val"`` or ``"both"``), in its representation."""
     run = Path(run)
     m = ckpt.read_manifest(run)
-    keys = stored_keys(run)
+    keys = stored_keys(run, m)
     recs = []
     for name in (("hri_train", "hri_val") if which == "both" else (f"hri_{which}",)):
         path = run / f"{name}.npz"
@@ -332,8 +334,8 @@ def _derive_one(run: Path, out: Path, stage4_input: str, name: str | None, progr
     v = _derived_variant(ckpt.read_config(run), stage4_input, name, changes)
     if (out / "config.toml").exists() and ckpt.stage_path(out, 4).exists() and ckpt.read_config(out) == v:
         return out
-    out.mkdir(parents=True, exist_ok=True)
-    for f in ["stage1.pt", "stage2.pt", "stage3.pt", "run.json", "hri_train.npz", "hri_val.npz"]:
+    copy_stages_1_3(run, out, members=1)
+    for f in ["run.json", "hri_train.npz", "hri_val.npz"]:
         if (run / f).exists():
             shutil.copyfile(run / f, out / f)
     ckpt.write_config(out, dump_variant(v))

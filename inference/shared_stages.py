@@ -8,7 +8,9 @@ the same parameters twice. "Raw HR" and "Raw R" differ from the paper's method i
 ``model.stage4_input`` alone. A sweep (:mod:`sweep.runner`) fits such stages once: the tasks that
 share them copy the first task's ``stage1.pt`` .. ``stage3.pt`` (every member's) and fit stage 4
 (``train_run(..., resume=True)``), which reaches exactly the parameters a full fit reaches
-(tested, ``tests/inference/test_shared_stages.py``).
+(tested, ``tests/inference/test_shared_stages.py``). :func:`copy_stages_1_3` is also how a derived
+stage-4 variant (:func:`inference.run.derive_stage4_variant`) and a calibration fold
+(:mod:`inference.crossfit`) take their run's frozen stages.
 
 :data:`STAGE4_MODEL_FIELDS` lists the ``[model]`` fields that only stage 4, prediction and the
 loop read (checked against the code: stages 1-3 are built and fitted by
