@@ -168,19 +168,17 @@ def task_key(task) -> tuple[str, int]:
     return task[0].name, task[1]
 
 
-def share_plan(tasks: list, out: Path) -> dict[tuple[str, int], tuple[str, int]]:
+def share_plan(tasks: list, complete: set) -> dict[tuple[str, int], tuple[str, int]]:
     """``{(name, seed): (source name, seed)}``: the tasks whose stages 1-3 are another task's of the
     same seed (:func:`inference.shared_stages.stages_1_3_key`), each mapped to the first such task
-    of the sweep, which fits them. Tasks already complete are left out (nothing to fit)."""
+    of the sweep, which fits them. Tasks already ``complete`` (their keys) are left out (nothing to fit)."""
     from inference.shared_stages import group_by_stages
 
-    variants = [v for v, _ in tasks]
     plan = {}
-    for group in group_by_stages(variants):
-        first = tasks[group[0]]
+    for group in group_by_stages([v for v, _ in tasks]):
         for i in group[1:]:
-            if read_complete(task_dir(out, tasks[i][0].name, tasks[i][1])) is None:
-                plan[task_key(tasks[i])] = task_key(first)
+            if task_key(tasks[i]) not in complete:
+                plan[task_key(tasks[i])] = task_key(tasks[group[0]])
     return plan
 
 
@@ -201,13 +199,15 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
     out.mkdir(parents=True, exist_ok=True)
     data = prepare_data(spec, out)
     tasks = spec.tasks()
-    done, todo = [], []
+    done, todo, complete = [], [], set()
     for v, seed in tasks:
         d = task_dir(out, v.name, seed)
         t = read_complete(d)
         (done.append(t) if t else todo.append((v, seed, d)))
+        if t:
+            complete.add((v.name, seed))
     say(f"sweep {spec.name}: {len(tasks)} tasks, {len(done)} already complete, {len(todo)} to run")
-    plan = share_plan(tasks, out) if spec.share_stages else {}
+    plan = share_plan(tasks, complete) if spec.share_stages else {}
     waiting = {k: [j for j in range(len(todo)) if plan.get(task_key(todo[j])) == k] for k in set(plan.values())}
     if plan:
         say(f"  {len(plan)} task(s) share stages 1-3 with another task of their seed and fit stage 4 only "
@@ -245,7 +245,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, address: str | None = None, n
 
             pending = [submit(j) for j in range(len(todo)) if task_key(todo[j]) not in plan]
             for k in list(waiting):        # sources complete from an earlier sweep
-                if read_complete(task_dir(out, *k)) is not None:
+                if k in complete:
                     pending += release(k, True)
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
