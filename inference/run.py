@@ -14,7 +14,7 @@ from recordings.importers._common import StreamKey, load_back_to_back, save_back
 
 from . import checkpoint as ckpt
 from .data import Prepared, load_source, prepare
-from .shared_stages import copy_stages_1_3
+from .shared_stages import copy_stages_1_3, fit_dirs
 from .staged import STAGES, train_stages
 from .svi import FitResult
 from .variant import Variant, VariantError, dump_variant
@@ -311,7 +311,7 @@ def derive_stage4_variant(run: str | Path, stage4_input: str, out: str | Path, *
         if ckpt.read_config(out) == v and all(ckpt.stage_path(member_dir(out, i), 4).exists()
                                                for i in range(1, v.members)):
             return out
-    jobs = [(run, out)] + [(member_dir(run, i), member_dir(out, i)) for i in range(1, v.members)]
+    jobs = list(zip(fit_dirs(run, v.members), fit_dirs(out, v.members)))
     n_workers = resolve_workers(workers, len(jobs))
     bars = progress and n_workers == 1            # a worker's bars would interleave with the others'
     calls = [(src, dst, stage4_input, name, bars, changes) for src, dst in jobs]
