@@ -70,6 +70,9 @@ def test_stage_4_fitted_on_copied_stages_is_the_full_fits(tmp_path):
     written = copy_stages_1_3(tmp_path / "paper", tmp_path / "shared", members=2)
     assert len(written) == 6 and not list((tmp_path / "shared").rglob(".*.part"))
     train_run(raw_r, tmp_path / "shared", hhi="synthetic", hri="synthetic", resume=True, progress=False)
+    for d in fit_dirs(tmp_path / "shared", 2):    # copied, not refitted: the payload names the source's variant
+        assert 'stage4_input = "dynamics"' in ckpt.load_stage(d, 1)["variant"]
+        assert 'stage4_input = "none"' in ckpt.load_stage(d, 4)["variant"]
     for whole, shared in zip(fit_dirs(tmp_path / "whole", 2), fit_dirs(tmp_path / "shared", 2)):
         for s in (1, 2, 3, 4):
             a, b = ckpt.load_stage(whole, s)["state_dict"], ckpt.load_stage(shared, s)["state_dict"]

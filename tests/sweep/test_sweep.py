@@ -64,6 +64,9 @@ def test_tasks_that_share_stages_1_3_fit_them_once(ray_local, tmp_path):
     assert json.loads((src / "task.json").read_text())["stages_1_3_from"] is None
     for s in (1, 2, 3):
         assert (dst / "run" / f"stage{s}.pt").read_bytes() == (src / "run" / f"stage{s}.pt").read_bytes()
+    from inference import checkpoint as ckpt     # copied, not refitted: stage 1's payload names the source variant
+    assert 'name = "smoke"' in ckpt.load_stage(dst / "run", 1)["variant"]
+    assert 'name = "raw_r"' in ckpt.load_stage(dst / "run", 4)["variant"]
     assert (dst / "run" / "stage4.pt").read_bytes() != (src / "run" / "stage4.pt").read_bytes()
     assert set(res["variants"]) == {"smoke", "raw_r"}
     (dst / "task.json").unlink()             # restarted: the source complete from before, the sharer not
