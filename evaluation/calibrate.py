@@ -116,6 +116,52 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     return cal
 
 
+def settings_of(run: str | Path, *, loop: bool = False) -> dict | None:
+    """The :func:`calibrate_run` options that fitted ``RUN/calibration.json`` (``loop``:
+    ``calibration_loop.json``), read back from the file, or None where the run holds none:
+    ``method``, ``samples``, ``every``, ``seed``, ``hri`` (None: the run's validation trials),
+    and for ``residual`` ``heteroscedastic``, ``step_quantiles``, ``pool_members``, ``folds``; for ``scale``
+    ``smooth``."""
+    import json
+
+    from inference.calibration import FILE, LOOP_FILE
+    path = Path(run) / (LOOP_FILE if loop else FILE)
+    if not path.exists():
+        return None
+    d = json.loads(path.read_text())
+    out = {"method": d.get("method", "scale"), "samples": int(d.get("samples", 50)), "every": int(d.get("every", 5)),
+           "seed": int(d.get("seed", 0)), "hri": d.get("hri"), "pool_members": "pooled_members" in d,
+           "folds": len(d["folds"]) if isinstance(d.get("folds"), list) else 1}
+    if out["method"] == "scale":
+        out["smooth"] = int(d.get("smooth_steps", 1))
+    else:
+        out.update(heteroscedastic="spread_power" in d, step_quantiles=bool(d.get("step_quantiles")))
+    return out
+
+
+def is_calibrated(run: str | Path) -> bool:
+    """True where every fit of ``run`` (each member of an ensemble) holds a calibration fitted for its
+    present stage 4 (:func:`inference.calibration.is_current`)."""
+    from inference.calibration import is_current
+    from inference.shared_stages import fit_dirs
+    tr = load_run(run)
+    return all(is_current(d) for d in fit_dirs(tr.path, tr.variant.members))
+
+
+def ensure_calibrated(run: str | Path, *, like: str | Path | None = None, progress: bool = True):
+    """Calibrate ``run`` (:func:`calibrate_run`) unless each of its fits already holds a current
+    calibration; with the options that calibrated ``like`` (another run, e.g. the paper's method a
+    Raw HR run is compared with: :func:`settings_of`), else :func:`calibrate_run`'s defaults. Returns
+    True where it calibrated."""
+    if is_calibrated(run):
+        return False
+    opts = settings_of(like) if like is not None else None
+    if like is not None and opts is None:
+        raise ValueError(f"{like}: holds no calibration.json to copy the options of")
+    calibrate_run(run, progress=progress, **(opts or {}))
+    return True
+
+
 def _collect(tr, *, hri, samples, every, seed, progress, collect, say, folds=1):
     """One single fit's calibration futures (see :func:`calibrate_run`): ``(samples (S, N, H, J), truth (N, H, J),
     mask (N, H)), info``. A fit that holds no validation trials (and no ``hri``): its ``folds`` fold runs'
@@ -127,8 +173,9 @@ def _collect(tr, *, hri, samples, every, seed, progress, collect, say, folds=1):
         rep, raw = load_test_trials(hri, tr.variant, run=tr, seed_offset=20011)
         # the loop puts the person into the run's representation itself, frame by frame
         val = list(raw.resample(tr.rate_hz)) if collect is not None else list(rep)
-        return _futures(tr, val, f"the trials of {hri}", hri, samples=samples, every=every, seed=seed,
-                        progress=progress, collect=collect, say=say)
+        args, info = _futures(tr, val, f"the trials of {hri}", hri, samples=samples, every=every, seed=seed,
+                              progress=progress, collect=collect, say=say)
+        return args, {**info, "hri": str(hri)}
     if needs_fold(run):         # fitted on all its trials: the fold runs' errors on the trials their stage 4 never saw
         dirs = calibration_folds(run, folds=folds)
         share = (f"{1 - FOLD_FRACTION:.0%} of its training trials, its errors on the other {FOLD_FRACTION:.0%}"

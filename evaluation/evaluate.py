@@ -199,16 +199,25 @@ class Setup:
 
 
 def fit_comparison_runs(main: TrainedRun, by_role: dict, out: Path, *, progress: bool = True,
-                        roles=("raw_hr", "raw_r")) -> dict:
+                        roles=("raw_hr", "raw_r"), calibrate: bool = True) -> dict:
     """Raw HR and Raw R (those of ``roles``) not given: fitted from ``main``'s stored trials (its
-    stage 1-3, its stage-4 objective); returns ``{role: path}`` of the runs fitted here."""
+    stage 1-3, its stage-4 objective); returns ``{role: path}`` of the runs fitted here.
+
+    ``calibrate``: where ``main`` holds a post-hoc calibration (``ibg calibrate``), each run fitted
+    here is calibrated with the same options on its own validation trials (the same trials as
+    ``main``'s), so that their predictives are compared on equal terms."""
+    from .calibrate import ensure_calibrated, settings_of
+
     say = print if progress else (lambda *a, **k: None)
     fitted = {}
+    like = main.path if calibrate and settings_of(main.path) is not None else None
     for role, inp in (("raw_hr", "human_raw"), ("raw_r", "none")):
         if role in roles and role not in by_role:
             say(f"fitting {role} (stage 4 with input {inp!r}) on the run's stored training trials ...")
             path = derive_stage4_variant(main.path, inp, out / "fitted" / role, name=role, progress=progress,
                                          workers="auto")          # an ensemble's members a core each
+            if like is not None and ensure_calibrated(path, like=like, progress=progress):
+                say(f"calibrated {role} as {main.path} is (RUN/calibration.json)")
             by_role[role] = load_run(path)
             fitted[role] = str(path)
     return fitted

@@ -8,9 +8,14 @@
    human-human training split, 3-4 on the YuMi training trials) and the same variant with
    its dynamics fitted on the HRI humans (``data.dynamics_data = "hri"``, as
    ``configs/hri_only.toml``), into ``DIR/runs/``.
-3. Evaluate (:func:`evaluation.evaluate.evaluate`): Raw HR and Raw R are fitted there on
-   the same training data, the baselines too; the human-human test split is the NuiSI
-   file's published one.
+3. Calibrate each run's predictive post hoc on its own validation trials (``ibg calibrate``'s
+   defaults, :func:`evaluation.calibrate.calibrate_run`; ``calibrate=False`` / ``--no-calibrate``
+   leaves the model's own), so that the report's coverage, CRPS and energy score are those of
+   the predictive ``ibg evaluate``, ``ppc`` and ``interact`` then use, the model's own beside
+   them under ``raw``.
+4. Evaluate (:func:`evaluation.evaluate.evaluate`): Raw HR and Raw R are fitted there on
+   the same training data (and calibrated as the paper's run is), the baselines too; the
+   human-human test split is the NuiSI file's published one.
 """
 from __future__ import annotations
 
@@ -22,6 +27,7 @@ from inference.run import train_run
 from inference.variant import load_variant
 from recordings import load, save_hri
 
+from .calibrate import ensure_calibrated
 from .evaluate import evaluate
 from .protocol import ProtocolSpec
 
@@ -42,7 +48,7 @@ def hold_out(hri: str | Path, folder: str | Path, *, test_fraction: float, seed:
 
 def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path | None = None,
               config: str | Path | None = None, test_fraction: float = 0.25, seed: int = 0,
-              spec: ProtocolSpec = ProtocolSpec(samples=50), progress: bool = True) -> dict:
+              spec: ProtocolSpec = ProtocolSpec(samples=50), calibrate: bool = True, progress: bool = True) -> dict:
     t0 = time.perf_counter()
     out = Path(out)
     hri = Path(hri or DEFAULT_DATA / "buetepage_hri" / "train.npz")
@@ -69,12 +75,16 @@ def reproduce(out: str | Path, *, hri: str | Path | None = None, hhi: str | Path
         train_run(variant, run, hhi=str(hhi), hri=str(train_path), resume=True, progress=progress,
                   workers="auto")
         timings[f"train_{name}_s"] = round(time.perf_counter() - t, 1)
+        if calibrate:
+            t = time.perf_counter()
+            if ensure_calibrated(run, progress=progress):
+                timings[f"calibrate_{name}_s"] = round(time.perf_counter() - t, 1)
         runs.append(run)
     t = time.perf_counter()
     result = evaluate(runs, str(test_path), out / "report", hhi=str(hhi), spec=spec, progress=progress).metrics
     timings["evaluate_s"] = round(time.perf_counter() - t, 1)
     timings["total_s"] = round(time.perf_counter() - t0, 1)
-    result["reproduce"] = {"timings": timings, "test_fraction": test_fraction, "seed": seed,
+    result["reproduce"] = {"timings": timings, "test_fraction": test_fraction, "seed": seed, "calibrated": calibrate,
                            "hri": str(hri), "hhi": str(hhi)}
     import json
 

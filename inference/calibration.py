@@ -24,10 +24,14 @@ spread altogether by a Gaussian error model around the samples' mean, correlated
 horizon, fitted on the same validation futures: smooth samples by construction.
 
 Stored as ``RUN/calibration.json`` (schema ``ibg.calibration/1``); the run's predictor
-applies it to ``robot_samples`` and returns the model's own as ``robot_samples_raw``.
+applies it to ``robot_samples`` and returns the model's own as ``robot_samples_raw``. The file
+names the stage 4 it was fitted for (``stage4_sha256``, the SHA-256 of ``RUN/stage4.pt``): a
+calibration whose stage 4 has since been refitted describes another model's errors and is
+refused when loaded (:func:`load_calibration`; :func:`is_current` tells without raising).
 """
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +43,14 @@ FILE = "calibration.json"
 #: the calibration of the closed loop's predictive (``ibg calibrate RUN --loop``): fitted on
 #: closed-loop episodes, where the robot is where it drove itself
 LOOP_FILE = "calibration_loop.json"
+#: the field naming the stage 4 a calibration was fitted for
+DIGEST_FIELD = "stage4_sha256"
+
+
+def stage4_digest(run: str | Path) -> str | None:
+    """SHA-256 (hex) of ``RUN/stage4.pt``, or None where the fit has no stage 4 yet."""
+    path = Path(run) / "stage4.pt"
+    return hashlib.sha256(path.read_bytes()).hexdigest() if path.exists() else None
 
 
 @dataclass
@@ -82,9 +94,13 @@ class SpreadCalibration:
         return _from_dict(cls, "scale", d, source)
 
     def save(self, run: str | Path, *, loop: bool = False) -> Path:
+        """Write ``RUN/calibration.json`` (``loop``: ``calibration_loop.json``) whole, naming ``RUN``'s
+        present stage 4 (:data:`DIGEST_FIELD`)."""
         from recordings.atomic import write_text
         path = Path(run) / (LOOP_FILE if loop else FILE)
-        write_text(path, json.dumps(self.to_dict(), indent=1))
+        d = self.to_dict()
+        d[DIGEST_FIELD] = stage4_digest(run)
+        write_text(path, json.dumps(d, indent=1))
         return path
 
 
@@ -172,7 +188,7 @@ def _from_dict(cls, key: str, d: dict, source: str):
         raise RunError(f"not a calibration file of schema {SCHEMA}", source=source, field="schema")
     if key not in d:
         raise RunError("missing", source=source, field=key)
-    info = {k: v for k, v in d.items() if k not in ("schema", "method", "description", key)}
+    info = {k: v for k, v in d.items() if k not in ("schema", "method", "description", key, DIGEST_FIELD)}
     try:
         return cls(np.asarray(d[key], float), info)
     except (ValueError, TypeError) as e:
@@ -199,7 +215,28 @@ def load_calibration(run: str | Path, *, loop: bool = False):
         d = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
+    if _stale(d, run):
+        raise RunError(f"fitted for another stage 4 than the run's (RUN/stage4.pt was refitted after `ibg calibrate"
+                       f"{' --loop' * loop}`); run `ibg calibrate{' --loop' * loop}` again or delete the file",
+                       source=str(path), field=DIGEST_FIELD)
     return calibration_from_dict(d, source=str(path))
+
+
+def _stale(d, run) -> bool:
+    """True where the calibration ``d`` names a stage 4 other than ``run``'s (files written before
+    :data:`DIGEST_FIELD` existed name none and are taken as they are)."""
+    want = d.get(DIGEST_FIELD) if isinstance(d, dict) else None
+    return want is not None and want != stage4_digest(run)
+
+
+def is_current(run: str | Path, *, loop: bool = False) -> bool:
+    """True where ``run`` (one fit's directory) holds a readable calibration fitted for its present stage 4."""
+    path = Path(run) / (LOOP_FILE if loop else FILE)
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return not _stale(d, run)
 
 
 def _smooth(x: np.ndarray, k: int) -> np.ndarray:

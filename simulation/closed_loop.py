@@ -127,7 +127,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
     members = averaged_members(loaded, main, hri) if average_runs else main.member_runs   # an ensemble run: its fits
     part = main.role if main.role in MODEL_ROLES else "hme"     # the method the averaged runs play
     wanted = [m for m in ("raw_hr", "raw_r") if m in methods]
-    fitted = fit_comparison_runs(main, by_role, out, progress=progress, roles=wanted) if fit_missing and wanted else {}
+    fitted = fit_comparison_runs(main, by_role, out, progress=progress, roles=wanted,
+                                 calibrate=False) if fit_missing and wanted else {}
     _, raw = load_test_trials(hri, main.variant, run=main)
     tests = raw.resample(main.rate_hz)
     picks = select_trials(tests, trials)

@@ -2,7 +2,8 @@
 
 ``sweep.json``::
 
-    variants.<name>: role, seeds, nrmsd_mean {mean, std}, paper_blocks_nrmsd_mean {mean, std},
+    variants.<name>: role, seeds, calibrated (every seed's predictive calibrated post hoc:
+                     ``[evaluation] calibrate``), nrmsd_mean {mean, std}, paper_blocks_nrmsd_mean {mean, std},
                      coverage_50 {mean, std}, coverage_90 {mean, std}, crps_mean {mean, std},
                      energy_score_mean {mean, std}, roughness_ratio {mean, std}
     baselines.<name>: the same over every task (they do not depend on the variant)
@@ -67,6 +68,7 @@ def aggregate(spec, tasks: list[dict]) -> dict:
     for name, ts in by_variant.items():
         role = ts[0]["role"]
         variants[name] = {"role": role, "seeds": sorted(t["seed"] for t in ts),
+                          "calibrated": all(t["methods"][role].get("calibrated", False) for t in ts),
                           **{m: _ms([t["methods"][role].get(m) for t in ts]) for m in METRICS}}
     baselines = {b: {m: _ms([t["methods"][b].get(m) for t in tasks if b in t["methods"]]) for m in METRICS}
                  for b in BASELINES if any(b in t["methods"] for t in tasks)}
@@ -140,9 +142,14 @@ def table(result: dict) -> str:
              "| method | NRMSD anchors | NRMSD paper_blocks | coverage 50 % | coverage 90 % | CRPS (rad) "
              "| energy score (rad) | roughness ratio |", "|---|---|---|---|---|---|---|---|"]
     for name, e in result["variants"].items():
-        lines.append(f"| {name} ({e['role']}) | " + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
+        lines.append(f"| {name} ({e['role']}{', calibrated' * bool(e.get('calibrated'))}) | "
+                     + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
     for name, e in result["baselines"].items():
         lines.append(f"| {name} (baseline) | " + " | ".join(_fmt(e[m]) for m in METRICS) + " |")
+    if any(e.get("calibrated") for e in result["variants"].values()):
+        lines += ["", "*calibrated*: the predictive calibrated post hoc on the run's own validation trials "
+                      "(`ibg calibrate`'s defaults, `[evaluation] calibrate`); the model's own in each task's "
+                      "eval/metrics.json under `raw`. The baselines' predictives are their own."]
     if result["paired_tests"]:
         lines += ["", f"Paired tests (one-sided Wilcoxon over the test trials, seeds averaged within each trial): "
                       f"does **{result['reference']}** have the lower NRMSD?", "",

@@ -58,6 +58,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
     if stages_from is not None:
         copy_stages_1_3(stages_from, d / "run", v.members)
     train_run(v, d / "run", hhi=data.get("hhi"), hri=data["hri_train"], resume=True, progress=False)
+    calibrated, why_not = calibrate_task_run(d / "run", data, bool(evaluation.get("calibrate", True)))
     spec = ProtocolSpec(every=int(evaluation.get("every", 10)), samples=int(evaluation.get("samples", 30)),
                         horizon=int(evaluation.get("horizon", 40)), seed=seed)
     res = evaluate([d / "run"], data["hri_test"], d / "eval", hhi=data.get("hhi_test"), spec=spec,
@@ -68,7 +69,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
         methods[name] = {"nrmsd_mean": e["nrmsd_mean"], "paper_blocks_nrmsd_mean": e["paper_blocks"]["nrmsd_mean"],
                          "coverage_50": e.get("coverage_50"), "coverage_90": e.get("coverage_90"),
                          "crps_mean": e.get("crps_mean"), "energy_score_mean": e.get("energy_score_mean"),
-                         "roughness_ratio": e.get("roughness_ratio"),
+                         "roughness_ratio": e.get("roughness_ratio"), "calibrated": bool(e.get("calibrated")),
                          "nrmsd_per_trial": e["nrmsd_per_trial"],
                          "paper_blocks_nrmsd_per_trial": e["paper_blocks"]["nrmsd_per_trial"]}
     if evaluation.get("closed_loop"):
@@ -76,10 +77,32 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
     else:
         summary_cl = None
     summary = {"status": "done", "variant": v.name, "seed": seed, "role": role, "methods": methods,
-               "closed_loop": summary_cl, "stages_1_3_from": stages_from,
+               "closed_loop": summary_cl, "stages_1_3_from": stages_from, "calibrated": calibrated,
+               **({"not_calibrated": why_not} if why_not else {}),
                "seconds": round(time.perf_counter() - t0, 1), "pid": os.getpid()}
     write_text(d / "task.json", json.dumps(summary, indent=1))
     return summary
+
+
+def calibrate_task_run(run: Path, data: dict, wanted: bool) -> tuple[bool, str | None]:
+    """``[evaluation] calibrate``: the task's run calibrated post hoc (:func:`evaluation.calibrate.ensure_calibrated`,
+    ``ibg calibrate``'s defaults) before it is evaluated, so that the sweep reports the predictive a user of the
+    run gets. On its stored validation trials (cross-fitted where it holds none); a run trained on synthetic
+    data on fresh synthetic trials (another seed than training and test). Returns ``(calibrated, why not)``:
+    a run too small to calibrate (too few trials for a fold) is evaluated with the model's own predictive, and
+    ``task.json``'s ``not_calibrated`` says why."""
+    if not wanted:
+        return False, None
+    from evaluation.calibrate import calibrate_run, is_calibrated
+    from inference.checkpoint import RunError
+
+    if is_calibrated(run):          # a restarted task whose run is calibrated for its stage 4
+        return True, None
+    try:
+        calibrate_run(run, hri="synthetic" if data.get("hri_train") == "synthetic" else None, progress=False)
+    except RunError as exc:
+        return False, str(exc)
+    return True, None
 
 
 #: the closed-loop baselines run in the tasks of the paper's method (they do not depend on the variant)

@@ -21,6 +21,8 @@
     [evaluation]
     every = 10
     samples = 30
+    calibrate = true             # default: each task's run calibrated post hoc on its own validation trials
+                                 # (ibg calibrate's defaults) before it is evaluated; false: the model's own
     closed_loop = true           # also the closed-loop benchmark (simulation.closed_loop), both starts;
                                  # the paper's-method tasks also run its baselines and floors
     closed_loop_ensemble = true  # and, per variant, its seeds' runs as one method (the mean of their
@@ -50,7 +52,7 @@ from inference.variant import Variant, VariantError, load_raw, variant_from_dict
 
 DATA_KEYS = {"hhi", "hri", "hri_test", "hhi_test", "test_fraction", "split_seed", "select_on", "dev_fraction",
              "dev_seed"}
-EVAL_KEYS = {"every", "samples", "horizon", "closed_loop", "closed_loop_trials", "closed_loop_ensemble"}
+EVAL_KEYS = {"every", "samples", "horizon", "calibrate", "closed_loop", "closed_loop_trials", "closed_loop_ensemble"}
 RES_KEYS = {"cpus", "gpus"}
 TOP_KEYS = {"name", "seeds", "variants", "grid", "data", "evaluation", "resources", "share_stages"}
 
@@ -145,6 +147,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
         if k in data and data[k] not in ("synthetic", "holdout"):
             data[k] = str((path.parent / data[k]).resolve())
     data.setdefault("hri_test", "synthetic")
+    cal = raw.get("evaluation", {}).get("calibrate", True)
+    if not isinstance(cal, bool):
+        raise _err(path, f"[evaluation] calibrate must be true or false, got {cal!r}")
     share = raw.get("share_stages", True)
     if not isinstance(share, bool):
         raise _err(path, f"'share_stages' must be true or false, got {share!r}")

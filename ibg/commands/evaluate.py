@@ -35,14 +35,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     r = sub.add_parser("reproduce", help="the whole study on the real data, printing the paper's table",
                        description="Hold out a test split of the YuMi trials, train the paper's method and the "
-                                   "HRI-only dynamics variant, fit every baseline and variant, evaluate, print the "
-                                   "table. Defaults read ../shared/data.")
+                                   "HRI-only dynamics variant, calibrate their predictives on their own validation "
+                                   "trials, fit every baseline and variant, evaluate, print the table. Defaults read "
+                                   "../shared/data.")
     r.add_argument("--out", required=True, metavar="DIR")
     r.add_argument("--hri", default=None, help="human-robot recordings (default ../shared/data/buetepage_hri/train.npz)")
     r.add_argument("--hhi", default=None, help="human-human recordings (default ../shared/data/nuisi/hhi.npz)")
     r.add_argument("--config", default=None, help="variant of the paper's method (default configs/paper.toml)")
     r.add_argument("--test-fraction", type=float, default=0.25, help="held-out share of each gesture (default 0.25)")
     r.add_argument("--seed", type=int, default=0, help="seed of the test split (default 0)")
+    r.add_argument("--no-calibrate", action="store_true",
+                   help="leave the runs' predictives uncalibrated (by default each run is calibrated post hoc on its "
+                        "own validation trials, as `ibg calibrate RUN` does, before the evaluation; the report then "
+                        "gives the calibrated predictive and the model's own under 'raw')")
     _spec_options(r, samples=50)
     r.set_defaults(func=cmd_reproduce)
 
@@ -83,7 +88,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
         horizon = load_variant(args.config or CONFIGS / "paper.toml").horizon
         res = reproduce(args.out, hri=args.hri, hhi=args.hhi, config=args.config, test_fraction=args.test_fraction,
-                        seed=args.seed, spec=_spec(args, horizon), progress=not args.quiet)
+                        seed=args.seed, spec=_spec(args, horizon), calibrate=not args.no_calibrate,
+                        progress=not args.quiet)
     except TrainingDiverged as exc:
         print(f"ibg reproduce: error: {exc}", file=sys.stderr)
         return 3

@@ -92,3 +92,82 @@ def test_the_closed_loop_gets_its_own_calibration(tmp_path, smoke_run):
     e = res["predictive"]["hme"]["recorded"]
     assert e["calibrated"] and e["raw"]["samples"] == 4
     assert res["options"]["calibration"] == {"hme": "closed_loop"}
+
+
+def _perturb_stage4(run):
+    """Refit stand-in: one weight of ``RUN/stage4.pt`` moved (the file stays a valid checkpoint)."""
+    import torch
+
+    path = run / "stage4.pt"
+    payload = torch.load(path, weights_only=True, map_location="cpu")
+
+    def bump(x) -> bool:
+        if isinstance(x, dict):
+            return any(bump(v) for v in x.values())
+        if isinstance(x, torch.Tensor) and x.is_floating_point() and x.numel():
+            x.view(-1)[0] += 0.01
+            return True
+        return False
+
+    assert bump(payload)
+    torch.save(payload, path)
+
+
+def test_a_calibration_names_its_stage_4_and_is_refused_once_stage_4_changes(tmp_path, smoke_run):
+    import hashlib
+
+    from evaluation.calibrate import ensure_calibrated, is_calibrated, settings_of
+    from inference.calibration import DIGEST_FIELD, is_current
+    from inference.checkpoint import RunError
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    assert settings_of(run) is None and not is_calibrated(run)
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40", "--method", "scale",
+                 "--smooth", "3", "--quiet"]) == 0
+    stored = json.loads((run / "calibration.json").read_text())
+    assert stored[DIGEST_FIELD] == hashlib.sha256((run / "stage4.pt").read_bytes()).hexdigest()
+    assert is_current(run) and is_calibrated(run)
+    assert DIGEST_FIELD not in load_run(run).calibration.info       # a file field, not part of the model
+    # the options read back are the ones given
+    assert settings_of(run) == {"method": "scale", "samples": 4, "every": 40, "seed": 0, "hri": "synthetic",
+                                "pool_members": False, "folds": 1, "smooth": 3}
+    # another run calibrated as this one is: the same options, its own stage 4 named
+    other = tmp_path / "other"
+    shutil.copytree(smoke_run, other)
+    assert ensure_calibrated(other, like=run, progress=False) is True
+    assert settings_of(other) == settings_of(run)
+    assert ensure_calibrated(other, like=run, progress=False) is False      # current: nothing refitted
+    # stage 4 refitted after the calibration: the old error model describes another model and is refused
+    _perturb_stage4(run)
+    assert not is_current(run) and not is_calibrated(run)
+    with pytest.raises(RunError, match=DIGEST_FIELD):
+        load_run(run).predictor()
+    assert ensure_calibrated(run, like=other, progress=False) is True
+    assert is_current(run) and load_run(run).calibration is not None
+    # a file written before the field existed is taken as it is
+    stored = json.loads((run / "calibration.json").read_text())
+    del stored[DIGEST_FIELD]
+    (run / "calibration.json").write_text(json.dumps(stored))
+    _perturb_stage4(run)
+    assert is_current(run) and load_run(run).calibration is not None
+    third = tmp_path / "third"
+    shutil.copytree(smoke_run, third)
+    with pytest.raises(ValueError, match="holds no calibration"):      # nothing to copy the options of
+        ensure_calibrated(third, like=smoke_run, progress=False)
+
+
+def test_runs_fitted_for_the_comparison_are_calibrated_as_the_main_run(tmp_path, smoke_run):
+    """evaluate's Raw R (fitted from the main run) holds the main run's kind of calibration; the closed
+    loop, which reads the loop's calibration, asks for none."""
+    from evaluation.calibrate import settings_of
+    from evaluation.evaluate import fit_comparison_runs
+
+    run = tmp_path / "run"
+    shutil.copytree(smoke_run, run)
+    assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40", "--method", "scale",
+                 "--quiet"]) == 0
+    got = fit_comparison_runs(load_run(run), {}, tmp_path / "a", progress=False, roles=("raw_r",))
+    assert settings_of(got["raw_r"]) == settings_of(run)
+    got = fit_comparison_runs(load_run(run), {}, tmp_path / "b", progress=False, roles=("raw_r",), calibrate=False)
+    assert settings_of(got["raw_r"]) is None

@@ -30,6 +30,14 @@ def test_sweep_runs_and_restarts(ray_local, tmp_path):
     assert set(data["variants"]) == {"smoke", "smoke[jsd_weight=0.0]"}
     for e in data["variants"].values():
         assert e["nrmsd_mean"]["mean"] > 0 and e["nrmsd_mean"]["n"] == 1
+        assert e["calibrated"]          # [evaluation] calibrate: true by default
+    task = json.loads((tmp_path / "runs" / "smoke" / "seed0" / "task.json").read_text())
+    assert task["calibrated"] and task["methods"]["hme"]["calibrated"]
+    assert not task["methods"]["promp"]["calibrated"]
+    assert (tmp_path / "runs" / "smoke" / "seed0" / "run" / "calibration.json").exists()
+    metrics = json.loads((tmp_path / "runs" / "smoke" / "seed0" / "eval" / "metrics.json").read_text())
+    assert metrics["methods"]["hme"]["calibrated"] and "coverage_90" in metrics["methods"]["hme"]["raw"]
+    assert "*calibrated*" in (tmp_path / "table.md").read_text()
     assert set(data["baselines"]) == {"gaussian", "promp", "hold", "const_vel"}
     assert data["reference"] == "smoke" and data["paired_tests"]
     cl = data["closed_loop"]
@@ -54,7 +62,7 @@ def test_tasks_that_share_stages_1_3_fit_them_once(ray_local, tmp_path):
     raw_r.write_text(f'base = "{smoke}"\nname = "raw_r"\n[model]\nstage4_input = "none"\n')
     sweep = tmp_path / "s.toml"
     body = (f'seeds = [0]\nvariants = ["{smoke}", "{raw_r}"]\n[data]\nhhi = "synthetic"\nhri = "synthetic"\n'
-            'hri_test = "synthetic"\n[evaluation]\nevery = 40\nsamples = 4\n')
+            'hri_test = "synthetic"\n[evaluation]\nevery = 40\nsamples = 4\ncalibrate = false\n')
     sweep.write_text(body)
     res = run_sweep(load_sweep(sweep), tmp_path / "out", progress=False)
     assert res["tasks"]["failed"] == 0
@@ -99,6 +107,9 @@ def test_sweep_file_errors_name_the_field(tmp_path):
         load_sweep(f)
     f.write_text(f'seeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n[resources]\ncores = 2\n')
     with pytest.raises(VariantError, match="cores"):
+        load_sweep(f)
+    f.write_text(f'seeds = [0]\nvariants = ["{ROOT / "configs" / "smoke.toml"}"]\n[evaluation]\ncalibrate = "yes"\n')
+    with pytest.raises(VariantError, match="calibrate"):
         load_sweep(f)
 
 
