@@ -85,7 +85,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
 
 
 def calibrate_task_run(run: Path, data: dict, wanted: bool) -> tuple[bool, str | None]:
-    """``[evaluation] calibrate``: the task's run calibrated post hoc (:func:`evaluation.calibrate.ensure_calibrated`,
+    """``[evaluation] calibrate``: the task's run calibrated post hoc (:func:`evaluation.calibrate.calibrate_run`,
     ``ibg calibrate``'s defaults) before it is evaluated, so that the sweep reports the predictive a user of the
     run gets. On its stored validation trials (cross-fitted where it holds none); a run trained on synthetic
     data on fresh synthetic trials (another seed than training and test). Returns ``(calibrated, why not)``:
