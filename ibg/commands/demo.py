@@ -2,7 +2,8 @@
 
 Synthetic human-human and human-robot data (simulated kinesthetic teaching on the YuMi
 model); all four stages with ``configs/demo.toml``; evaluation against every baseline on
-fresh synthetic test trials; posterior predictive checks and calibration; one closed-loop
+fresh synthetic test trials (the predictive calibrated post hoc on the run's validation trials first);
+posterior predictive checks; one closed-loop
 interaction in the simulator. Prints the table and where everything is.
 """
 from __future__ import annotations
@@ -26,6 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from evaluation.calibrate import ensure_calibrated
     from evaluation.evaluate import evaluate
     from evaluation.ppc import ppc_of
     from evaluation.protocol import ProtocolSpec
@@ -68,6 +70,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         train_run(v, run, hhi=str(paths["hhi"]), hri=str(paths["hri"]), progress=True)
     step("training (4 stages)", t)
     t = time.perf_counter()
+    ensure_calibrated(run)      # on the run's validation trials, as `ibg calibrate RUN` (the model's own under 'raw')
+    step("post-hoc calibration of the predictive", t)
+    t = time.perf_counter()
     spec = ProtocolSpec(samples=args.samples)
     ev = evaluate([run], str(paths["hri_test"]), out / "report", hhi=str(paths["hhi_test"]), spec=spec)
     step("open-loop evaluation", t)
@@ -87,7 +92,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print((out / "report" / "table.md").read_text())
     print("calibration (coverage of the central 50 % / 90 % intervals):")
     for k, e in cal["methods"].items():
-        print(f"  {k:<9} {e['coverage_50']:.2f} / {e['coverage_90']:.2f}  (a calibrated model, {e['samples']} samples: "
+        own = e.get("raw")
+        print(f"  {k:<9} {e['coverage_50']:.2f} / {e['coverage_90']:.2f}"
+              + (f" post-hoc calibrated, the model's own {own['coverage_50']:.2f} / {own['coverage_90']:.2f}" if own else "")
+              + f"  (a calibrated model, {e['samples']} samples: "
               f"{e['expected_if_calibrated_50']:.2f} / {e['expected_if_calibrated_90']:.2f})")
     print()
     print((out / "closed_loop" / "table.md").read_text())
