@@ -271,7 +271,10 @@ def test_a_pooled_calibration_is_one_error_model_from_every_members_futures(ense
     cal = save_hri(InteractionDataset(list(synth_human_robot(seed=41, scale=0.1))[:2]), tmp_path / "cal.npz")
     kw = dict(hri=str(cal), samples=4, every=20, progress=False)
     C.calibrate_run(run, pool_members=True, **kw)
+    from inference.calibration import DIGEST_FIELD, stage4_digest
     pooled = [json.loads((d / "calibration.json").read_text()) for d in (run, member_dir(run, 1))]
+    # one error model in both, each file naming its own member's stage 4
+    assert [c.pop(DIGEST_FIELD) for c in pooled] == [stage4_digest(run), stage4_digest(member_dir(run, 1))]
     assert pooled[0] == pooled[1]
     assert [m["run"] for m in pooled[0]["pooled_members"]] == [str(run), str(member_dir(run, 1))]
     tr = load_run(run)
