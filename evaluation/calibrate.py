@@ -128,7 +128,10 @@ def settings_of(run: str | Path, *, loop: bool = False) -> dict | None:
     path = Path(run) / (LOOP_FILE if loop else FILE)
     if not path.exists():
         return None
-    d = json.loads(path.read_text())
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
     out = {"method": d.get("method", "scale"), "samples": int(d.get("samples", 50)), "every": int(d.get("every", 5)),
            "seed": int(d.get("seed", 0)), "hri": d.get("hri"), "pool_members": "pooled_members" in d,
            "folds": len(d["folds"]) if isinstance(d.get("folds"), list) else 1}

@@ -230,13 +230,13 @@ def _stale(d, run) -> bool:
 
 
 def is_current(run: str | Path, *, loop: bool = False) -> bool:
-    """True where ``run`` (one fit's directory) holds a readable calibration fitted for its present stage 4."""
-    path = Path(run) / (LOOP_FILE if loop else FILE)
+    """True where ``run`` (one fit's directory) holds a calibration that loads (:func:`load_calibration`:
+    readable, of a known kind, fitted for its present stage 4)."""
+    from .checkpoint import RunError
     try:
-        d = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
+        return load_calibration(run, loop=loop) is not None
+    except RunError:
         return False
-    return not _stale(d, run)
 
 
 def _smooth(x: np.ndarray, k: int) -> np.ndarray:

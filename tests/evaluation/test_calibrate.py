@@ -60,9 +60,14 @@ def test_a_broken_calibration_file_is_named_and_can_be_refitted(tmp_path, smoke_
     run = tmp_path / "run"
     shutil.copytree(smoke_run, run)
     (run / "calibration.json").write_text('{"schema": "ibg.calibration/1", "method": "old"}')
+    from evaluation.calibrate import is_calibrated, settings_of
     from inference.checkpoint import RunError
     with pytest.raises(RunError, match=r"calibration\.json.*'method'"):
         load_run(run).predictor()
+    assert not is_calibrated(run)       # so reproduce and sweeps refit it instead of skipping it
+    (run / "calibration.json").write_text('{"schema": ')
+    with pytest.raises(RunError, match=r"calibration\.json.*not valid JSON"):
+        settings_of(run)
     assert main(["calibrate", str(run), "--hri", "synthetic", "--samples", "4", "--every", "40", "--quiet"]) == 0
     assert load_run(run).calibration.method == "residual"      # the default
 
