@@ -122,16 +122,10 @@ def settings_of(run: str | Path, *, loop: bool = False) -> dict | None:
     ``method``, ``samples``, ``every``, ``seed``, ``hri`` (None: the run's validation trials),
     and for ``residual`` ``heteroscedastic``, ``step_quantiles``, ``pool_members``, ``folds``; for ``scale``
     ``smooth``."""
-    import json
-
-    from inference.calibration import FILE, LOOP_FILE
-    path = Path(run) / (LOOP_FILE if loop else FILE)
-    if not path.exists():
+    from inference.calibration import read_calibration_file
+    d = read_calibration_file(run, loop=loop)
+    if d is None:
         return None
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
     out = {"method": d.get("method", "scale"), "samples": int(d.get("samples", 50)), "every": int(d.get("every", 5)),
            "seed": int(d.get("seed", 0)), "hri": d.get("hri"), "pool_members": "pooled_members" in d,
            "folds": len(d["folds"]) if isinstance(d.get("folds"), list) else 1}
@@ -146,9 +140,9 @@ def is_calibrated(run: str | Path) -> bool:
     """True where every fit of ``run`` (each member of an ensemble) holds a calibration fitted for its
     present stage 4 (:func:`inference.calibration.is_current`)."""
     from inference.calibration import is_current
+    from inference.checkpoint import read_config
     from inference.shared_stages import fit_dirs
-    tr = load_run(run)
-    return all(is_current(d) for d in fit_dirs(tr.path, tr.variant.members))
+    return all(is_current(d) for d in fit_dirs(run, read_config(Path(run)).members))     # the members' count alone
 
 
 def ensure_calibrated(run: str | Path, *, like: str | Path | None = None, progress: bool = True):

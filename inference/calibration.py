@@ -205,16 +205,26 @@ def calibration_from_dict(d: dict, *, source: str = "<dict>"):
     return CALIBRATIONS[method].from_dict(d, source=source)
 
 
-def load_calibration(run: str | Path, *, loop: bool = False):
-    """``RUN/calibration.json`` (``loop``: ``RUN/calibration_loop.json``) or None where the run holds none."""
+def read_calibration_file(run: str | Path, *, loop: bool = False) -> dict | None:
+    """The fields of ``RUN/calibration.json`` (``loop``: ``RUN/calibration_loop.json``) as stored, or None
+    where the run holds none; a file that is not JSON is refused, naming it."""
     path = Path(run) / (LOOP_FILE if loop else FILE)
     if not path.exists():
         return None
     from .checkpoint import RunError
     try:
-        d = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
+
+
+def load_calibration(run: str | Path, *, loop: bool = False):
+    """``RUN/calibration.json`` (``loop``: ``RUN/calibration_loop.json``) or None where the run holds none."""
+    d = read_calibration_file(run, loop=loop)
+    if d is None:
+        return None
+    from .checkpoint import RunError
+    path = Path(run) / (LOOP_FILE if loop else FILE)
     if _stale(d, run):
         raise RunError(f"fitted for another stage 4 than the run's (RUN/stage4.pt was refitted after `ibg calibrate"
                        f"{' --loop' * loop}`); run `ibg calibrate{' --loop' * loop}` again or delete the file",
