@@ -145,17 +145,20 @@ def is_calibrated(run: str | Path) -> bool:
     return all(is_current(d) for d in fit_dirs(run, read_config(Path(run)).members))     # the members' count alone
 
 
-def ensure_calibrated(run: str | Path, *, like: str | Path | None = None, progress: bool = True):
+def ensure_calibrated(run: str | Path, *, like: str | Path | None = None, hri: str | None = None,
+                      progress: bool = True):
     """Calibrate ``run`` (:func:`calibrate_run`) unless each of its fits already holds a current
     calibration; with the options that calibrated ``like`` (another run, e.g. the paper's method a
-    Raw HR run is compared with: :func:`settings_of`), else :func:`calibrate_run`'s defaults. Returns
-    True where it calibrated."""
+    Raw HR run is compared with: :func:`settings_of`), else :func:`calibrate_run`'s defaults; ``hri``:
+    on these trials instead (as :func:`calibrate_run`'s). Returns True where it calibrated."""
     if is_calibrated(run):
         return False
-    opts = settings_of(like) if like is not None else None
-    if like is not None and opts is None:
+    opts = settings_of(like) if like is not None else {}
+    if opts is None:
         raise ValueError(f"{like}: holds no calibration.json to copy the options of")
-    calibrate_run(run, progress=progress, **(opts or {}))
+    if hri is not None:
+        opts["hri"] = hri
+    calibrate_run(run, progress=progress, **opts)
     return True
 
 

@@ -85,7 +85,7 @@ def run_task(variant: dict, seed: int, data: dict, evaluation: dict, directory: 
 
 
 def calibrate_task_run(run: Path, data: dict, wanted: bool) -> tuple[bool, str | None]:
-    """``[evaluation] calibrate``: the task's run calibrated post hoc (:func:`evaluation.calibrate.calibrate_run`,
+    """``[evaluation] calibrate``: the task's run calibrated post hoc (:func:`evaluation.calibrate.ensure_calibrated`,
     ``ibg calibrate``'s defaults) before it is evaluated, so that the sweep reports the predictive a user of the
     run gets. On its stored validation trials (cross-fitted where it holds none); a run trained on synthetic
     data on fresh synthetic trials (another seed than training and test). Returns ``(calibrated, why not)``:
@@ -93,13 +93,11 @@ def calibrate_task_run(run: Path, data: dict, wanted: bool) -> tuple[bool, str |
     ``task.json``'s ``not_calibrated`` says why."""
     if not wanted:
         return False, None
-    from evaluation.calibrate import calibrate_run, is_calibrated
+    from evaluation.calibrate import ensure_calibrated
     from inference.checkpoint import RunError
 
-    if is_calibrated(run):          # a restarted task whose run is calibrated for its stage 4
-        return True, None
-    try:
-        calibrate_run(run, hri="synthetic" if data.get("hri_train") == "synthetic" else None, progress=False)
+    try:                            # a restarted task whose run is calibrated for its stage 4 is left as it is
+        ensure_calibrated(run, hri="synthetic" if data.get("hri_train") == "synthetic" else None, progress=False)
     except RunError as exc:
         return False, str(exc)
     return True, None
