@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+import pyro
 import torch
 
 from pgm import EmbodimentMapping, MotionEmbedding, TaskDynamics
@@ -258,6 +259,10 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val_fit)
     if va is not None:
         va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed
+    if m.stage4_free_running_weight != 1.0 and m.stage4_objective != "both":
+        raise VariantError(f"model.stage4_free_running_weight ({m.stage4_free_running_weight}) weighs the free-running "
+                           f"likelihood against the teacher-forced KL: it needs model.stage4_objective = \"both\", "
+                           f"got {m.stage4_objective!r}")
     if spec.rollout_segment % m.free_running_stride:
         raise VariantError(f"train.rollout_segment ({spec.rollout_segment}) must be a multiple of "
                            f"model.free_running_stride ({m.free_running_stride})")
@@ -300,14 +305,18 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
 
         def guide(b, *, pass_=None, size=None, idx=None):
             emb.free_running_guide(b, idx=idx, size=size, **fr)
-    else:   # both: the paper's teacher-forced KL plus the free-running likelihood
+    else:   # both: the paper's teacher-forced KL plus the free-running likelihood (weighted)
+        weight = float(m.stage4_free_running_weight)
+
         def model(b, *, pass_=None, size=None, idx=None, tf=None):
             emb.model(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
-            emb.free_running_model(b, idx=idx, size=size, **fr)
+            with pyro.poutine.scale(scale=weight):
+                emb.free_running_model(b, idx=idx, size=size, **fr)
 
         def guide(b, *, pass_=None, size=None, idx=None, tf=None):
             emb.guide(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
-            emb.free_running_guide(b, idx=idx, size=size, **fr)
+            with pyro.poutine.scale(scale=weight):
+                emb.free_running_guide(b, idx=idx, size=size, **fr)
     def perturb(b):
         out = _perturbed(b, m.rollout_feedback_noise)
         if "_tf" in out:

@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``hri_segment_ratio``, ``hri_blend_copies``, ``hri_blend_weight``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_tool_scale_m``
+  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``stage4_free_running_weight``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_tool_scale_m``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -163,6 +163,10 @@ class ModelSpec:
     #: stage 4's objective: "teacher_forced" (the paper's KL on the recorded robot past),
     #: "free_running" (the chain generates its own past; recorded windows scored), or "both"
     stage4_objective: str = choice(*STAGE4_OBJECTIVES, default="teacher_forced")
+    #: ``stage4_objective = "both"``: the free-running likelihood's weight against the teacher-forced
+    #: KL (a tempered likelihood, ``pyro.poutine.scale``; 1: the two summed as they are). Refused with
+    #: another objective, where there is nothing to weigh it against
+    stage4_free_running_weight: float = bounded(1.0, lo=0.0, lo_open=True)
     #: free-running rollouts draw z^r: its "mean", or "sample" (loc + scale * eps, eps a latent site)
     rollout_latent: str = choice(*ROLLOUT_LATENTS, default="mean")
     #: free running: frames of each decoded window fed back before the next is decoded (1: every

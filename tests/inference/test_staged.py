@@ -201,6 +201,29 @@ def test_stage4_tool_term_trains_and_counts(tmp_path, run_dir):
         _tool_map(SimpleNamespace(robot_norm=norm))
 
 
+def test_stage4_free_running_weight_scales_the_rollouts_term(tmp_path, run_dir):
+    """``model.stage4_free_running_weight``: the free-running likelihood tempered against the
+    teacher-forced KL. The same first step (seed and data) costs more with weight 2 than with 1 by
+    the free-running term once more; another objective than "both" is refused, naming the field."""
+    from inference.run import derive_stage4_variant
+    from inference.variant import VariantError
+
+    run, _ = run_dir
+    changes = {"stage4_objective": "both", "rollout_home_fraction": 0.0}
+    one = derive_stage4_variant(run, "dynamics", tmp_path / "w1", progress=False, changes=changes)
+    two = derive_stage4_variant(run, "dynamics", tmp_path / "w2", progress=False,
+                                changes={**changes, "stage4_free_running_weight": 2.0})
+    fr = derive_stage4_variant(run, "dynamics", tmp_path / "fr", progress=False,
+                               changes={**changes, "stage4_objective": "free_running"})
+    a, b, c = _losses(one, 4), _losses(two, 4), _losses(fr, 4)
+    assert sum(b[-5:]) < sum(b[:5])
+    # the first step (the same seed, data and draws): the rollouts' term once more, its value the free-running fit's
+    assert b[0] - a[0] == pytest.approx(c[0], rel=1e-3)
+    with pytest.raises(VariantError, match="stage4_free_running_weight"):
+        derive_stage4_variant(run, "dynamics", tmp_path / "bad", progress=False,
+                              changes={"stage4_objective": "free_running", "stage4_free_running_weight": 2.0})
+
+
 @pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hme")])
 def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; "hhi_then_hri":
