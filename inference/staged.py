@@ -259,10 +259,6 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val_fit)
     if va is not None:
         va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed
-    if m.stage4_free_running_weight != 1.0 and m.stage4_objective != "both":
-        raise VariantError(f"model.stage4_free_running_weight ({m.stage4_free_running_weight}) weighs the free-running "
-                           f"likelihood against the teacher-forced KL: it needs model.stage4_objective = \"both\", "
-                           f"got {m.stage4_objective!r}")
     if spec.rollout_segment % m.free_running_stride:
         raise VariantError(f"train.rollout_segment ({spec.rollout_segment}) must be a multiple of "
                            f"model.free_running_stride ({m.free_running_stride})")

@@ -165,7 +165,7 @@ class ModelSpec:
     stage4_objective: str = choice(*STAGE4_OBJECTIVES, default="teacher_forced")
     #: ``stage4_objective = "both"``: the free-running likelihood's weight against the teacher-forced
     #: KL (a tempered likelihood, ``pyro.poutine.scale``; 1: the two summed as they are). Refused with
-    #: another objective, where there is nothing to weigh it against
+    #: another objective, where there is nothing to weigh it against (:meth:`ModelSpec.__post_init__`)
     stage4_free_running_weight: float = bounded(1.0, lo=0.0, lo_open=True)
     #: free-running rollouts draw z^r: its "mean", or "sample" (loc + scale * eps, eps a latent site)
     rollout_latent: str = choice(*ROLLOUT_LATENTS, default="mean")
@@ -218,6 +218,13 @@ class ModelSpec:
     #: tool (the shoulder's) count more than those that do not. The robot stream must be the
     #: YuMi's right arm in chain order
     stage4_tool_scale_m: float = bounded(0.0, lo=0.0)
+
+    def __post_init__(self):
+        # a variant read from TOML and one made by dataclasses.replace (a derived Raw HR / Raw R run) alike
+        if self.stage4_free_running_weight != 1.0 and self.stage4_objective != "both":
+            raise VariantError(f"field 'model.stage4_free_running_weight': {self.stage4_free_running_weight} weighs the "
+                               f"free-running likelihood against the teacher-forced KL and needs "
+                               f"model.stage4_objective = \"both\", got {self.stage4_objective!r}")
 
 
 @dataclass(frozen=True)

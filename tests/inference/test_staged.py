@@ -222,6 +222,10 @@ def test_stage4_free_running_weight_scales_the_rollouts_term(tmp_path, run_dir):
     with pytest.raises(VariantError, match="stage4_free_running_weight"):
         derive_stage4_variant(run, "dynamics", tmp_path / "bad", progress=False,
                               changes={"stage4_objective": "free_running", "stage4_free_running_weight": 2.0})
+    assert not (tmp_path / "bad").exists()          # refused before anything is copied or fitted
+    from inference.variant import variant_from_dict
+    with pytest.raises(VariantError, match=r"field 'model\.stage4_free_running_weight'.*\"both\""):
+        variant_from_dict({"model": {"stage4_free_running_weight": 0.5}})     # teacher_forced by default
 
 
 @pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hme")])
