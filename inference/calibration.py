@@ -97,7 +97,7 @@ class SpreadCalibration:
         """Write ``RUN/calibration.json`` (``loop``: ``calibration_loop.json``) whole, naming ``RUN``'s
         present stage 4 (:data:`DIGEST_FIELD`)."""
         from recordings.atomic import write_text
-        path = Path(run) / (LOOP_FILE if loop else FILE)
+        path = calibration_path(run, loop=loop)
         d = self.to_dict()
         d[DIGEST_FIELD] = stage4_digest(run)
         write_text(path, json.dumps(d, indent=1))
@@ -205,10 +205,15 @@ def calibration_from_dict(d: dict, *, source: str = "<dict>"):
     return CALIBRATIONS[method].from_dict(d, source=source)
 
 
+def calibration_path(run: str | Path, *, loop: bool = False) -> Path:
+    """``RUN/calibration.json`` (``loop``: ``RUN/calibration_loop.json``), whether or not it exists."""
+    return Path(run) / (LOOP_FILE if loop else FILE)
+
+
 def read_calibration_file(run: str | Path, *, loop: bool = False) -> dict | None:
     """The fields of ``RUN/calibration.json`` (``loop``: ``RUN/calibration_loop.json``) as stored, or None
     where the run holds none; a file that is not JSON is refused, naming it."""
-    path = Path(run) / (LOOP_FILE if loop else FILE)
+    path = calibration_path(run, loop=loop)
     if not path.exists():
         return None
     from .checkpoint import RunError
@@ -224,7 +229,7 @@ def load_calibration(run: str | Path, *, loop: bool = False):
     if d is None:
         return None
     from .checkpoint import RunError
-    path = Path(run) / (LOOP_FILE if loop else FILE)
+    path = calibration_path(run, loop=loop)
     if _stale(d, run):
         raise RunError(f"fitted for another stage 4 than the run's (RUN/stage4.pt was refitted after `ibg calibrate"
                        f"{' --loop' * loop}`); run `ibg calibrate{' --loop' * loop}` again or delete the file",
