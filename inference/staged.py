@@ -259,9 +259,6 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val_fit)
     if va is not None:
         va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed
-    if spec.rollout_segment % m.free_running_stride:
-        raise VariantError(f"train.rollout_segment ({spec.rollout_segment}) must be a multiple of "
-                           f"model.free_running_stride ({m.free_running_stride})")
     fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent, stride=m.free_running_stride,
               segment=spec.rollout_segment)
     if tool is not None:

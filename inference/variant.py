@@ -325,6 +325,14 @@ class Variant:
     loop: LoopSpec = field(default_factory=LoopSpec)
     stages: Mapping[int, TrainSpec] = field(default_factory=dict)
 
+    def __post_init__(self):
+        # checks that join two sections (each section checks its own fields): refused at load, before
+        # any stage is fitted or copied
+        seg, stride = self.stage_train(4).rollout_segment, self.model.free_running_stride
+        if seg % stride:
+            raise VariantError(f"field 'train.stage4.rollout_segment': {seg} must be a multiple of "
+                               f"model.free_running_stride ({stride})")
+
     def stage_train(self, stage: int) -> TrainSpec:
         """The training options of ``stage`` (1..4): ``[train]`` merged with ``[train.stageN]``."""
         return self.stages.get(stage, self.train)

@@ -45,6 +45,8 @@ def test_stage_overrides_and_round_trip():
     ({"data": {"scale_arm": "yes"}}, r"field 'data.scale_arm': expected true or false"),
     ({"data": "x"}, r"expected a table"),
     ({"colour": 1}, r"unknown field 'colour'"),
+    ({"model": {"free_running_stride": 3}, "train": {"stage4": {"rollout_segment": 40}}},
+     r"field 'train.stage4.rollout_segment': 40 must be a multiple of model.free_running_stride \(3\)"),
 ])
 def test_bad_fields_are_named(raw, message):
     with pytest.raises(VariantError, match=message):
