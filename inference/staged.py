@@ -131,10 +131,11 @@ def _subsample(B: int, batch_size: int) -> torch.Tensor | None:
 
 def _sequence_problem(module, model, guide, train: dict, val: dict | None, units: tuple[int, int],
                       batch_size: int, inputs: Callable, spec=None, chunk: bool = True,
-                      perturb: Callable | None = None) -> StageProblem:
+                      perturb: Callable | None = None, val_inputs: Callable | None = None) -> StageProblem:
     """Minibatches of trials (or of chunks, with ``spec.chunk_frames``); validation on whole trials.
     ``perturb(batch)``: a copy of the training batch with this step's training-time noise
-    (never applied to validation)."""
+    (never applied to validation); ``val_inputs``: the validation pass's ``(args, kwargs)`` where
+    they differ from ``inputs``'s (``train.val_objective``)."""
     if spec is not None and spec.chunk_frames and chunk:
         train = chunk_sequences(train, spec.chunk_frames, spec.burn_in)
     if spec is not None:      # the data live where the stage is fitted (train.device)
@@ -143,7 +144,8 @@ def _sequence_problem(module, model, guide, train: dict, val: dict | None, units
     B = train["mask"].shape[0]
     perturb = perturb or (lambda b: b)
     return StageProblem(model, guide, lambda step: inputs(perturb(train), _subsample(B, batch_size)),
-                        (lambda: inputs(val, None)) if val is not None else None, units[0], max(units[1], 1))
+                        (lambda: (val_inputs or inputs)(val, None)) if val is not None else None, units[0],
+                        max(units[1], 1))
 
 
 def _cat_windows(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -301,13 +303,16 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     else:   # both: the paper's teacher-forced KL plus the free-running likelihood (weighted)
         weight = float(m.stage4_free_running_weight)
 
-        def model(b, *, pass_=None, size=None, idx=None, tf=None):
-            emb.model(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
+        # rollouts_only (train.val_objective = "free_running", the validation pass alone): the free-running term
+        def model(b, *, pass_=None, size=None, idx=None, tf=None, rollouts_only=False):
+            if not rollouts_only:
+                emb.model(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
             with pyro.poutine.scale(scale=weight):
                 emb.free_running_model(b, idx=idx, size=size, **fr)
 
-        def guide(b, *, pass_=None, size=None, idx=None, tf=None):
-            emb.guide(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
+        def guide(b, *, pass_=None, size=None, idx=None, tf=None, rollouts_only=False):
+            if not rollouts_only:
+                emb.guide(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
             with pyro.poutine.scale(scale=weight):
                 emb.free_running_guide(b, idx=idx, size=size, **fr)
     def perturb(b):
@@ -315,8 +320,12 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
         if "_tf" in out:
             out["_tf"] = _perturbed(out["_tf"], 0.0)
         return out
+    val_inputs = None
+    if spec.val_objective == "free_running":
+        def val_inputs(b, idx):
+            return (b,), {"idx": idx, "size": b["mask"].shape[0], "rollouts_only": True}
     return _sequence_problem(emb, model, guide, tr, va, (nt, nv), batch_size, inputs, spec, chunk=False,
-                             perturb=perturb)
+                             perturb=perturb, val_inputs=val_inputs)
 
 
 def _tool_map(data: Prepared):

@@ -228,6 +228,57 @@ def test_stage4_free_running_weight_scales_the_rollouts_term(tmp_path, run_dir):
         variant_from_dict({"model": {"stage4_free_running_weight": 0.5}})     # teacher_forced by default
 
 
+def test_stage4_val_objective_free_running_scores_the_rollouts_alone(tmp_path, run_dir):
+    """``[train.stage4] val_objective = "free_running"``: with the ``both`` objective, the validation
+    loss that early stopping reads is the free-running term alone -- on the same parameters, exactly
+    the validation loss of the ``free_running`` objective (same rollouts from both starts) and below
+    the whole objective's by the teacher-forced KL -- while training is unchanged: the steps before
+    the first validation cost the same."""
+    import dataclasses
+
+    import pyro
+    from pyro.infer import TraceMeanField_ELBO
+
+    from inference import checkpoint as ckpt
+    from inference.run import load_run_data
+    from inference.shared_stages import copy_stages_1_3
+    from inference.staged import build_models, data_channels, stage_problem
+
+    run, _ = run_dir
+    base = smoke(steps=40, eval_every=20)    # the synthetic data at 0.2: four validation trials
+    base = dataclasses.replace(base, data=dataclasses.replace(base.data, synthetic_scale=0.2))
+    both = dataclasses.replace(base, model=dataclasses.replace(base.model, stage4_objective="both",
+                                                               rollout_home_fraction=0.5))
+    fr_val = dataclasses.replace(both, stages={**both.stages, 4: dataclasses.replace(both.stage_train(4),
+                                                                                     val_objective="free_running")})
+    fr_obj = dataclasses.replace(both, model=dataclasses.replace(both.model, stage4_objective="free_running"))
+    data, _ = load_run_data(both)
+    models = build_models(both, *data_channels(data))
+    for stage in (1, 2, 3, 4):
+        ckpt.load_into(run, stage, models.module(stage))
+
+    def val_loss(v):
+        problem = stage_problem(4, v, data, models)
+        args, kwargs = problem.val_args()
+        pyro.set_rng_seed(0)
+        with torch.no_grad():
+            return TraceMeanField_ELBO().loss(problem.model, problem.guide, *args, **kwargs) / problem.val_units
+
+    whole, rollouts, fr = val_loss(both), val_loss(fr_val), val_loss(fr_obj)
+    assert rollouts == pytest.approx(fr, rel=1e-6)
+    assert whole > rollouts + 1e-3            # the teacher-forced KL (>= 0) is left out
+    # fitted: the same training steps up to the first validation, then other validation numbers
+    logs = {}
+    for name, v in (("whole", both), ("rollouts", fr_val)):
+        copy_stages_1_3(run, tmp_path / name, members=1)
+        train_run(v, tmp_path / name, resume=True, progress=False)
+        rows = [json.loads(l) for l in (tmp_path / name / "log.jsonl").read_text().splitlines()]
+        logs[name] = [r for r in rows if r["stage"] == 4]
+    assert [r["loss"] for r in logs["whole"][:20]] == [r["loss"] for r in logs["rollouts"][:20]]
+    va, vb = logs["whole"][19]["val_loss"], logs["rollouts"][19]["val_loss"]
+    assert math.isfinite(vb) and vb < va
+
+
 @pytest.mark.parametrize("source,role", [("both", "hhi_hri"), ("hhi_then_hri", "hme")])
 def test_dynamics_fitted_on_both_sources(tmp_path, source, role):
     """dynamics_data = "both": stages 1-2 see the pairs and the HRI humans; "hhi_then_hri":

@@ -86,7 +86,10 @@ def test_new_fields_are_checked():
                      ({"data": {"dynamics_pitch_deg": 100.0}}, "data.dynamics_pitch_deg"),
                      ({"loop": {"execution": "chunked"}}, "loop.execution"),
                      ({"train": {"chunk_frames": -1}}, "train.chunk_frames"),
-                     ({"data": {"speed_augment": 0.9}}, "data.speed_augment")):
+                     ({"data": {"speed_augment": 0.9}}, "data.speed_augment"),
+                     ({"train": {"val_objective": "rollouts"}}, "train.val_objective"),
+                     ({"train": {"val_objective": "free_running"}}, "train.stage1.val_objective"),
+                     ({"train": {"stage4": {"val_objective": "free_running"}}}, "train.stage4.val_objective")):
         with pytest.raises(VariantError, match=msg.replace(".", r"\.")):
             variant_from_dict(raw)
 
