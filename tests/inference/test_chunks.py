@@ -218,22 +218,21 @@ def test_dynamics_slower_and_shorter_copies_keep_the_arm_and_move_less():
 
 
 def test_a_rollout_segment_that_is_no_multiple_of_the_stride_is_refused_naming_both_fields():
+    """Refused where the variant is built (``Variant.__post_init__``: a TOML file or
+    ``dataclasses.replace``), before any data are read or any stage is fitted; a multiple passes."""
     import dataclasses
 
     import pytest
 
     from inference import load_variant
-    from inference.data import prepare
-    from inference.staged import build_models, data_channels, stage_problem
     from inference.variant import VariantError
-    from recordings.synthetic import synth_human_human, synth_human_robot
 
     v = load_variant(Path(__file__).resolve().parents[2] / "configs" / "smoke.toml")
-    v = dataclasses.replace(v, model=dataclasses.replace(v.model, free_running_stride=2),
-                            stages={**v.stages, 4: dataclasses.replace(v.stage_train(4), rollout_segment=3)})
-    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.1))
-    with pytest.raises(VariantError, match=r"train.rollout_segment \(3\).*model.free_running_stride \(2\)"):
-        stage_problem(4, v, data, build_models(v, *data_channels(data)))
+    model = dataclasses.replace(v.model, free_running_stride=2)
+    with pytest.raises(VariantError, match=r"train\.stage4\.rollout_segment': 3 .*model\.free_running_stride \(2\)"):
+        dataclasses.replace(v, model=model, stages={**v.stages, 4: dataclasses.replace(v.stage_train(4), rollout_segment=3)})
+    ok = dataclasses.replace(v, model=model, stages={**v.stages, 4: dataclasses.replace(v.stage_train(4), rollout_segment=4)})
+    assert ok.stage_train(4).rollout_segment == 4
 
 
 def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validation():
