@@ -14,7 +14,7 @@ need is inside it, so it can be moved to another machine without its training fi
   trials in the run's representation (what Raw HR / Raw R and the baselines are fitted on);
 * ``RUN/log.jsonl`` -- losses per step (``stage``, ``step``, ``loss``, ``val_loss`` where
   validated; ``"phase": "finetune_hri"`` on the steps that fine-tune stages 1-2 on the HRI
-  humans).
+  humans; ``kept_val_loss``, ``kept_steps`` where ``train.keep_top`` averaged the best states).
 
 Every write is atomic (temporary file, then rename). Reading a truncated, corrupted or
 incompatible file raises :class:`RunError` naming the file and what is wrong.

@@ -5,7 +5,7 @@ where model and guide sites are both Gaussian) on one stage's model and guide, s
 progress bar with the loss, logs every step, evaluates the validation loss every
 ``eval_every`` steps, keeps the best parameters and stops early after ``patience``
 evaluations without improvement (``keep = "last"``: the last step's parameters are returned instead
-of the best's). ``ema_decay > 0`` keeps an exponential moving
+of the best's; ``keep_top = k``: the mean of the k best-validated states). ``ema_decay > 0`` keeps an exponential moving
 average of the parameters (torch's ``swa_utils.AveragedModel``) that validation, early
 stopping and the returned parameters use, while the optimiser steps the raw ones. A NaN or exploding loss stops the stage with
 :class:`TrainingDiverged` and restores the last good parameters.
@@ -56,6 +56,16 @@ def make_optimizer(spec: TrainSpec):
     return ClippedAdam({"lr": spec.lr, "clip_norm": spec.clip_norm, "weight_decay": spec.weight_decay, "lrd": lrd})
 
 
+def average_states(states: list[dict]) -> dict:
+    """The element-wise mean of module state dicts of one architecture (floating tensors; any other
+    entry, e.g. an integer counter, from the first)."""
+    out = {}
+    for k, v in states[0].items():
+        out[k] = (torch.stack([s[k] for s in states]).mean(0).to(v.dtype)
+                  if torch.is_tensor(v) and v.is_floating_point() else v)
+    return out
+
+
 def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *,
               train_args: Callable[[int], tuple[tuple, dict]], val_args: Callable[[], tuple[tuple, dict]] | None,
               train_units: int, val_units: int, spec: TrainSpec, seed: int,
@@ -73,6 +83,7 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
     elbo = TraceMeanField_ELBO()
     svi = SVI(model, guide, make_optimizer(spec), elbo)
     best_val, best_state, bad, stopped = math.inf, copy.deepcopy(module.state_dict()), 0, False
+    top: list[tuple[float, int, dict]] = []     # keep_top > 1: the best-validated (val, step, state), lowest first
     # Polyak averaging: the average follows the raw parameters; buffers are averaged too
     ema = (AveragedModel(module, multi_avg_fn=get_ema_multi_avg_fn(spec.ema_decay), use_buffers=True)
            if spec.ema_decay > 0 else None)
@@ -104,6 +115,9 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
                 best_val, best_state, bad = v, copy.deepcopy(module.state_dict()), 0
             else:
                 bad += 1
+            if spec.keep_top > 1 and math.isfinite(v):
+                top = sorted(top + [(v, step, best_state if v == best_val and bad == 0
+                                     else copy.deepcopy(module.state_dict()))], key=lambda t: t[0])[:spec.keep_top]
             if raw is not None:            # the optimiser goes on from the raw parameters
                 module.load_state_dict(raw)
             bar.set_postfix(loss=f"{loss:.4g}", val=f"{v:.4g}")
@@ -118,7 +132,16 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
             break
     bar.close()
     validated = val_args is not None and math.isfinite(best_val)
-    if validated and spec.keep == "best":
+    if validated and spec.keep == "best" and len(top) > 1:
+        module.load_state_dict(average_states([t[2] for t in top]))
+        with torch.no_grad():
+            vargs, vkwargs = val_args()
+            best_val = elbo.loss(model, guide, *vargs, **vkwargs) / val_units
+        rec = {"stage": stage, "step": step, "kept_val_loss": best_val, "kept_steps": sorted(t[1] for t in top)}
+        history.append(rec)
+        if log:
+            log(rec)
+    elif validated and spec.keep == "best":
         module.load_state_dict(best_state)
     else:                            # no validation, or keep = "last": the last step's (averaged) parameters
         best_val = best_val if validated else None

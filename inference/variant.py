@@ -17,7 +17,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
-  ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``, ``keep``, ``val_objective``
+  ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``, ``keep``, ``keep_top``, ``val_objective``
 * ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate``, ``feedback`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
@@ -267,6 +267,10 @@ class TrainSpec:
     #: early stopping still applies). Where the validation split is a few trials (stage 4: the HRI
     #: trials' ``data.val_fraction``), the lowest of its losses is mostly noise
     keep: str = choice("best", "last", default="best")
+    #: with ``keep = "best"``: the kept parameters are the mean of the ``keep_top`` best-validated states
+    #: (weight averaging of the checkpoints of one fit; non-float buffers from the best; 1: the best alone).
+    #: The validation loss of the mean is computed once more and reported as the stage's ``best_val``
+    keep_top: int = bounded(1, lo=1)
     #: what the validation loss (early stopping, ``keep = "best"``) scores: "objective" (the stage's whole
     #: objective) or "free_running" (stage 4 with ``model.stage4_objective = "both"``: the likelihood of the
     #: validation trials under the chain's own rollouts alone, from the recorded and home starts -- what the
@@ -342,6 +346,11 @@ class Variant:
                 raise VariantError(f"field 'train.stage{stage}.val_objective': "
                                    f"{self.stage_train(stage).val_objective!r} is stage 4's alone (stages 1-3 "
                                    "validate their objective); set it in [train.stage4]")
+        for stage in (1, 2, 3, 4):
+            spec = self.stage_train(stage)
+            if spec.keep_top > 1 and spec.keep != "best":
+                raise VariantError(f"field 'train.stage{stage}.keep_top': {spec.keep_top} averages the best-validated "
+                                   f"states and needs keep = \"best\", got {spec.keep!r}")
         if self.stage_train(4).val_objective == "free_running" and self.model.stage4_objective != "both":
             raise VariantError("field 'train.stage4.val_objective': \"free_running\" scores the free-running term of "
                                f"model.stage4_objective = \"both\", got {self.model.stage4_objective!r} (\"free_running\" "

@@ -109,3 +109,44 @@ def test_keep_last_returns_the_last_steps_parameters_and_best_those_of_the_lowes
     from inference.variant import VariantError, variant_from_dict
     with pytest.raises(VariantError, match="keep"):
         variant_from_dict({"train": {"stage4": {"keep": "final"}}})
+
+
+def test_keep_top_keeps_the_mean_of_the_best_validated_states_and_reports_its_own_validation_loss():
+    """``keep_top = 3``: the kept parameters are the element-wise mean of the states of the three
+    lowest validation losses (the optimiser's path unchanged), and ``best_val`` is the loss of that
+    mean, evaluated once more -- not the lowest of the three."""
+    g = torch.Generator().manual_seed(2)
+    xv = torch.randn(64, 3, generator=g)
+    yv = xv @ torch.tensor([0.2, -0.3, 0.1])
+    x, y = _data()
+    m = Regression()
+    raw, vals = [], []
+    spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=5, patience=0, keep="best", keep_top=3)
+
+    def log(rec):
+        if "loss" in rec:
+            raw.append({k: v.detach().clone() for k, v in m.state_dict().items()})
+        if "val_loss" in rec:
+            vals.append((rec["val_loss"], rec["step"]))
+        if "kept_val_loss" in rec:
+            kept.append(rec)
+
+    kept = []
+    res = fit_stage(1, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
+                    val_args=lambda: ((xv, yv), {}), train_units=1, val_units=1, spec=spec, seed=0, log=log,
+                    progress=False)
+    best3 = sorted(vals)[:3]
+    assert len(kept) == 1 and kept[0]["kept_steps"] == sorted(s for _, s in best3)
+    for k, v in m.state_dict().items():
+        torch.testing.assert_close(v, torch.stack([raw[s - 1][k] for _, s in best3]).mean(0))
+    # the mean's own validation loss, recomputed: the model is linear-Gaussian, so a closed form
+    with torch.no_grad():
+        mu = m.lin(xv).squeeze(-1)
+        nll = -dist.Normal(mu, 0.5).log_prob(yv).sum().item()
+    assert res.best_val == pytest.approx(nll, rel=1e-5) and kept[0]["kept_val_loss"] == res.best_val
+    assert res.best_val != best3[0][0]
+    from inference.variant import VariantError, variant_from_dict
+    with pytest.raises(VariantError, match="keep_top"):
+        variant_from_dict({"train": {"stage4": {"keep": "last", "keep_top": 3}}})
+    with pytest.raises(VariantError, match="keep_top"):
+        variant_from_dict({"train": {"keep_top": 0}})

@@ -89,7 +89,9 @@ def test_new_fields_are_checked():
                      ({"data": {"speed_augment": 0.9}}, "data.speed_augment"),
                      ({"train": {"val_objective": "rollouts"}}, "train.val_objective"),
                      ({"train": {"val_objective": "free_running"}}, "train.stage1.val_objective"),
-                     ({"train": {"stage4": {"val_objective": "free_running"}}}, "train.stage4.val_objective")):
+                     ({"train": {"stage4": {"val_objective": "free_running"}}}, "train.stage4.val_objective"),
+                     ({"train": {"keep_top": 0}}, "train.keep_top"),
+                     ({"train": {"keep": "last", "keep_top": 2}}, "train.stage1.keep_top")):
         with pytest.raises(VariantError, match=msg.replace(".", r"\.")):
             variant_from_dict(raw)
 
