@@ -88,6 +88,12 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
     ema = (AveragedModel(module, multi_avg_fn=get_ema_multi_avg_fn(spec.ema_decay), use_buffers=True)
            if spec.ema_decay > 0 else None)
     history, t0, loss = [], time.perf_counter(), math.nan
+
+    def validate() -> float:             # the validation loss per unit of the module's current parameters
+        with torch.no_grad():
+            vargs, vkwargs = val_args()
+            return elbo.loss(model, guide, *vargs, **vkwargs) / val_units
+
     bar = tqdm(range(1, spec.steps + 1), desc=f"stage {stage}", disable=not progress, file=sys.stderr,
                dynamic_ncols=True, leave=True)
     step = 0
@@ -107,17 +113,14 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
             raw = copy.deepcopy(module.state_dict()) if ema is not None else None
             if ema is not None:            # validate (and keep) the averaged parameters
                 module.load_state_dict(ema.module.state_dict())
-            with torch.no_grad():
-                vargs, vkwargs = val_args()
-                v = elbo.loss(model, guide, *vargs, **vkwargs) / val_units
-            rec["val_loss"] = v
+            v = rec["val_loss"] = validate()
+            state = copy.deepcopy(module.state_dict()) if v < best_val or spec.keep_top > 1 else None
             if v < best_val:
-                best_val, best_state, bad = v, copy.deepcopy(module.state_dict()), 0
+                best_val, best_state, bad = v, state, 0
             else:
                 bad += 1
             if spec.keep_top > 1 and math.isfinite(v):
-                top = sorted(top + [(v, step, best_state if v == best_val and bad == 0
-                                     else copy.deepcopy(module.state_dict()))], key=lambda t: t[0])[:spec.keep_top]
+                top = sorted(top + [(v, step, state)], key=lambda t: t[0])[:spec.keep_top]
             if raw is not None:            # the optimiser goes on from the raw parameters
                 module.load_state_dict(raw)
             bar.set_postfix(loss=f"{loss:.4g}", val=f"{v:.4g}")
@@ -134,9 +137,7 @@ def fit_stage(stage: int, module: nn.Module, model: Callable, guide: Callable, *
     validated = val_args is not None and math.isfinite(best_val)
     if validated and spec.keep == "best" and len(top) > 1:
         module.load_state_dict(average_states([t[2] for t in top]))
-        with torch.no_grad():
-            vargs, vkwargs = val_args()
-            best_val = elbo.loss(model, guide, *vargs, **vkwargs) / val_units
+        best_val = validate()
         rec = {"stage": stage, "step": step, "kept_val_loss": best_val, "kept_steps": sorted(t[1] for t in top)}
         history.append(rec)
         if log:

@@ -341,13 +341,11 @@ class Variant:
         if seg % stride:
             raise VariantError(f"field 'train.stage4.rollout_segment': {seg} must be a multiple of "
                                f"model.free_running_stride ({stride})")
-        for stage in (1, 2, 3):
-            if self.stage_train(stage).val_objective != "objective":
-                raise VariantError(f"field 'train.stage{stage}.val_objective': "
-                                   f"{self.stage_train(stage).val_objective!r} is stage 4's alone (stages 1-3 "
-                                   "validate their objective); set it in [train.stage4]")
         for stage in (1, 2, 3, 4):
             spec = self.stage_train(stage)
+            if stage < 4 and spec.val_objective != "objective":
+                raise VariantError(f"field 'train.stage{stage}.val_objective': {spec.val_objective!r} is stage 4's "
+                                   "alone (stages 1-3 validate their objective); set it in [train.stage4]")
             if spec.keep_top > 1 and spec.keep != "best":
                 raise VariantError(f"field 'train.stage{stage}.keep_top': {spec.keep_top} averages the best-validated "
                                    f"states and needs keep = \"best\", got {spec.keep!r}")

@@ -36,7 +36,7 @@ def _data():
     return x, y
 
 
-def _fit(ema_decay, validate, *, val=None, keep="best", eval_every=10):
+def _fit(ema_decay, validate, *, val=None, keep="best", eval_every=10, keep_top=1):
     """The fitted module, its parameters after every step, the fit's result and its ``(val_loss, step)``
     evaluations (on ``val``, ``(x, y)``, default the training data)."""
     x, y = _data()
@@ -44,10 +44,11 @@ def _fit(ema_decay, validate, *, val=None, keep="best", eval_every=10):
     m = Regression()
     raw, vals = [], []
     spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=eval_every, patience=0, ema_decay=ema_decay,
-                     keep=keep)
+                     keep=keep, keep_top=keep_top)
 
     def log(rec):
-        raw.append({k: v.detach().clone() for k, v in m.state_dict().items()})
+        if "loss" in rec:                 # a step's record (not keep_top's closing one)
+            raw.append({k: v.detach().clone() for k, v in m.state_dict().items()})
         if "val_loss" in rec:
             vals.append((rec["val_loss"], rec["step"]))
     res = fit_stage(9, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
@@ -118,31 +119,19 @@ def test_keep_top_keeps_the_mean_of_the_best_validated_states_and_reports_its_ow
     g = torch.Generator().manual_seed(2)
     xv = torch.randn(64, 3, generator=g)
     yv = xv @ torch.tensor([0.2, -0.3, 0.1])
-    x, y = _data()
-    m = Regression()
-    raw, vals = [], []
-    spec = TrainSpec(optimizer="adam", lr=0.05, steps=30, eval_every=5, patience=0, keep="best", keep_top=3)
-
-    def log(rec):
-        if "loss" in rec:
-            raw.append({k: v.detach().clone() for k, v in m.state_dict().items()})
-        if "val_loss" in rec:
-            vals.append((rec["val_loss"], rec["step"]))
-        if "kept_val_loss" in rec:
-            kept.append(rec)
-
-    kept = []
-    res = fit_stage(1, m, m.model, m.guide, train_args=lambda step: ((x, y), {}),
-                    val_args=lambda: ((xv, yv), {}), train_units=1, val_units=1, spec=spec, seed=0, log=log,
-                    progress=False)
+    m, raw, res, vals = _fit(0.0, True, val=(xv, yv), keep="best", eval_every=5, keep_top=3)
+    _, raw_best, *_ = _fit(0.0, True, val=(xv, yv), keep="best", eval_every=5)
+    for a, b in zip(raw, raw_best):                     # the optimiser's path is the same
+        for k in a:
+            torch.testing.assert_close(a[k], b[k])
     best3 = sorted(vals)[:3]
+    kept = [r for r in res.history if "kept_val_loss" in r]
     assert len(kept) == 1 and kept[0]["kept_steps"] == sorted(s for _, s in best3)
     for k, v in m.state_dict().items():
         torch.testing.assert_close(v, torch.stack([raw[s - 1][k] for _, s in best3]).mean(0))
-    # the mean's own validation loss, recomputed: the model is linear-Gaussian, so a closed form
+    # the mean's own validation loss, recomputed: the model is linear-Gaussian, so a closed form (per unit)
     with torch.no_grad():
-        mu = m.lin(xv).squeeze(-1)
-        nll = -dist.Normal(mu, 0.5).log_prob(yv).sum().item()
+        nll = -dist.Normal(m.lin(xv).squeeze(-1), 0.5).log_prob(yv).sum().item() / 64
     assert res.best_val == pytest.approx(nll, rel=1e-5) and kept[0]["kept_val_loss"] == res.best_val
     assert res.best_val != best3[0][0]
     from inference.variant import VariantError, variant_from_dict
