@@ -315,11 +315,14 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
                 emb.guide(select(b, idx) if tf is None else tf, pass_=pass_, size=size if tf is None else tf_size)
             with pyro.poutine.scale(scale=weight):
                 emb.free_running_guide(b, idx=idx, size=size, **fr)
+
+    # the rollouts feed back their frames with noise (model.rollout_feedback_noise); the teacher-forced chunks none
     def perturb(b):
         out = _perturbed(b, m.rollout_feedback_noise)
         if "_tf" in out:
             out["_tf"] = _perturbed(out["_tf"], 0.0)
         return out
+
     val_inputs = None
     if spec.val_objective == "free_running":
         def val_inputs(b, idx):
