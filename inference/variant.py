@@ -18,7 +18,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
   ``chunk_frames``, ``burn_in``, ``rollout_segment``, ``ema_decay``, ``keep``, ``keep_top``, ``val_objective``
-* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate``, ``feedback`` (how the run acts in the closed loop)
+* ``[loop]``: ``execution``, ``ensemble_m``, ``chunk_frames``, ``prime_frames``, ``reach_radius_m``, ``reach_gain``, ``reach_max_step_rad``, ``reach_budget_s``, ``reach_target_m``, ``reach_gate``, ``feedback``, ``anchor_frames`` (how the run acts in the closed loop)
 """
 from __future__ import annotations
 
@@ -310,6 +310,15 @@ class LoopSpec:
     #: "commands" (its own previous command, an efference copy: a late reading -- a real arm's actuation
     #: delay -- then does not enter its anchoring; simulation.policies)
     feedback: str = choice("readings", "commands", default="readings")
+    #: the anchoring of the run's predictions in the loop (model.anchor_frames: the last observed frame's
+    #: residual carried into the future, decaying over this many frames); -1: the model's own. In the loop
+    #: the observed robot is the arm (or, fed its commands, the run's own previous command), not a recording
+    anchor_frames: float = bounded(-1.0, lo=-1.0)
+
+    def __post_init__(self):
+        if self.anchor_frames < 0 and self.anchor_frames != -1.0:
+            raise VariantError(f"field 'loop.anchor_frames': {self.anchor_frames} must be >= 0 (frames; 0: off) "
+                               "or -1 (the model's model.anchor_frames)")
 
 
 @dataclass(frozen=True)

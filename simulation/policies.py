@@ -222,7 +222,8 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     predictor (with :func:`loop_calibration`, or the model's own predictive with
     ``calibrated=False``), its online human representation, and its ``[loop]`` declaration
     wherever ``execution`` / ``ensemble_m`` / ``chunk_frames`` / ``prime_frames`` / ``reach_radius_m`` are
-    not given (``feedback``: the run's ``[loop] feedback``); with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
+    not given (``feedback``: the run's ``[loop] feedback``; the predictor anchored by ``[loop] anchor_frames`` where it is
+    set, else by ``model.anchor_frames``); with a reach radius > 0 a :class:`~simulation.assist.ReachAssist` (``[loop] reach_gain``,
     ``reach_max_step_rad``, ``reach_budget_s``; the tracker-to-robot ``placement``, default the scene's)
     corrects the commands near the hand (``reach_target_m`` from the wrist at most); ``reach_gate`` (default the run's ``[loop] reach_gate``):
     ``"recognised"`` lets it act only while a gesture recogniser fitted on the run's training people
@@ -232,6 +233,8 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     kw = {} if seed is None else {"seed": seed}
     runs = list(run) if isinstance(run, (list, tuple)) else [run]
     runs = [m for r in runs for m in r.member_runs]      # an ensemble run acts through its members
+    if runs[0].variant.loop.anchor_frames >= 0:          # the loop's own anchoring ([loop] anchor_frames)
+        kw["anchor_frames"] = runs[0].variant.loop.anchor_frames
 
     def predictor(r):
         return r.predictor(backend="numpy", calibration=loop_calibration(r)[0] if calibrated else None, **kw)

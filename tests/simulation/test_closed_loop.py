@@ -260,7 +260,9 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     obs = {"human": rec.streams["human"][0].astype(float), "robot": rec.streams["robot"][0].astype(float)}
     primed.reset()
     cmd = primed._command(obs)
-    by_hand, rep = run.predictor(backend="numpy"), run.online_representation()
+    # the loop's anchoring ([loop] anchor_frames where it is set, as in paper.toml; else the model's)
+    anchored = {"anchor_frames": run.variant.loop.anchor_frames} if run.variant.loop.anchor_frames >= 0 else {}
+    by_hand, rep = run.predictor(backend="numpy", **anchored), run.online_representation()
     by_hand.reset()
     h = rep(obs["human"])
     # the 6 priming frames stand for the time before the interaction: the interaction clock (paper.toml's
@@ -269,7 +271,7 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     by_hand.observe(h, obs["robot"])
     np.testing.assert_allclose(cmd, by_hand.next_window()[0], atol=1e-9)
     if run.variant.model.stage4_clock_s:       # with the clock, ticking on the priming frames would differ
-        ticked = run.predictor(backend="numpy")
+        ticked = run.predictor(backend="numpy", **anchored)
         ticked.reset()
         for _ in range(7):
             ticked.observe(h, obs["robot"])

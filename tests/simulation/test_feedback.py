@@ -125,3 +125,51 @@ def test_benchmark_records_feedback_and_delay(smoke_run, tmp_path):
         closed_loop([smoke_run], str(test), tmp_path / "x", methods=("hold_first",), progress=False, feedback="later")
     with pytest.raises(DataError, match="--actuation-delay"):
         closed_loop([smoke_run], str(test), tmp_path / "x", methods=("hold_first",), progress=False, actuation_delay=-1)
+
+
+def test_loop_anchor_frames_anchors_the_loop_alone(smoke_run, trials):
+    """``[loop] anchor_frames`` replaces ``model.anchor_frames`` in the loop and nowhere else: a run whose loop
+    anchors over 7 frames commands exactly what the same run with ``model.anchor_frames = 7`` commands, and
+    something else than with the model's own anchoring; its open-loop predictor keeps the model's. -1 (the default)
+    is the model's; any other negative value is refused naming the field."""
+    import dataclasses
+
+    from inference.trained import load_run
+    from inference.variant import VariantError, variant_from_dict
+
+    def with_(model=None, loop=None):
+        r = load_run(smoke_run)
+        v = r.variant
+        if model is not None:
+            v = dataclasses.replace(v, model=dataclasses.replace(v.model, anchor_frames=model))
+        if loop is not None:
+            v = dataclasses.replace(v, loop=dataclasses.replace(v.loop, anchor_frames=loop))
+        r.variant = v
+        return r
+
+    rec = InteractionDataset([trials[0]]).resample(load_run(smoke_run).rate_hz)
+
+    def commands(r):
+        env = HumanRobotEnv(list(rec), home_pose=r.home_pose, ranges=r.joint_ranges)
+        pol = run_policy(r, placement=env.placement)
+        obs, info = env.reset(options={"trial": 0, "start": "recorded"})
+        pol.reset(action=info["action"])
+        out = []
+        for _ in range(40):
+            a = pol.select_action(obs)
+            out.append(a)
+            obs, *_ = env.step(a)
+        return np.asarray(out), pol.method.anchor
+
+    base = with_(loop=-1.0)                  # the loop takes the model's anchoring
+    assert base.variant.model.anchor_frames != 7.0
+    loop7, a_loop = commands(with_(loop=7.0))
+    model7, a_model = commands(with_(model=7.0, loop=-1.0))
+    own, a_own = commands(base)
+    assert a_loop == a_model == 7.0 and a_own == base.variant.model.anchor_frames
+    np.testing.assert_allclose(loop7, model7, atol=1e-12)
+    assert not np.allclose(loop7, own, atol=1e-6)
+    assert with_(loop=7.0).predictor().anchor == base.variant.model.anchor_frames
+    assert variant_from_dict({}).loop.anchor_frames == -1.0
+    with pytest.raises(VariantError, match="loop.anchor_frames"):
+        variant_from_dict({"loop": {"anchor_frames": -0.5}})
