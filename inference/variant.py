@@ -363,6 +363,12 @@ class Variant:
                                f"model.stage4_objective = \"both\", got {self.model.stage4_objective!r} (\"free_running\" "
                                "validates its rollouts already, \"teacher_forced\" has none)")
 
+    @property
+    def loop_anchor_frames(self) -> float:
+        """The anchoring of the run's predictions in the closed loop: ``[loop] anchor_frames`` where it is
+        set (>= 0), else ``model.anchor_frames``."""
+        return self.loop.anchor_frames if self.loop.anchor_frames >= 0 else self.model.anchor_frames
+
     def stage_train(self, stage: int) -> TrainSpec:
         """The training options of ``stage`` (1..4): ``[train]`` merged with ``[train.stageN]``."""
         return self.stages.get(stage, self.train)

@@ -230,11 +230,9 @@ def run_policy(run, *, calibrated: bool = True, rate_hz: float | None = None, ex
     names a gesture that greets by touching, ``"none"`` always. A list of runs
     acts as one method, the mean of their predictors (:class:`~inference.ensemble.EnsemblePredictor`;
     the first run's representation and ``[loop]``); so does an ensemble run (``members = K``)."""
-    kw = {} if seed is None else {"seed": seed}
     runs = list(run) if isinstance(run, (list, tuple)) else [run]
     runs = [m for r in runs for m in r.member_runs]      # an ensemble run acts through its members
-    if runs[0].variant.loop.anchor_frames >= 0:          # the loop's own anchoring ([loop] anchor_frames)
-        kw["anchor_frames"] = runs[0].variant.loop.anchor_frames
+    kw = {"anchor_frames": runs[0].variant.loop_anchor_frames, **({} if seed is None else {"seed": seed})}
 
     def predictor(r):
         return r.predictor(backend="numpy", calibration=loop_calibration(r)[0] if calibrated else None, **kw)

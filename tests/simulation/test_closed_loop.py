@@ -260,8 +260,7 @@ def test_priming_observes_the_first_present_frame_again(run, trials):
     obs = {"human": rec.streams["human"][0].astype(float), "robot": rec.streams["robot"][0].astype(float)}
     primed.reset()
     cmd = primed._command(obs)
-    # the loop's anchoring ([loop] anchor_frames where it is set, as in paper.toml; else the model's)
-    anchored = {"anchor_frames": run.variant.loop.anchor_frames} if run.variant.loop.anchor_frames >= 0 else {}
+    anchored = {"anchor_frames": run.variant.loop_anchor_frames}     # the loop's anchoring (paper.toml sets it apart)
     by_hand, rep = run.predictor(backend="numpy", **anchored), run.online_representation()
     by_hand.reset()
     h = rep(obs["human"])

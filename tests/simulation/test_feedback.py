@@ -85,6 +85,21 @@ def test_feedback_commands_observes_the_previous_command():
     assert FEEDBACKS == ("readings", "commands")
 
 
+def _commands(run, rec, steps, *, delay=0, **policy_kw):
+    """The commands ``(steps, 7)`` of ``run``'s policy (``run_policy(run, **policy_kw)``) answering the first trial
+    of ``rec`` from its recorded start, the arm ``delay`` steps late; and the policy."""
+    env = HumanRobotEnv(list(rec), home_pose=run.home_pose, ranges=run.joint_ranges, actuation_delay=delay)
+    pol = run_policy(run, placement=env.placement, **policy_kw)
+    obs, info = env.reset(options={"trial": 0, "start": "recorded"})
+    pol.reset(action=info["action"])
+    out = []
+    for _ in range(steps):
+        a = pol.select_action(obs)
+        out.append(a)
+        obs, *_ = env.step(a)
+    return np.asarray(out), pol
+
+
 def test_a_trained_run_fed_its_commands_ignores_a_late_arm(run, trials):
     """A trained run's policy: the run's ``[loop] feedback`` unless overridden; fed its commands its commands are the
     same whatever the actuation delay (the arm's readings never reach it after the first step); fed the readings
@@ -93,16 +108,7 @@ def test_a_trained_run_fed_its_commands_ignores_a_late_arm(run, trials):
     rec = InteractionDataset([trials[0]]).resample(run.rate_hz)
 
     def commands(feedback, delay):
-        env = HumanRobotEnv(list(rec), home_pose=run.home_pose, ranges=run.joint_ranges, actuation_delay=delay)
-        pol = run_policy(run, feedback=feedback, placement=env.placement)
-        obs, info = env.reset(options={"trial": 0, "start": "recorded"})
-        pol.reset(action=info["action"])
-        out = []
-        for _ in range(60):
-            a = pol.select_action(obs)
-            out.append(a)
-            obs, *_ = env.step(a)
-        return np.asarray(out)
+        return _commands(run, rec, 60, delay=delay, feedback=feedback)[0]
 
     np.testing.assert_allclose(commands("commands", 0), commands("commands", 2), atol=1e-12)
     assert not np.allclose(commands("readings", 0), commands("readings", 2), atol=1e-6)
@@ -150,16 +156,8 @@ def test_loop_anchor_frames_anchors_the_loop_alone(smoke_run, trials):
     rec = InteractionDataset([trials[0]]).resample(load_run(smoke_run).rate_hz)
 
     def commands(r):
-        env = HumanRobotEnv(list(rec), home_pose=r.home_pose, ranges=r.joint_ranges)
-        pol = run_policy(r, placement=env.placement)
-        obs, info = env.reset(options={"trial": 0, "start": "recorded"})
-        pol.reset(action=info["action"])
-        out = []
-        for _ in range(40):
-            a = pol.select_action(obs)
-            out.append(a)
-            obs, *_ = env.step(a)
-        return np.asarray(out), pol.method.anchor
+        out, pol = _commands(r, rec, 40)
+        return out, pol.method.anchor
 
     base = with_(loop=-1.0)                  # the loop takes the model's anchoring
     assert base.variant.model.anchor_frames != 7.0
@@ -170,6 +168,7 @@ def test_loop_anchor_frames_anchors_the_loop_alone(smoke_run, trials):
     np.testing.assert_allclose(loop7, model7, atol=1e-12)
     assert not np.allclose(loop7, own, atol=1e-6)
     assert with_(loop=7.0).predictor().anchor == base.variant.model.anchor_frames
+    assert with_(loop=7.0).variant.loop_anchor_frames == 7.0 == with_(model=7.0, loop=-1.0).variant.loop_anchor_frames
     assert variant_from_dict({}).loop.anchor_frames == -1.0
     with pytest.raises(VariantError, match="loop.anchor_frames"):
         variant_from_dict({"loop": {"anchor_frames": -0.5}})
