@@ -203,6 +203,8 @@ def closed_loop(runs: list, hri: str, out, *, starts=STARTS, trials: str | None 
                          "chunk_frames": {n: p.chunk for n, p in policies.items() if p.execution == "chunk"},
                          "prime_frames": {n: p.prime for n, p in policies.items() if p.prime},
                          "feedback": {n: p.feedback for n, p in policies.items()},
+                         "anchor_frames": {role: float(r.variant.loop_anchor_frames) for role, r in by_role.items()
+                                           if role in policies},
                          "actuation_delay_steps": int(actuation_delay),
                          "reach_assist": {n: p.assist.settings() for n, p in policies.items() if p.assist is not None},
                          "samples": samples, "sample_index": sample_index, "seed": seed,

@@ -116,7 +116,7 @@ def test_a_trained_run_fed_its_commands_ignores_a_late_arm(run, trials):
         run_policy(run, feedback="efference")
 
 
-def test_benchmark_records_feedback_and_delay(smoke_run, tmp_path):
+def test_benchmark_records_feedback_and_delay(smoke_run, run, tmp_path):
     from recordings.errors import DataError
     from simulation.closed_loop import closed_loop
 
@@ -127,6 +127,8 @@ def test_benchmark_records_feedback_and_delay(smoke_run, tmp_path):
     data = json.loads((tmp_path / "cl" / "closed_loop.json").read_text())
     assert data["options"]["feedback"] == {"hme": "commands", "hold_first": "commands"}
     assert data["options"]["actuation_delay_steps"] == 2 == res["options"]["actuation_delay_steps"]
+    # the trained run's loop anchoring is recorded (a floor has none)
+    assert data["options"]["anchor_frames"] == {"hme": float(run.variant.loop_anchor_frames)}
     with pytest.raises(DataError, match="--feedback"):
         closed_loop([smoke_run], str(test), tmp_path / "x", methods=("hold_first",), progress=False, feedback="later")
     with pytest.raises(DataError, match="--actuation-delay"):
