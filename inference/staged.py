@@ -261,6 +261,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     (tr, nt), (va, nv) = batch(data.hri_fit), batch(data.hri_val_fit)
     if va is not None:
         va.pop("u_scale", None)              # validation is scored on the mean input, never perturbed
+    drop = _input_dropout(v, tr)
     fr = dict(decoder=models.robot, relative=relative, latent=m.rollout_latent, stride=m.free_running_stride,
               segment=spec.rollout_segment)
     if tool is not None:
@@ -270,7 +271,7 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
     batch_size = spec.batch_size
     if m.stage4_objective == "teacher_forced":
         return _sequence_problem(emb, emb.model, emb.guide, tr, va, (nt, nv), batch_size, emb.svi_inputs, spec,
-                                 perturb=lambda b: _perturbed(b, 0.0))
+                                 perturb=lambda b: _perturbed(b, 0.0, *drop))
 
     tf_size = None
     if m.stage4_objective == "both" and spec.chunk_frames:   # the teacher-forced half on chunks
@@ -318,9 +319,9 @@ def _stage4_problem(v: Variant, data: Prepared, models: Models, spec) -> StagePr
 
     # the rollouts feed back their frames with noise (model.rollout_feedback_noise); the teacher-forced chunks none
     def perturb(b):
-        out = _perturbed(b, m.rollout_feedback_noise)
+        out = _perturbed(b, m.rollout_feedback_noise, *drop)
         if "_tf" in out:
-            out["_tf"] = _perturbed(out["_tf"], 0.0)
+            out["_tf"] = _perturbed(out["_tf"], 0.0, *drop)
         return out
 
     val_inputs = None
@@ -351,15 +352,38 @@ def _tool_map(data: Prepared):
     return tool
 
 
-def _perturbed(b: dict, feedback_noise: float) -> dict:
+def _input_dropout(v: Variant, batch: dict) -> tuple[float, torch.Tensor | None]:
+    """``(p, droppable (U,) bool)`` of ``model.stage4_input_dropout`` for a stage-4 batch: the person's
+    channels of ``u`` may be dropped, the interaction clock's (the last ones) never; ``(0.0, None)`` off."""
+    p = float(v.model.stage4_input_dropout)
+    if not p:
+        return 0.0, None
+    U = batch["u"].shape[-1]
+    droppable = torch.ones(U, dtype=torch.bool, device=batch["u"].device)
+    droppable[U - len(clock_taus(v.model.stage4_clock_s, v.rate_hz)):] = False
+    return p, droppable
+
+
+def _perturbed(b: dict, feedback_noise: float, dropout: float = 0.0,
+               droppable: torch.Tensor | None = None) -> dict:
     """A copy of a stage-4 batch with this step's training-time perturbations drawn: ``u`` around
-    its mean where the batch carries ``u_scale`` (``model.stage4_input_noise``), and the noise
-    ``feedback_noise (B, T, R)`` that the free-running rollouts add to the frames they feed back
-    (``model.rollout_feedback_noise``). Validation batches carry neither."""
+    its mean where the batch carries ``u_scale`` (``model.stage4_input_noise``); with ``dropout > 0``,
+    each ``droppable (U,)`` channel of each sequence zeroed with probability ``dropout`` for the whole
+    sequence, the kept ones scaled by ``1 / (1 - dropout)`` (``model.stage4_input_dropout``); and the
+    noise ``feedback_noise (B, T, R)`` that the free-running rollouts add to the frames they feed back
+    (``model.rollout_feedback_noise``). Validation batches get none of them."""
     b = dict(b)
     scale = b.pop("u_scale", None)
     if scale is not None:
         b["u"] = b["u"] + scale * torch.randn_like(b["u"])
+    if droppable is not None and dropout > 0:
+        u = b["u"]
+        kept = torch.rand(u.shape[0], 1, u.shape[-1], device=u.device) >= dropout
+        factor = torch.where(kept, 1.0 / (1.0 - dropout), 0.0).to(u.dtype)
+        factor = torch.where(droppable, factor, torch.ones_like(factor))
+        b["u"] = u * factor
+        if "u_prime" in b:      # a primed rollout's priming frames lose the same channels
+            b["u_prime"] = b["u_prime"] * factor
     if feedback_noise and "target" in b:
         b["feedback_noise"] = feedback_noise * torch.randn_like(b["xr"])
     return b

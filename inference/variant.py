@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``hri_segment_ratio``, ``hri_blend_copies``, ``hri_blend_weight``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``stage4_free_running_weight``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_tool_scale_m``
+  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``stage4_free_running_weight``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``stage4_input_dropout``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_tool_scale_m``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -201,6 +201,12 @@ class ModelSpec:
     #: scale (k = 1: d sampled from the model instead of its mean); for "human_raw" N(x^h_t, k^2)
     #: in normalised units (no effect with "none"). Validation and prediction always use the mean
     stage4_input_noise: float = bounded(0.0, lo=0.0)
+    #: stage 4 in training only (a regulariser, ours, issue 13; 0: off): each channel of the person's input
+    #: stream (d, or the raw pose; never the interaction clock's) is dropped for a whole rollout or chunk with
+    #: this probability, the kept ones scaled by 1 / (1 - p) (inverted dropout over a sequence, as variational
+    #: dropout drops an RNN's inputs), so that no one channel carries the answer. Validation and prediction
+    #: read every channel
+    stage4_input_dropout: float = bounded(0.0, lo=0.0, hi=0.9)
     #: free-running stage 4 in training only (0: off): Gaussian noise of this std (normalised
     #: units) added to every robot frame the rollout feeds back, so that the chain learns to
     #: return to the demonstration from states its own errors lead to (as DART perturbs a

@@ -1,6 +1,7 @@
 """Truncated back-propagation: trials cut into chunks with an unscored burn-in."""
 from pathlib import Path
 
+import pytest
 import torch
 
 from inference.data import chunk_sequences
@@ -276,6 +277,56 @@ def test_stage4_training_perturbations_are_drawn_per_step_and_never_on_validatio
     none = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input="none"))
     (n1,), _ = stage_problem(4, none, data, build_models(none, *data_channels(data))).train_args(0)
     assert n1["u"].shape[-1] == 0 and "feedback_noise" in n1
+
+
+def test_stage4_input_dropout_drops_whole_person_channels_in_training_only():
+    """``model.stage4_input_dropout = p``: in each training step every channel of the person's stream of
+    every rollout and chunk is zeroed for the whole sequence or kept scaled by 1 / (1 - p); the clock's
+    channels never; validation reads the input as it is."""
+    import dataclasses
+
+    from inference.data import prepare
+    from inference.staged import build_models, data_channels, stage_problem
+    from inference.variant import Variant, VariantError, variant_from_dict
+    from recordings.synthetic import synth_human_human, synth_human_robot
+
+    p = 0.4
+    base = Variant()
+    model = dataclasses.replace(base.model, stage4_objective="both", stage4_input_dropout=p, stage4_clock_s=1.0)
+    stages = {4: dataclasses.replace(base.stage_train(4), chunk_frames=20, burn_in=5)}
+    v = dataclasses.replace(base, model=model, stages=stages, data=dataclasses.replace(base.data, val_fraction=0.5))
+    data = prepare(v, synth_human_human(seed=0, scale=0.1), synth_human_robot(seed=0, scale=0.25))
+    models = build_models(v, *data_channels(data))
+    clean = dataclasses.replace(v, model=dataclasses.replace(model, stage4_input_dropout=0.0))
+    (ref,), ref_kw = stage_problem(4, clean, data, models).train_args(0)
+    torch.manual_seed(0)
+    prob = stage_problem(4, v, data, models)
+    (b,), kw = prob.train_args(0)
+    n_clock = 3
+    for drawn, mean in ((b["u"], ref["u"]), (kw["tf"]["u"], None)):
+        person = drawn[..., :-n_clock]
+        if mean is not None:           # the rollouts: each sequence's channel zeroed or scaled, over all its frames
+            ratio = person / mean[..., :-n_clock]
+            ok = mean[..., :-n_clock].abs() > 1e-3
+            per_channel = torch.where(ok, ratio, torch.nan)
+            lo = per_channel.nan_to_num(nan=1e9).amin(1)
+            hi = per_channel.nan_to_num(nan=-1e9).amax(1)
+            seen = ok.any(1)
+            assert torch.allclose(lo[seen], hi[seen], atol=1e-4)          # one factor per sequence and channel
+            factors = lo[seen]
+            assert torch.all((factors.abs() < 1e-4) | ((factors - 1 / (1 - p)).abs() < 1e-4))
+            dropped = float((factors.abs() < 1e-4).float().mean())
+            assert 0.2 < dropped < 0.6
+            torch.testing.assert_close(drawn[..., -n_clock:], mean[..., -n_clock:])   # the clock kept whole
+        zero = (person == 0).all(1)              # the chunks: some channels of some chunks dropped, not all
+        assert zero.any() and not zero.all()
+    (b2,), _ = prob.train_args(1)
+    assert not torch.equal(b2["u"], b["u"])                               # a new draw every step
+    (vb,), _ = prob.val_args()
+    (vref,), _ = stage_problem(4, clean, data, models).val_args()
+    torch.testing.assert_close(vb["u"], vref["u"])                        # validation reads every channel
+    with pytest.raises(VariantError, match="stage4_input_dropout"):
+        variant_from_dict({"model": {"stage4_input_dropout": 0.95}})
 
 
 def test_primed_stage4_inputs_are_the_primed_loops():
