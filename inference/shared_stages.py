@@ -32,7 +32,7 @@ STAGE4_MODEL_FIELDS = (
     "stage4_rnn_hidden", "stage4_hidden", "stage4_input", "stage4_objective", "rollout_latent",
     "free_running_stride", "rollout_home_fraction", "rollout_prime_frames", "anchor_frames", "rollout_stride",
     "robot_rollout_stride", "predictive", "predictive_smoothing", "stage4_input_noise", "stage4_input_dropout", "rollout_feedback_noise",
-    "stage4_clock_s", "stage4_tool_scale_m", "stage4_free_running_weight")
+    "stage4_clock_s", "stage4_clock_features", "stage4_tool_scale_m", "stage4_free_running_weight")
 #: top-level fields that no fit reads (the name, how an ensemble's predictive is formed)
 UNFITTED_FIELDS = ("name", "members_predictive")
 #: the files of one fit (a member) that stages 1-3 leave

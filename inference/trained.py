@@ -111,7 +111,8 @@ class TrainedRun:
                                           relative=self.variant.model.window_origin == "previous_frame",
                                           human_relative=self.variant.human_origin == "previous_frame",
                                           ops=NUMPY if backend == "numpy" else TORCH,
-                                          clock=clock_taus(self.variant.model.stage4_clock_s, self.variant.rate_hz))
+                                          clock=clock_taus(self.variant.model.stage4_clock_s, self.variant.rate_hz,
+                                                           self.variant.model.stage4_clock_features))
         return self._chains[backend]
 
     # ------------------------------------------------------------ members

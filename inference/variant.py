@@ -13,7 +13,7 @@ Schema (tables and fields) -- see ``configs/paper.toml`` for documented values:
   ``hri_segment_ratio``, ``hri_blend_copies``, ``hri_blend_weight``, ``val_fraction``, ``dynamics_data``, ``dynamics_hri_augmented``, ``synthetic_scale``
 * ``[model]``: ``z_dim``, ``d_dim``, ``hidden``, ``rnn_hidden``, ``stage4_rnn_hidden``, ``stage4_hidden``, ``cell``, ``likelihood``,
   ``obs_scale``, ``learn_obs_scale``, ``kl_direction``, ``jsd_weight``, ``jsd_samples``,
-  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``stage4_free_running_weight``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``stage4_input_dropout``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_tool_scale_m``
+  ``stage4_input``, ``window_origin``, ``human_window_origin``, ``stage4_objective``, ``stage4_free_running_weight``, ``rollout_latent``, ``free_running_stride``, ``rollout_home_fraction``, ``rollout_prime_frames``, ``anchor_frames``, ``rollout_stride``, ``robot_rollout_stride``, ``predictive``, ``predictive_smoothing``, ``stage4_input_noise``, ``stage4_input_dropout``, ``rollout_feedback_noise``, ``stage4_clock_s``, ``stage4_clock_features``, ``stage4_tool_scale_m``
 * ``[train]`` (defaults for every stage) and ``[train.stage1]`` .. ``[train.stage4]``
   (overrides): ``optimizer``, ``lr``, ``lr_final``, ``weight_decay``, ``batch_size``, ``steps``, ``eval_every``,
   ``patience``, ``kl_weight``, ``kl_anneal_steps``, ``clip_norm``, ``max_loss``, ``device``,
@@ -217,6 +217,9 @@ class ModelSpec:
     #: counted from the trial's first frame (priming frames read 0). Causal: an online loop knows
     #: how many frames it has run
     stage4_clock_s: float = bounded(0.0, lo=0.0)
+    #: how many clock features (pgm.clock): tau = (0.5, 1, 2) x stage4_clock_s for 3, each further one twice
+    #: as slow (4: also 4 x, 5: also 8 x), for the later phases of a long interaction
+    stage4_clock_features: int = bounded(3, lo=1, hi=8)
     #: free-running stage 4 (ours, issue 13; 0: off): the rollouts are also scored by where they put
     #: the robot's tool -- the first frame of every decoded window (the frame the receding loop
     #: commands), through the arm's forward kinematics (robot.tool_torch), against the recorded

@@ -57,6 +57,26 @@ def test_the_variant_field_declares_the_clock_and_its_inputs():
         variant_from_dict({"model": {"stage4_clock_s": -1.0}})
 
 
+def test_more_clock_features_are_slower_ones():
+    """``model.stage4_clock_features = K``: the default three, then each further one twice as slow; stage 4's
+    input widens by them and training's features match the chain's."""
+    assert clock_taus(1.0, 40.0, 3) == clock_taus(1.0, 40.0) == (20.0, 40.0, 80.0)
+    assert clock_taus(1.0, 40.0, 5) == (20.0, 40.0, 80.0, 160.0, 320.0)
+    assert clock_taus(0.0, 40.0, 5) == ()
+    v = make()[0]
+    v5 = dataclasses.replace(v, model=dataclasses.replace(v.model, stage4_clock_features=5))
+    assert stage4_input_dim(v5, 9) == 3 + 5
+    m = build_models(v5, 9, 7)
+    xh, _ = frames()
+    u = human_input(v5, m, xh)
+    taus = clock_taus(v5.model.stage4_clock_s, v5.rate_hz, 5)
+    np.testing.assert_allclose(u[0, :, -5:], clock_features(torch.arange(30.0)[:, None], taus, TORCH), atol=1e-6)
+    with pytest.raises(VariantError, match="stage4_clock_features"):
+        variant_from_dict({"model": {"stage4_clock_features": 0}})
+    with pytest.raises(ValueError, match="stage4_clock_features"):
+        clock_taus(1.0, 40.0, 0)
+
+
 @pytest.mark.parametrize("inp", ["dynamics", "human_raw", "none", "dynamics_pose"])
 def test_filtering_matches_the_sequence_pass_with_the_clock(inp):
     """The chain's robot cell reads, at frame t, the clock of the t frames before it -- as the
