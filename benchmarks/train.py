@@ -21,6 +21,10 @@ is the process's maximum resident set size. One fit is timed: a variant with ``m
 ``--compare-blas`` fits the same variant a second time with the training kernels' BLAS at its own thread
 count (:data:`pgm.kernels.TRAINING_ONE_BLAS` off, the code path before 2026-12-24).
 
+``--compare-whole`` fits the same variant a second time with stage 4's free-running rollouts in two passes, the
+segment starts' and the segments' (:data:`pgm.segment_roll.WHOLE` off, the code path before 2026-12-25), instead
+of one pass over the whole rollout kept as its segments.
+
 ``--workers N`` times the whole ensemble run instead (``inference.run.train_run``, all stages):
 its K members one after another (``workers = 1``, the previous code path) and N at a time in
 worker processes, in the same run, with the ratio and the largest worker's peak memory.
@@ -28,6 +32,7 @@ worker processes, in the same run, with the ratio and the largest worker's peak 
     python benchmarks/train.py [--config configs/paper.toml] [--compare benchmarks/whole_trials.toml] [--stages 1,2,3,4]
     python benchmarks/train.py --compare-previous
     python benchmarks/train.py --compare-blas
+    python benchmarks/train.py --compare-whole [--stages 4]
     python benchmarks/train.py --workers 2 [--config configs/paper.toml]
 """
 from __future__ import annotations
@@ -54,7 +59,7 @@ def peak_rss_mb() -> float:
 #: the switches of the code paths added on 2026-12-21 (module, attribute): the previous path sets them False
 SWITCHES = (("pgm.fused_gru", "ENABLED"), ("pgm.dynamics", "TaskDynamics.score_frames_only"), ("pgm.linear", "ENABLED"),
             ("pgm.divergences", "FAST_JSD"), ("pgm.segment_starts", "ENABLED"), ("pgm.embedding", "CHANNEL_NORMAL"),
-            ("pgm.segment_roll", "ENABLED"), ("pgm.window_likelihood", "ENABLED"))
+            ("pgm.segment_roll", "ENABLED"), ("pgm.window_likelihood", "ENABLED"), ("pgm.segment_roll", "WHOLE"))
 
 
 @contextlib.contextmanager
@@ -157,6 +162,9 @@ def main() -> int:
     ap.add_argument("--compare-blas", action="store_true",
                     help="fit the variant again with the training kernels' BLAS at its own thread count (the code "
                          "path before 2026-12-24: pgm.kernels.TRAINING_ONE_BLAS off)")
+    ap.add_argument("--compare-whole", action="store_true",
+                    help="fit the variant again with stage 4's rollouts in a segment starts' pass and a segments' "
+                         "pass (the code path before 2026-12-25: pgm.segment_roll.WHOLE off)")
     ap.add_argument("--hhi", default=str(DATA / "nuisi" / "hhi.npz"))
     ap.add_argument("--hri", default=str(DATA / "buetepage_hri" / "train.npz"))
     ap.add_argument("--stages", default="1,2,3,4")
@@ -171,8 +179,8 @@ def main() -> int:
         print(json.dumps({"ensemble": ensemble(args.config, args.hhi, args.hri, args.workers)}))
         return 0
     stages = [int(s) for s in args.stages.split(",")]
-    if sum(map(bool, (args.compare, args.compare_previous, args.compare_blas))) > 1:    # before a fit is spent
-        ap.error("--compare, --compare-previous and --compare-blas: choose one")
+    if sum(map(bool, (args.compare, args.compare_previous, args.compare_blas, args.compare_whole))) > 1:
+        ap.error("--compare, --compare-previous, --compare-blas and --compare-whole: choose one")   # before a fit
     res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
     if args.compare_blas:
         from pgm import kernels
@@ -181,6 +189,13 @@ def main() -> int:
             res["compare"] = fit(args.config, args.hhi, args.hri, stages, "blas-threads")
         finally:
             kernels.TRAINING_ONE_BLAS = saved
+    elif args.compare_whole:
+        from pgm import segment_roll
+        saved, segment_roll.WHOLE = segment_roll.WHOLE, False
+        try:
+            res["compare"] = fit(args.config, args.hhi, args.hri, stages, "two-passes")
+        finally:
+            segment_roll.WHOLE = saved
     elif args.compare_previous:
         with previous_code_path():
             res["compare"] = fit(args.config, args.hhi, args.hri, stages, "previous")

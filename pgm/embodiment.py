@@ -199,7 +199,9 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         batch from those (detached) starts, ``K / stride`` windows each, with gradients. The
         windows are the same as the whole rollout's (the forward pass is unchanged); the
         gradient stops at segment boundaries, and the sequential path with gradients is ``K``
-        frames instead of ``T``. ``K`` is a multiple of ``stride``; 0: the whole trial.
+        frames instead of ``T``. ``K`` is a multiple of ``stride``; 0: the whole trial. Where the compiled
+        kernels apply (:func:`pgm.segment_roll.whole_applies`) the two passes are one: the rollout runs once
+        with its activations kept as the segments' (the same windows and gradient to float32 rounding).
 
         ``noise (B, T, R)``: added to the fed-back frames (``[:, t]`` to frame ``t``; frame 0, the
         start pose, is never perturbed) -- ``model.rollout_feedback_noise`` in training.
@@ -223,10 +225,19 @@ class EmbodimentMapping(EmbodimentSteps, nn.Module):
         if not per or per >= n or not torch.is_grad_enabled():
             return self.roll(state, xr0, u[:, 1:], decoder, n, relative=relative, eps=eps, stride=stride,
                              noise=nz)[0]
+        k = -(-n // per)
+        if segment_roll.whole_applies(self, decoder, state, xr0, u, nz, stride=stride, eps=eps):
+            # one compiled pass over the whole rollout, kept as its segments (pgm.segment_roll.whole_roll): the
+            # same windows and truncated gradient as the starts' pass and the segments' below, in one pass
+            u_all = _edge_pad(u[:, 1:], k * per)
+            n_all = None if nz is None else _edge_pad(nz, k * per)
+            wins = segment_roll.whole_roll(self, decoder, state, xr0, u_all, per, k, relative=relative, noise=n_all)
+            wins = wins.reshape(k, B, *wins.shape[1:]).transpose(0, 1).reshape(B, k * per, *wins.shape[2:])
+            return wins[:, :n]
         marks = self._segment_starts(state, xr0, u, decoder, n, relative=relative, eps=eps, stride=stride,
                                      every=per, noise=nz)
         marks[0] = (state, xr0)                 # the first segment keeps its gradient to the start
-        k = len(marks)
+        assert len(marks) == k
         states = _cat_states([m[0] for m in marks])                  # (k * B, H), segment-major
         lasts = torch.cat([m[1] for m in marks], 0)
         span = per * stride                      # frames fed back per segment

@@ -12,6 +12,12 @@ latent (``z^r = loc``)::
                         last_{i+1} = win_i[frame 0] + noise_i
                         h_{i+1} = GRU([last_{i+1}, u_i], h_i)
 
+Where the segments are a whole rollout's (stage 4's truncated back-propagation, ``segment``), :func:`whole_roll`
+runs that rollout once, window after window, writing each window's activations where the segments' forward
+would (:func:`_forward_whole`), and the same backward takes them: one sequential pass over the trial instead of
+a pass for the segments' starts (:mod:`pgm.segment_starts`) and one for the segments (:data:`WHOLE`; ~20 % of
+a stage-4 step less on this machine, ``benchmarks/train.py --compare-whole``).
+
 Gradients flow to the GRU cell's and the z head's parameters and to the segments' start states;
 the decoder is frozen (stage 3) and the inputs ``u`` and ``noise`` are data, so neither gets one
 (:func:`applies` checks that nothing asks for them). float32, as the torch modules compute; outputs
@@ -27,6 +33,9 @@ from .kernels import AVAILABLE, _affine_into, njit, one_blas_thread, run_split, 
 
 #: set False for the torch roll (the code path before; ``benchmarks/train.py --compare-previous``)
 ENABLED = True
+#: the whole rollout in one pass (:func:`whole_roll`, 2026-12-25) instead of the segment starts' pass
+#: (:mod:`pgm.segment_starts`) and the segments' (:func:`segment_roll`); False: those two (the path before)
+WHOLE = True
 
 _OPTS = dict(cache=True, nogil=True, fastmath={"contract"}, error_model="numpy")
 _ONE = np.float32(1.0)
@@ -139,12 +148,96 @@ def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs
     return dh
 
 
+@njit(**_OPTS)
+def _forward_whole(h0, last0, u, noise, relative, per, Wih, bih, Whh_t, bhh, zW1, zb1, zW2, zb2, D1, d1, D2, d2, D3,
+                   d3, wins, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s):
+    """:func:`_forward` over the whole rollout at once, kept as its segments: ``h0 (M, H)``, ``last0 (M, R)`` the
+    rollout's start, ``u, noise (M, k * per - 1, .)`` the inputs of every fed-back frame. Window ``g`` of the
+    rollout is window ``j = g % per`` of segment ``s = g // per``; its activations are written where
+    :func:`_forward` run on the ``k * M`` segments (segment-major rows ``s * M + r``) from their starts would
+    write them, so that :func:`_backward` takes them as they are. The frame fed back after a segment's last
+    window continues the rollout (as the segment starts' pass does) and is not kept: the gradient stops there."""
+    M, H = h0.shape
+    R = last0.shape[1]
+    U = u.shape[2]
+    n_all = wins.shape[1] // M * per
+    h = h0.copy()
+    last = last0.copy()
+    x = np.empty((M, R + U), dtype=h0.dtype)
+    z = np.empty((M, zW2.shape[2]), dtype=h0.dtype)
+    gi = np.empty((M, 3 * H), dtype=h0.dtype)
+    h2 = np.empty_like(h)
+    sr, sz, sn, sg = np.empty_like(h), np.empty_like(h), np.empty_like(h), np.empty_like(h)
+    for g in range(n_all):
+        j = g % per
+        lo = (g // per) * M
+        hs[j, lo:lo + M] = h
+        e1, f1, f2, win = e1s[j, lo:lo + M], f1s[j, lo:lo + M], f2s[j, lo:lo + M], wins[j, lo:lo + M]
+        _affine_into(h, zW1, zb1, e1, True)
+        _affine_into(e1, zW2, zb2, z, False)
+        _affine_into(z, D1, d1, f1, True)
+        _affine_into(f1, D2, d2, f2, True)
+        _affine_into(f2, D3, d3, win, False)
+        if relative:
+            for r in range(M):
+                for c in range(win.shape[1]):
+                    win[r, c] += last[r, c % R]
+        if g == n_all - 1:
+            break
+        for r in range(M):
+            for c in range(R):
+                v = win[r, c] + noise[r, g, c]
+                last[r, c] = v
+                x[r, c] = v
+            for c in range(U):
+                x[r, R + c] = u[r, g, c]
+        _affine_into(x, Wih, bih, gi, False)
+        if j < per - 1:          # a step inside the segment: kept for the backward
+            xs[j, lo:lo + M] = x
+            gates_forward(gi, np.dot(h, Whh_t), bhh, h, h2, rs[j, lo:lo + M], zs[j, lo:lo + M], ns[j, lo:lo + M],
+                          ghns[j, lo:lo + M])
+        else:                    # the next segment's start: computed, not kept
+            gates_forward(gi, np.dot(h, Whh_t), bhh, h, h2, sr, sz, sn, sg)
+        h[:] = h2
+
+
 def _c(t: torch.Tensor) -> np.ndarray:
     return np.ascontiguousarray(t.detach().numpy())
 
 
 #: the fewest rollouts a thread takes (below this the split costs more than it saves)
 MIN_ROWS_PER_THREAD = 32
+
+
+def _pack(w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2, dw1, db1, dw2, db2, dw3, db3):
+    """The torch parameters as the kernels take them: ``(saved, weights)``, ``saved`` the backward's
+    ``(Wih, Whh, zW1, zW2, D1, D2, D3)`` in torch's ``(out, in)`` layout (``zW2`` its loc rows), ``weights``
+    :func:`_forward`'s ``(1, in, out)`` layers and biases."""
+    Z = zw2.shape[0] // 2
+    Wih, Whh, zW1, zW2 = _c(w_ih), _c(w_hh), _c(zw1), _c(zw2)[:Z].copy()
+    D1, D2, D3 = _c(dw1), _c(dw2), _c(dw3)
+
+    def layer(w, b):                            # torch's (out, in) -> the kernels' (1, in, out), (1, out)
+        return np.ascontiguousarray(w.T)[None], np.ascontiguousarray(b)[None]
+
+    weights = (*layer(Wih, _c(b_ih)), np.ascontiguousarray(Whh.T), _c(b_hh), *layer(zW1, _c(zb1)),
+               *layer(zW2, _c(zb2)[:Z]), *layer(D1, _c(db1)), *layer(D2, _c(db2)), *layer(D3, _c(db3)))
+    return (Wih, Whh, zW1, zW2, D1, D2, D3), weights
+
+
+def _activations(n: int, rows: int, H: int, R: int, U: int, Hz: int, Hd: int) -> tuple:
+    """:func:`_forward`'s stored activations for ``n`` windows of ``rows`` rollouts (float32, time-major)."""
+    f32, steps = np.float32, max(n - 1, 1)
+    return (np.empty((n, rows, H), f32), np.empty((steps, rows, R + U), f32),
+            *(np.empty((steps, rows, H), f32) for _ in range(4)), np.empty((n, rows, Hz), f32),
+            np.empty((n, rows, Hd), f32), np.empty((n, rows, Hd), f32))
+
+
+def _inputs(u, noise, N: int, steps: int, U: int, R: int):
+    f32 = np.float32
+    uu = _c(u) if u.shape[1] else np.zeros((N, steps, U), f32)
+    nn_ = _c(noise) if noise is not None and noise.shape[1] else np.zeros((N, steps, R), f32)
+    return uu, nn_
 
 
 class _SegmentRoll(torch.autograd.Function):
@@ -158,67 +251,117 @@ class _SegmentRoll(torch.autograd.Function):
     def forward(ctx, h0, last0, u, noise, relative, n, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
                 dw1, db1, dw2, db2, dw3, db3):
         f32 = np.float32
-        Z = zw2.shape[0] // 2
         N, H = h0.shape
         R, U, W = last0.shape[1], u.shape[2], dw3.shape[0]
-        Hz, Hd = zw1.shape[0], dw1.shape[0]
-        steps = max(n - 1, 1)
-        uu = _c(u) if u.shape[1] else np.zeros((N, steps, U), f32)
-        nn_ = _c(noise) if noise is not None and noise.shape[1] else np.zeros((N, steps, R), f32)
-        Wih, Whh, zW1, zW2 = _c(w_ih), _c(w_hh), _c(zw1), _c(zw2)[:Z].copy()
-        D1, D2, D3 = _c(dw1), _c(dw2), _c(dw3)
+        uu, nn_ = _inputs(u, noise, N, max(n - 1, 1), U, R)
+        saved, weights = _pack(w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2, dw1, db1, dw2, db2, dw3, db3)
         hh0, ll0 = _c(h0), _c(last0)
 
-        def layer(w, b):                            # torch's (out, in) -> the kernels' (1, in, out), (1, out)
-            return np.ascontiguousarray(w.T)[None], np.ascontiguousarray(b)[None]
-
-        weights = (*layer(Wih, _c(b_ih)), np.ascontiguousarray(Whh.T), _c(b_hh), *layer(zW1, _c(zb1)),
-                   *layer(zW2, _c(zb2)[:Z]), *layer(D1, _c(db1)), *layer(D2, _c(db2)), *layer(D3, _c(db3)))
-
         def run(lo, hi):
-            m = hi - lo
-            wins = np.empty((n, m, W), f32)
-            acts = (np.empty((n, m, H), f32), np.empty((steps, m, R + U), f32),
-                    *(np.empty((steps, m, H), f32) for _ in range(4)), np.empty((n, m, Hz), f32),
-                    np.empty((n, m, Hd), f32), np.empty((n, m, Hd), f32))
+            wins = np.empty((n, hi - lo, W), f32)
+            acts = _activations(n, hi - lo, H, R, U, zw1.shape[0], dw1.shape[0])
             _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), *weights, wins, *acts)
             return wins, acts
 
         parts = split_rows(N, torch.get_num_threads(), min_rows=MIN_ROWS_PER_THREAD)
         with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
             done = run_split(run, parts)
-        ctx.saved = (bool(relative), R, Wih, Whh, zW1, zW2, D1, D2, D3)
-        ctx.acts = {part: acts for part, (_, acts) in zip(parts, done)}       # (lo, hi) -> the part's activations
-        ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, Z)
+        _keep(ctx, relative, R, saved, parts, done, w_ih, w_hh, zw1, zw2)
         wins = done[0][0] if len(done) == 1 else np.concatenate([w for w, _ in done], axis=1)
         return torch.from_numpy(wins).transpose(0, 1)
 
     @staticmethod
     def backward(ctx, dwins):
-        relative, R, Wih, Whh, zW1, zW2, D1, D2, D3 = ctx.saved
-        s_ih, s_hh, s_z1, s_z2, Z = ctx.shapes
-        f32 = np.float32
         dw = dwins.detach()
+        dh0, grads = _backward_parts(ctx, lambda lo, hi: np.ascontiguousarray(dw[lo:hi].transpose(0, 1).numpy()))
+        dh0 = dh0[0] if len(dh0) == 1 else np.concatenate(dh0, axis=0)
+        return (torch.from_numpy(dh0), None, None, None, None, None, *grads, None, None, None, None, None, None)
+
+
+class _WholeRoll(torch.autograd.Function):
+    """The rollout of ``k`` segments of ``per`` windows in one forward pass: ``h0 (B, H), last0 (B, R)`` its
+    start, ``u, noise (B, k * per - 1, .)`` -> ``wins (k * B, per, wR)``, segment-major, the windows
+    :class:`_SegmentRoll` gives run on the ``k * B`` segments from the rollout's own states at their starts
+    (:func:`_forward_whole`), and the same truncated gradient: to the parameters from every segment, to ``h0``
+    from the first only. The rollouts are split over threads as the segment starts' pass splits them."""
+
+    @staticmethod
+    def forward(ctx, h0, last0, u, noise, relative, per, k, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
+                dw1, db1, dw2, db2, dw3, db3):
+        f32 = np.float32
+        B, H = h0.shape
+        R, U, W = last0.shape[1], u.shape[2], dw3.shape[0]
+        uu, nn_ = _inputs(u, noise, B, max(k * per - 1, 1), U, R)
+        saved, weights = _pack(w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2, dw1, db1, dw2, db2, dw3, db3)
+        hh0, ll0 = _c(h0), _c(last0)
 
         def run(lo, hi):
-            grads = (np.zeros(s_ih, f32), np.zeros(s_hh, f32), np.zeros(s_ih[0], f32), np.zeros(s_hh[0], f32),
-                     np.zeros(s_z1, f32), np.zeros(s_z1[0], f32), np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32))
-            dh0 = _backward(np.ascontiguousarray(dw[lo:hi].transpose(0, 1).numpy()), relative, R, Wih, Whh, zW1,
-                            zW2, D1, D2, D3, *ctx.acts[lo, hi], *grads)
-            return dh0, grads
+            rows = k * (hi - lo)
+            wins = np.empty((per, rows, W), f32)
+            acts = _activations(per, rows, H, R, U, zw1.shape[0], dw1.shape[0])
+            _forward_whole(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(per), *weights, wins,
+                           *acts)
+            return wins, acts
 
+        parts = split_rows(B, torch.get_num_threads())
         with one_blas_thread():
-            done = run_split(run, list(ctx.acts))
-        dh0 = done[0][0] if len(done) == 1 else np.concatenate([d for d, _ in done], axis=0)
-        dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2 = done[0][1]
-        for _, more in done[1:]:                # the parts' sums, in order
-            for acc, g in zip(done[0][1], more):
-                acc += g
-        gzw2 = torch.cat([torch.from_numpy(dzW2), torch.zeros(s_z2[0] - Z, s_z2[1])], 0)
-        gzb2 = torch.cat([torch.from_numpy(dzb2), torch.zeros(s_z2[0] - Z)], 0)
-        return (torch.from_numpy(dh0), None, None, None, None, None, torch.from_numpy(dWih), torch.from_numpy(dWhh),
-                torch.from_numpy(dbih), torch.from_numpy(dbhh), torch.from_numpy(dzW1), torch.from_numpy(dzb1), gzw2, gzb2,
+            done = run_split(run, parts)
+        _keep(ctx, relative, R, saved, parts, done, w_ih, w_hh, zw1, zw2)
+        ctx.k, ctx.B = k, B
+        # each part's rows are its rollouts segment by segment: to the global segment-major order s * B + b
+        out = np.empty((per, k * B, W), f32)
+        for (lo, hi), (wins, _) in zip(parts, done):
+            m = hi - lo
+            for s in range(k):
+                out[:, s * B + lo:s * B + hi] = wins[:, s * m:(s + 1) * m]
+        return torch.from_numpy(out).transpose(0, 1)
+
+    @staticmethod
+    def backward(ctx, dwins):
+        k, B = ctx.k, ctx.B
+        dw = dwins.detach().transpose(0, 1).numpy()         # (per, k * B, W)
+
+        def part_rows(lo, hi):          # the part's rows in its own order (segment s, rollout lo..hi)
+            return np.ascontiguousarray(np.concatenate([dw[:, s * B + lo:s * B + hi] for s in range(k)], axis=1))
+
+        dh0, grads = _backward_parts(ctx, part_rows)
+        first = [d[:hi - lo] for d, (lo, hi) in zip(dh0, ctx.acts)]     # segment 0's rows: the start's gradient
+        dh = first[0] if len(first) == 1 else np.concatenate(first, axis=0)
+        return (torch.from_numpy(np.ascontiguousarray(dh)), None, None, None, None, None, None, *grads,
                 None, None, None, None, None, None)
+
+
+def _keep(ctx, relative, R, saved, parts, done, w_ih, w_hh, zw1, zw2):
+    """What the backward needs: the weights, each part's activations, the parameters' shapes."""
+    ctx.saved = (bool(relative), R, *saved)
+    ctx.acts = {part: acts for part, (_, acts) in zip(parts, done)}       # (lo, hi) -> the part's activations
+    ctx.shapes = (w_ih.shape, w_hh.shape, zw1.shape, zw2.shape, zw2.shape[0] // 2)
+
+
+def _backward_parts(ctx, rows_of):
+    """:func:`_backward` on every part (threads), ``rows_of(lo, hi)`` the part's ``dwins (n, rows, W)``:
+    ``([d h0 of each part], the eight parameter gradients as tensors)``, the parts' sums in order."""
+    relative, R, Wih, Whh, zW1, zW2, D1, D2, D3 = ctx.saved
+    s_ih, s_hh, s_z1, s_z2, Z = ctx.shapes
+    f32 = np.float32
+
+    def run(lo, hi):
+        grads = (np.zeros(s_ih, f32), np.zeros(s_hh, f32), np.zeros(s_ih[0], f32), np.zeros(s_hh[0], f32),
+                 np.zeros(s_z1, f32), np.zeros(s_z1[0], f32), np.zeros((Z, s_z2[1]), f32), np.zeros(Z, f32))
+        dh0 = _backward(rows_of(lo, hi), relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, *ctx.acts[lo, hi], *grads)
+        return dh0, grads
+
+    with one_blas_thread():
+        done = run_split(run, list(ctx.acts))
+    dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2 = done[0][1]
+    for _, more in done[1:]:                # the parts' sums, in order
+        for acc, g in zip(done[0][1], more):
+            acc += g
+    gzw2 = torch.cat([torch.from_numpy(dzW2), torch.zeros(s_z2[0] - Z, s_z2[1])], 0)
+    gzb2 = torch.cat([torch.from_numpy(dzb2), torch.zeros(s_z2[0] - Z)], 0)
+    grads = (torch.from_numpy(dWih), torch.from_numpy(dWhh), torch.from_numpy(dbih), torch.from_numpy(dbhh),
+             torch.from_numpy(dzW1), torch.from_numpy(dzb1), gzw2, gzb2)
+    return [d for d, _ in done], grads
 
 
 def _decoder_layers(decoder):
@@ -250,6 +393,15 @@ def applies(emb, decoder, *tensors, stride: int, eps) -> bool:
         not any(t.requires_grad for t in tensors[1:] if t is not None)
 
 
+def whole_applies(emb, decoder, h0, last0, u, noise, *, stride: int, eps) -> bool:
+    """Whether :func:`whole_roll` runs the free-running rollout from ``h0 (B, H)``, ``last0 (B, R)``: :data:`WHOLE`
+    on and where :func:`segment_roll` applies (the kernels' compiled path; the segment starts' pass would be the
+    numpy mirrors')."""
+    from . import kernels
+
+    return WHOLE and kernels.enabled and applies(emb, decoder, h0, last0, u, noise, stride=stride, eps=eps)
+
+
 def segment_roll(emb, decoder, h0, last0, u, n: int, *, relative: bool, noise=None) -> torch.Tensor:
     """``emb.roll(h0, last0, u, decoder, n, relative=..., noise=noise)[0]`` (stride 1, mean latent):
     ``h0 (N, H)``, ``last0 (N, R)``, ``u (N, >= n - 1, U)``, ``noise`` like ``u`` with ``R`` channels ->
@@ -262,3 +414,19 @@ def segment_roll(emb, decoder, h0, last0, u, n: int, *, relative: bool, noise=No
                               z1.weight, z1.bias, z2.weight, z2.bias, l1.weight, l1.bias, l2.weight, l2.bias,
                               l3.weight, l3.bias)
     return wins.reshape(wins.shape[0], n, decoder.window, decoder.channels)
+
+
+def whole_roll(emb, decoder, h0, last0, u, per: int, k: int, *, relative: bool, noise=None) -> torch.Tensor:
+    """What :func:`segment_roll` gives for the ``k`` segments of ``per`` windows of the rollout from ``h0 (B, H)``,
+    ``last0 (B, R)`` started at the rollout's own states (segment-major, ``(k * B, per, w, R)``), in one forward
+    pass over the rollout instead of a pass for the segments' starts and one for the segments (``u``, ``noise``
+    ``(B, >= k * per - 1, .)``, the inputs of every fed-back frame); the gradient stops at the segments'
+    boundaries, and reaches ``h0`` from the first segment only (as where the later starts are detached)."""
+    r = emb.rnn.rnn
+    (z1, _, z2), (l1, _, l2, _, l3) = emb.z_head.net, decoder.decoder
+    m = max(k * per - 1, 0)
+    wins = _WholeRoll.apply(h0.contiguous(), last0.contiguous(), u[:, :m], None if noise is None else noise[:, :m],
+                            relative, int(per), int(k), r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0,
+                            z1.weight, z1.bias, z2.weight, z2.bias, l1.weight, l1.bias, l2.weight, l2.bias,
+                            l3.weight, l3.bias)
+    return wins.reshape(wins.shape[0], per, decoder.window, decoder.channels)

@@ -111,3 +111,42 @@ def test_rows_split_over_threads_agree_with_one_part(monkeypatch):
             tol = 1e-4 * max(1.0, float(r.abs().max()))
             assert torch.allclose(a, b, atol=tol, rtol=1e-4), key
             assert torch.allclose(a, r, atol=tol, rtol=1e-4), key
+
+
+@pytest.mark.parametrize("relative,threads,T", [(False, 1, 41), (True, 1, 38), (True, 2, 53), (False, 2, 12)])
+def test_whole_rollout_in_one_pass_is_the_segments(relative, threads, T):
+    """``segment_roll.WHOLE``: the free-running rollout in one compiled pass kept as its segments gives the windows
+    and the truncated gradient of the segment starts' pass and the segments' (the path before), and of the torch
+    roll, to float32 rounding -- the last segment short of its length, the rollouts split over threads or not."""
+    emb, dec = _modules(seed=5)
+    torch.manual_seed(6)
+    B = 40
+    xr0, u, noise = torch.randn(B, 7), torch.randn(B, T, 8), torch.randn(B, T, 7) * 0.1
+    params = list(emb.parameters())
+    g = None
+    out = {}
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(threads)
+        for key, whole, enabled in (("whole", True, True), ("segments", False, True), ("torch", False, False)):
+            compiled.WHOLE, compiled.ENABLED = whole, enabled
+            assert compiled.whole_applies(emb, dec, xr0.new_zeros(B, 16), xr0, u, noise, stride=1, eps=None) == whole
+            wins = emb.free_run(xr0, u, dec, relative=relative, segment=8, noise=noise)
+            if g is None:
+                g = torch.randn_like(wins)
+            out[key] = (wins.detach(), torch.autograd.grad((wins * g).sum(), params))
+    finally:
+        compiled.WHOLE, compiled.ENABLED = True, True
+        torch.set_num_threads(before)
+    ref_wins, ref_grads = out["torch"]
+    for key in ("whole", "segments"):
+        wins, grads = out[key]
+        assert wins.shape == ref_wins.shape
+        assert torch.allclose(wins, ref_wins, atol=1e-4), (key, (wins - ref_wins).abs().max())
+        for name, a, b in zip([n for n, _ in emb.named_parameters()], grads, ref_grads):
+            assert torch.allclose(a, b, atol=1e-3 * max(1.0, float(b.abs().max())), rtol=1e-3), (key, name)
+    # the truncation is real: a whole-trial gradient differs
+    full = emb.free_run(xr0, u, dec, relative=relative, segment=0, noise=noise)
+    g_full = torch.autograd.grad((full * g).sum(), params)
+    assert any(not torch.allclose(a, b, atol=1e-3 * max(1.0, float(b.abs().max())), rtol=1e-3)
+               for a, b in zip(out["whole"][1], g_full))
