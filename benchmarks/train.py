@@ -182,20 +182,20 @@ def main() -> int:
     if sum(map(bool, (args.compare, args.compare_previous, args.compare_blas, args.compare_whole))) > 1:
         ap.error("--compare, --compare-previous, --compare-blas and --compare-whole: choose one")   # before a fit
     res = {"config": fit(args.config, args.hhi, args.hri, stages, "config")}
-    if args.compare_blas:
-        from pgm import kernels
-        saved, kernels.TRAINING_ONE_BLAS = kernels.TRAINING_ONE_BLAS, False
+    one_switch = {"compare_blas": ("pgm.kernels", "TRAINING_ONE_BLAS", "blas-threads"),
+                  "compare_whole": ("pgm.segment_roll", "WHOLE", "two-passes")}
+    chosen = [key for key in one_switch if getattr(args, key)]
+    if chosen:                   # the variant again with one switch of the code path off
+        import importlib
+
+        module, attr, label = one_switch[chosen[0]]
+        owner = importlib.import_module(module)
+        saved = getattr(owner, attr)
+        setattr(owner, attr, False)
         try:
-            res["compare"] = fit(args.config, args.hhi, args.hri, stages, "blas-threads")
+            res["compare"] = fit(args.config, args.hhi, args.hri, stages, label)
         finally:
-            kernels.TRAINING_ONE_BLAS = saved
-    elif args.compare_whole:
-        from pgm import segment_roll
-        saved, segment_roll.WHOLE = segment_roll.WHOLE, False
-        try:
-            res["compare"] = fit(args.config, args.hhi, args.hri, stages, "two-passes")
-        finally:
-            segment_roll.WHOLE = saved
+            setattr(owner, attr, saved)
     elif args.compare_previous:
         with previous_code_path():
             res["compare"] = fit(args.config, args.hhi, args.hri, stages, "previous")

@@ -4,7 +4,7 @@ Each stage-4 step rolls the robot chain through every trial in 40-frame segments
 (:meth:`pgm.embodiment.EmbodimentMapping.free_run`, ``segment``): 512 rows a frame of the GRU
 cell, the z head and the frozen decoder, frame after frame, then back. In eager torch that is
 ~40 small operations a frame forward and as many backward. Here one numba loop runs the
-segment forward (keeping what the backward needs) and one runs it backward, exactly the
+segments forward (keeping what the backward needs) and one runs them backward, exactly the
 derivative of :meth:`pgm.embodiment.EmbodimentSteps.roll` with ``stride = 1`` and the mean
 latent (``z^r = loc``)::
 
@@ -13,8 +13,8 @@ latent (``z^r = loc``)::
                         h_{i+1} = GRU([last_{i+1}, u_i], h_i)
 
 Where the segments are a whole rollout's (stage 4's truncated back-propagation, ``segment``), :func:`whole_roll`
-runs that rollout once, window after window, writing each window's activations where the segments' forward
-would (:func:`_forward_whole`), and the same backward takes them: one sequential pass over the trial instead of
+runs that rollout once, window after window, writing each window's activations where the segments' own forward
+would (:func:`_forward`; the segments' own forward is its one-segment case), and the same backward takes them: one sequential pass over the trial instead of
 a pass for the segments' starts (:mod:`pgm.segment_starts`) and one for the segments (:data:`WHOLE`; ~20 % of
 a stage-4 step less on this machine, ``benchmarks/train.py --compare-whole``).
 
@@ -61,53 +61,9 @@ def _add_column_sums(acc, g):
 
 
 @njit(**_OPTS)
-def _forward(h0, last0, u, noise, relative, Wih, bih, Whh_t, bhh, zW1, zb1, zW2, zb2, D1, d1, D2, d2, D3, d3,
-             wins, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s):
-    """The forward loop (module doc). ``Wih, zW1, zW2, D1, D2, D3``: layers as :func:`pgm.kernels.pack`
-    packs them (``(1, in, out)``, biases ``(1, out)``; ``zW2``/``zb2`` the z head's loc part only);
-    ``Whh_t (H, 3H)`` and ``bhh (3H,)`` the GRU's recurrent part. Writes ``wins (n, N, wR)`` and the
-    stored activations (time-major): the states, the GRU's inputs and gates, the ELUs' outputs."""
-    n = wins.shape[0]
-    N, H = h0.shape
-    R = last0.shape[1]
-    U = u.shape[2]
-    h = h0.copy()
-    last = last0.copy()
-    x = np.empty((N, R + U), dtype=h0.dtype)
-    z = np.empty((N, zW2.shape[2]), dtype=h0.dtype)
-    gi = np.empty((N, 3 * H), dtype=h0.dtype)
-    h2 = np.empty_like(h)
-    for i in range(n):
-        hs[i] = h
-        _affine_into(h, zW1, zb1, e1s[i], True)            # the z head's hidden layer
-        _affine_into(e1s[i], zW2, zb2, z, False)            # its loc
-        _affine_into(z, D1, d1, f1s[i], True)               # the frozen decoder
-        _affine_into(f1s[i], D2, d2, f2s[i], True)
-        win = wins[i]
-        _affine_into(f2s[i], D3, d3, win, False)
-        if relative:
-            for r in range(N):
-                for j in range(win.shape[1]):
-                    win[r, j] += last[r, j % R]
-        if i == n - 1:
-            break
-        for r in range(N):
-            for j in range(R):
-                v = win[r, j] + noise[r, i, j]
-                last[r, j] = v
-                x[r, j] = v
-            for j in range(U):
-                x[r, R + j] = u[r, i, j]
-        xs[i] = x
-        _affine_into(x, Wih, bih, gi, False)
-        gates_forward(gi, np.dot(h, Whh_t), bhh, h, h2, rs[i], zs[i], ns[i], ghns[i])
-        h[:] = h2
-
-
-@njit(**_OPTS)
 def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s,
               dWih, dWhh, dbih, dbhh, dzW1, dzb1, dzW2, dzb2):
-    """The derivative of :func:`_forward` for ``dwins (n, N, wR)``; weights in torch's ``(out, in)``
+    """The derivative of :func:`_forward` (the ``N`` rows as independent segments) for ``dwins (n, N, wR)``; weights in torch's ``(out, in)``
     layout. Accumulates into the ``d*`` arrays (zeroed by the caller); returns ``d h0 (N, H)``."""
     n, N, W = dwins.shape
     H = hs.shape[2]
@@ -149,14 +105,19 @@ def _backward(dwins, relative, R, Wih, Whh, zW1, zW2, D1, D2, D3, hs, xs, rs, zs
 
 
 @njit(**_OPTS)
-def _forward_whole(h0, last0, u, noise, relative, per, Wih, bih, Whh_t, bhh, zW1, zb1, zW2, zb2, D1, d1, D2, d2, D3,
+def _forward(h0, last0, u, noise, relative, per, Wih, bih, Whh_t, bhh, zW1, zb1, zW2, zb2, D1, d1, D2, d2, D3,
                    d3, wins, hs, xs, rs, zs, ns, ghns, e1s, f1s, f2s):
-    """:func:`_forward` over the whole rollout at once, kept as its segments: ``h0 (M, H)``, ``last0 (M, R)`` the
-    rollout's start, ``u, noise (M, k * per - 1, .)`` the inputs of every fed-back frame. Window ``g`` of the
-    rollout is window ``j = g % per`` of segment ``s = g // per``; its activations are written where
-    :func:`_forward` run on the ``k * M`` segments (segment-major rows ``s * M + r``) from their starts would
-    write them, so that :func:`_backward` takes them as they are. The frame fed back after a segment's last
-    window continues the rollout (as the segment starts' pass does) and is not kept: the gradient stops there."""
+    """The forward loop (module doc) of ``k`` segments of ``per`` windows, run as one rollout: ``h0 (M, H)``,
+    ``last0 (M, R)`` its start, ``u, noise (M, >= k * per - 1, .)`` the inputs of every fed-back frame, ``k`` read
+    from ``wins (per, k * M, wR)``. Window ``g`` of the rollout is window ``j = g % per`` of segment ``s = g // per``;
+    its activations are stored at row ``s * M + r`` (segment-major), where a forward of each segment from its own
+    start would store them, so that :func:`_backward` takes the ``k * M`` rows as independent segments. The frame fed
+    back after a segment's last window continues the rollout and is not stored: the gradient stops there. ``k = 1``
+    (``per = n``): the segments' own forward, ``M`` of them from their starts (:class:`_SegmentRoll`).
+    ``Wih, zW1, zW2, D1, D2, D3``: layers as :func:`pgm.kernels.pack` packs them (``(1, in, out)``, biases
+    ``(1, out)``; ``zW2``/``zb2`` the z head's loc part only); ``Whh_t (H, 3H)`` and ``bhh (3H,)`` the GRU's
+    recurrent part. Writes ``wins`` and the stored activations (time-major): the states, the GRU's inputs and
+    gates, the ELUs' outputs."""
     M, H = h0.shape
     R = last0.shape[1]
     U = u.shape[2]
@@ -260,7 +221,7 @@ class _SegmentRoll(torch.autograd.Function):
         def run(lo, hi):
             wins = np.empty((n, hi - lo, W), f32)
             acts = _activations(n, hi - lo, H, R, U, zw1.shape[0], dw1.shape[0])
-            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), *weights, wins, *acts)
+            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(n), *weights, wins, *acts)
             return wins, acts
 
         parts = split_rows(N, torch.get_num_threads(), min_rows=MIN_ROWS_PER_THREAD)
@@ -282,7 +243,7 @@ class _WholeRoll(torch.autograd.Function):
     """The rollout of ``k`` segments of ``per`` windows in one forward pass: ``h0 (B, H), last0 (B, R)`` its
     start, ``u, noise (B, k * per - 1, .)`` -> ``wins (k * B, per, wR)``, segment-major, the windows
     :class:`_SegmentRoll` gives run on the ``k * B`` segments from the rollout's own states at their starts
-    (:func:`_forward_whole`), and the same truncated gradient: to the parameters from every segment, to ``h0``
+    (:func:`_forward`), and the same truncated gradient: to the parameters from every segment, to ``h0``
     from the first only. The rollouts are split over threads as the segment starts' pass splits them."""
 
     @staticmethod
@@ -299,7 +260,7 @@ class _WholeRoll(torch.autograd.Function):
             rows = k * (hi - lo)
             wins = np.empty((per, rows, W), f32)
             acts = _activations(per, rows, H, R, U, zw1.shape[0], dw1.shape[0])
-            _forward_whole(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(per), *weights, wins,
+            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(per), *weights, wins,
                            *acts)
             return wins, acts
 
