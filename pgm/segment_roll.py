@@ -113,7 +113,7 @@ def _forward(h0, last0, u, noise, relative, per, Wih, bih, Whh_t, bhh, zW1, zb1,
     its activations are stored at row ``s * M + r`` (segment-major), where a forward of each segment from its own
     start would store them, so that :func:`_backward` takes the ``k * M`` rows as independent segments. The frame fed
     back after a segment's last window continues the rollout and is not stored: the gradient stops there. ``k = 1``
-    (``per = n``): the segments' own forward, ``M`` of them from their starts (:class:`_SegmentRoll`).
+    (``per = n``): the segments' own forward, ``M`` of them from their starts (:func:`segment_roll`).
     ``Wih, zW1, zW2, D1, D2, D3``: layers as :func:`pgm.kernels.pack` packs them (``(1, in, out)``, biases
     ``(1, out)``; ``zW2``/``zb2`` the z head's loc part only); ``Whh_t (H, 3H)`` and ``bhh (3H,)`` the GRU's
     recurrent part. Writes ``wins`` and the stored activations (time-major): the states, the GRU's inputs and
@@ -168,6 +168,8 @@ def _c(t: torch.Tensor) -> np.ndarray:
 
 #: the fewest rollouts a thread takes (below this the split costs more than it saves)
 MIN_ROWS_PER_THREAD = 32
+#: the same for a whole rollout's pass, whose rows are ``k`` segments each (as the segment starts' pass splits them)
+WHOLE_MIN_ROWS = 4
 
 
 def _pack(w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2, dw1, db1, dw2, db2, dw3, db3):
@@ -201,53 +203,19 @@ def _inputs(u, noise, N: int, steps: int, U: int, R: int):
     return uu, nn_
 
 
-class _SegmentRoll(torch.autograd.Function):
-    """``h0 (N, H), last0 (N, R), u (N, n-1, U), noise (N, n-1, R)`` and the weights -> ``wins (N, n, wR)``.
+class _Roll(torch.autograd.Function):
+    """``k`` segments of ``per`` windows of a rollout in one forward pass: ``h0 (B, H), last0 (B, R)`` its start,
+    ``u, noise (B, k * per - 1, .)`` and the weights -> ``wins (k * B, per, wR)``, segment-major (:func:`_forward`):
+    the windows of the ``k * B`` segments run from the rollout's own states at their starts, and the truncated
+    gradient -- to the parameters from every segment, to ``h0`` from the first only. ``k = 1``: ``B`` independent
+    segments of ``per`` windows from their starts ``h0`` (:func:`segment_roll`).
 
-    The rollouts (rows) are independent: with ``torch.get_num_threads() > 1`` they are split into
-    contiguous parts of at least :data:`MIN_ROWS_PER_THREAD` rows, each run forward and backward in a
-    thread of its own (the loops release the GIL); the parts' weight gradients are summed."""
-
-    @staticmethod
-    def forward(ctx, h0, last0, u, noise, relative, n, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
-                dw1, db1, dw2, db2, dw3, db3):
-        f32 = np.float32
-        N, H = h0.shape
-        R, U, W = last0.shape[1], u.shape[2], dw3.shape[0]
-        uu, nn_ = _inputs(u, noise, N, max(n - 1, 1), U, R)
-        saved, weights = _pack(w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2, dw1, db1, dw2, db2, dw3, db3)
-        hh0, ll0 = _c(h0), _c(last0)
-
-        def run(lo, hi):
-            wins = np.empty((n, hi - lo, W), f32)
-            acts = _activations(n, hi - lo, H, R, U, zw1.shape[0], dw1.shape[0])
-            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(n), *weights, wins, *acts)
-            return wins, acts
-
-        parts = split_rows(N, torch.get_num_threads(), min_rows=MIN_ROWS_PER_THREAD)
-        with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
-            done = run_split(run, parts)
-        _keep(ctx, relative, R, saved, parts, done, w_ih, w_hh, zw1, zw2)
-        wins = done[0][0] if len(done) == 1 else np.concatenate([w for w, _ in done], axis=1)
-        return torch.from_numpy(wins).transpose(0, 1)
+    The rollouts (rows) are independent: with ``torch.get_num_threads() > 1`` they are split into contiguous parts
+    of at least ``min_rows`` rows, each run forward and backward in a thread of its own (the loops release the
+    GIL); the parts' weight gradients are summed."""
 
     @staticmethod
-    def backward(ctx, dwins):
-        dw = dwins.detach()
-        dh0, grads = _backward_parts(ctx, lambda lo, hi: np.ascontiguousarray(dw[lo:hi].transpose(0, 1).numpy()))
-        dh0 = dh0[0] if len(dh0) == 1 else np.concatenate(dh0, axis=0)
-        return (torch.from_numpy(dh0), None, None, None, None, None, *grads, None, None, None, None, None, None)
-
-
-class _WholeRoll(torch.autograd.Function):
-    """The rollout of ``k`` segments of ``per`` windows in one forward pass: ``h0 (B, H), last0 (B, R)`` its
-    start, ``u, noise (B, k * per - 1, .)`` -> ``wins (k * B, per, wR)``, segment-major, the windows
-    :class:`_SegmentRoll` gives run on the ``k * B`` segments from the rollout's own states at their starts
-    (:func:`_forward`), and the same truncated gradient: to the parameters from every segment, to ``h0``
-    from the first only. The rollouts are split over threads as the segment starts' pass splits them."""
-
-    @staticmethod
-    def forward(ctx, h0, last0, u, noise, relative, per, k, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
+    def forward(ctx, h0, last0, u, noise, relative, per, k, min_rows, w_ih, w_hh, b_ih, b_hh, zw1, zb1, zw2, zb2,
                 dw1, db1, dw2, db2, dw3, db3):
         f32 = np.float32
         B, H = h0.shape
@@ -260,21 +228,22 @@ class _WholeRoll(torch.autograd.Function):
             rows = k * (hi - lo)
             wins = np.empty((per, rows, W), f32)
             acts = _activations(per, rows, H, R, U, zw1.shape[0], dw1.shape[0])
-            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(per), *weights, wins,
-                           *acts)
+            _forward(hh0[lo:hi], ll0[lo:hi], uu[lo:hi], nn_[lo:hi], bool(relative), int(per), *weights, wins, *acts)
             return wins, acts
 
-        parts = split_rows(B, torch.get_num_threads())
-        with one_blas_thread():
+        parts = split_rows(B, torch.get_num_threads(), min_rows=min_rows)
+        with one_blas_thread():      # a second OpenBLAS thread fights torch's pool (and was slower alone)
             done = run_split(run, parts)
         _keep(ctx, relative, R, saved, parts, done, w_ih, w_hh, zw1, zw2)
         ctx.k, ctx.B = k, B
-        # each part's rows are its rollouts segment by segment: to the global segment-major order s * B + b
-        out = np.empty((per, k * B, W), f32)
-        for (lo, hi), (wins, _) in zip(parts, done):
-            m = hi - lo
-            for s in range(k):
-                out[:, s * B + lo:s * B + hi] = wins[:, s * m:(s + 1) * m]
+        if len(done) == 1:
+            out = done[0][0]
+        else:   # each part's rows are its rollouts segment by segment: to the global segment-major order s * B + b
+            out = np.empty((per, k * B, W), f32)
+            for (lo, hi), (wins, _) in zip(parts, done):
+                m = hi - lo
+                for s in range(k):
+                    out[:, s * B + lo:s * B + hi] = wins[:, s * m:(s + 1) * m]
         return torch.from_numpy(out).transpose(0, 1)
 
     @staticmethod
@@ -288,7 +257,7 @@ class _WholeRoll(torch.autograd.Function):
         dh0, grads = _backward_parts(ctx, part_rows)
         first = [d[:hi - lo] for d, (lo, hi) in zip(dh0, ctx.acts)]     # segment 0's rows: the start's gradient
         dh = first[0] if len(first) == 1 else np.concatenate(first, axis=0)
-        return (torch.from_numpy(np.ascontiguousarray(dh)), None, None, None, None, None, None, *grads,
+        return (torch.from_numpy(np.ascontiguousarray(dh)), None, None, None, None, None, None, None, *grads,
                 None, None, None, None, None, None)
 
 
@@ -363,17 +332,21 @@ def whole_applies(emb, decoder, h0, last0, u, noise, *, stride: int, eps) -> boo
     return WHOLE and kernels.enabled and applies(emb, decoder, h0, last0, u, noise, stride=stride, eps=eps)
 
 
+def _parameters(emb, decoder) -> tuple:
+    """The GRU cell's, the z head's and the frozen decoder's weights and biases, in :class:`_Roll`'s order."""
+    r = emb.rnn.rnn
+    (z1, _, z2), (l1, _, l2, _, l3) = emb.z_head.net, decoder.decoder
+    return (r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0, z1.weight, z1.bias, z2.weight, z2.bias,
+            l1.weight, l1.bias, l2.weight, l2.bias, l3.weight, l3.bias)
+
+
 def segment_roll(emb, decoder, h0, last0, u, n: int, *, relative: bool, noise=None) -> torch.Tensor:
     """``emb.roll(h0, last0, u, decoder, n, relative=..., noise=noise)[0]`` (stride 1, mean latent):
     ``h0 (N, H)``, ``last0 (N, R)``, ``u (N, >= n - 1, U)``, ``noise`` like ``u`` with ``R`` channels ->
     the windows ``(N, n, w, R)``, differentiable in ``h0`` and the GRU cell's and z head's parameters."""
-    r = emb.rnn.rnn
-    (z1, _, z2), (l1, _, l2, _, l3) = emb.z_head.net, decoder.decoder
     m = max(n - 1, 0)
-    wins = _SegmentRoll.apply(h0.contiguous(), last0.contiguous(), u[:, :m], None if noise is None else noise[:, :m],
-                              relative, n, r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0,
-                              z1.weight, z1.bias, z2.weight, z2.bias, l1.weight, l1.bias, l2.weight, l2.bias,
-                              l3.weight, l3.bias)
+    wins = _Roll.apply(h0.contiguous(), last0.contiguous(), u[:, :m], None if noise is None else noise[:, :m],
+                       relative, int(n), 1, MIN_ROWS_PER_THREAD, *_parameters(emb, decoder))
     return wins.reshape(wins.shape[0], n, decoder.window, decoder.channels)
 
 
@@ -383,11 +356,7 @@ def whole_roll(emb, decoder, h0, last0, u, per: int, k: int, *, relative: bool, 
     pass over the rollout instead of a pass for the segments' starts and one for the segments (``u``, ``noise``
     ``(B, >= k * per - 1, .)``, the inputs of every fed-back frame); the gradient stops at the segments'
     boundaries, and reaches ``h0`` from the first segment only (as where the later starts are detached)."""
-    r = emb.rnn.rnn
-    (z1, _, z2), (l1, _, l2, _, l3) = emb.z_head.net, decoder.decoder
     m = max(k * per - 1, 0)
-    wins = _WholeRoll.apply(h0.contiguous(), last0.contiguous(), u[:, :m], None if noise is None else noise[:, :m],
-                            relative, int(per), int(k), r.weight_ih_l0, r.weight_hh_l0, r.bias_ih_l0, r.bias_hh_l0,
-                            z1.weight, z1.bias, z2.weight, z2.bias, l1.weight, l1.bias, l2.weight, l2.bias,
-                            l3.weight, l3.bias)
+    wins = _Roll.apply(h0.contiguous(), last0.contiguous(), u[:, :m], None if noise is None else noise[:, :m],
+                       relative, int(per), int(k), WHOLE_MIN_ROWS, *_parameters(emb, decoder))
     return wins.reshape(wins.shape[0], per, decoder.window, decoder.channels)
