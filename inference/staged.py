@@ -18,7 +18,7 @@ import pyro
 import torch
 
 from pgm import EmbodimentMapping, MotionEmbedding, TaskDynamics
-from pgm.clock import clock_features, clock_taus
+from pgm.clock import clock_features
 from pgm.dynamics import select
 from pgm.ops import TORCH
 from recordings import Normaliser
@@ -50,7 +50,7 @@ def stage4_input_dim(v: Variant, human_channels: int) -> int:
     """Channels of stage 4's input ``u``: the stage-4 input's, plus the clock's (:mod:`pgm.clock`)."""
     base = {"dynamics": v.model.d_dim, "human_raw": human_channels, "none": 0,
             "dynamics_pose": v.model.d_dim + human_channels}[v.model.stage4_input]
-    return base + len(clock_taus(v.model.stage4_clock_s, v.rate_hz, v.model.stage4_clock_features))
+    return base + len(v.clock_taus)
 
 
 def build_models(v: Variant, human_channels: int, robot_channels: int) -> Models:
@@ -360,7 +360,7 @@ def _input_dropout(v: Variant, batch: dict) -> tuple[float, torch.Tensor | None]
         return 0.0, None
     U = batch["u"].shape[-1]
     droppable = torch.ones(U, dtype=torch.bool, device=batch["u"].device)
-    droppable[U - len(clock_taus(v.model.stage4_clock_s, v.rate_hz, v.model.stage4_clock_features)):] = False
+    droppable[U - len(v.clock_taus):] = False
     return p, droppable
 
 
@@ -424,7 +424,7 @@ def human_input(v: Variant, models: Models, xh: torch.Tensor, *, scale: bool = F
         loc, sd = torch.cat([loc, xh], -1), torch.cat([sd, torch.ones_like(xh)], -1)
     else:
         loc = sd = xh.new_zeros(xh.shape[:2] + (0,))
-    taus = clock_taus(v.model.stage4_clock_s, v.rate_hz, v.model.stage4_clock_features)
+    taus = v.clock_taus
     if taus:
         B, T = xh.shape[:2]
         frames = (torch.arange(T, dtype=xh.dtype, device=xh.device) - prime).clamp(min=0.0)

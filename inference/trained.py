@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 
 from pgm.chain import Chain
-from pgm.clock import clock_taus
 from pgm.lean import lean
 from pgm.ops import NUMPY, TORCH
 from recordings import InteractionDataset, Recording
@@ -111,8 +110,7 @@ class TrainedRun:
                                           relative=self.variant.model.window_origin == "previous_frame",
                                           human_relative=self.variant.human_origin == "previous_frame",
                                           ops=NUMPY if backend == "numpy" else TORCH,
-                                          clock=clock_taus(self.variant.model.stage4_clock_s, self.variant.rate_hz,
-                                                           self.variant.model.stage4_clock_features))
+                                          clock=self.variant.clock_taus)
         return self._chains[backend]
 
     # ------------------------------------------------------------ members

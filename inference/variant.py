@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping, get_type_hints
 
+from pgm.clock import clock_taus
 from pgm.dynamics import KL_DIRECTIONS
 from pgm.embedding import LIKELIHOODS
 from pgm.embodiment import ROLLOUT_LATENTS, STAGE4_INPUTS, STAGE4_OBJECTIVES
@@ -371,6 +372,12 @@ class Variant:
             raise VariantError("field 'train.stage4.val_objective': \"free_running\" scores the free-running term of "
                                f"model.stage4_objective = \"both\", got {self.model.stage4_objective!r} (\"free_running\" "
                                "validates its rollouts already, \"teacher_forced\" has none)")
+
+    @property
+    def clock_taus(self) -> tuple[float, ...]:
+        """The interaction clock's time constants in frames (``()``: no clock; :func:`pgm.clock.clock_taus` of
+        ``model.stage4_clock_s``, ``rate_hz`` and ``model.stage4_clock_features``)."""
+        return clock_taus(self.model.stage4_clock_s, self.rate_hz, self.model.stage4_clock_features)
 
     @property
     def loop_anchor_frames(self) -> float:
