@@ -13,7 +13,9 @@ seeing only the person (through the tracker's stream) and the simulator's joints
   from the person (open-end DTW, :class:`evaluation.baselines.recognise.GestureRecogniser`);
 * the floors ``hold_first`` (stand still at the first pose) and ``gesture_mean`` (replay the
   per-gesture mean training trajectory; the only method *told the gesture*), and
-  ``gesture_recognised`` (the same playback, the gesture recognised online from the person).
+  ``gesture_recognised`` (the same playback, the gesture recognised online from the person);
+* ``nearest_demo``: the robot of the nearest training demonstrations, replayed from the frame their
+  people have reached (open-end DTW against the training people; not told the gesture).
 
 Per trial (:func:`episode_metrics`): NRMSD of the executed against the recorded joints
 over the whole trial (RMSD / joint range, mean over joints), and after DTW alignment
@@ -49,7 +51,8 @@ from .env import CONTACT_GESTURES, STARTS, HumanRobotEnv
 from .policies import MethodPolicy
 
 SCHEMA = "ibg.closed_loop/1"
-METHODS = ("hme", "raw_hr", "raw_r", "promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised")
+METHODS = ("hme", "raw_hr", "raw_r", "promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised",
+           "nearest_demo")
 
 
 @dataclass

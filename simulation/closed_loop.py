@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.baselines import DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP, RecognisedGestureMean
+from evaluation.baselines import (DTWGaussian, GestureMean, HoldFirstPose, InteractionProMP, NearestDemonstration,
+                                  RecognisedGestureMean)
 from evaluation.evaluate import MODEL_ROLES, averaged_members, fit_comparison_runs, load_runs, load_test_trials
 from recordings import InteractionDataset
 from recordings.atomic import write_text
@@ -29,7 +30,8 @@ from .render import FrameWriter, frame_stride
 LABELS = {"hme": "paper's method (hme)", "raw_hr": "Raw HR", "raw_r": "Raw R", "promp": "interaction ProMP",
           "gaussian": "DTW Gaussian", "hold_first": "hold the first pose (floor)",
           "gesture_mean": "per-gesture mean (floor)",
-          "gesture_recognised": "per-gesture mean of the recognised gesture", "recorded": "recorded robot, replayed",
+          "gesture_recognised": "per-gesture mean of the recognised gesture",
+          "nearest_demo": "nearest 3 demonstrations, replayed from the person's phase", "recorded": "recorded robot, replayed",
           "waiting": "recorded robot, replayed once the person moves (told the answer)"}
 
 
@@ -68,7 +70,7 @@ def build_policies(runs: dict, main, train, *, rate_hz: float, execution: str | 
     baselines = {"promp": lambda: InteractionProMP(refresh=5, condition_robot=False),
                  "gaussian": lambda: DTWGaussian(told_gesture=False),
                  "hold_first": HoldFirstPose, "gesture_mean": GestureMean,
-                 "gesture_recognised": RecognisedGestureMean}
+                 "gesture_recognised": RecognisedGestureMean, "nearest_demo": NearestDemonstration}
     for name, make in baselines.items():
         if name in methods:
             out[name] = MethodPolicy(make().fit(train), representation=rep(), rate_hz=rate_hz,

@@ -104,7 +104,7 @@ def calibrate_task_run(run: Path, data: dict, wanted: bool) -> tuple[bool, str |
 
 
 #: the closed-loop baselines run in the tasks of the paper's method (they do not depend on the variant)
-CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised")
+CLOSED_LOOP_BASELINES = ("promp", "gaussian", "hold_first", "gesture_mean", "gesture_recognised", "nearest_demo")
 
 
 def closed_loop_summary(d: Path, hri_test: str, role: str, trials, seed: int) -> dict:

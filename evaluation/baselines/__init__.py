@@ -5,13 +5,16 @@
 * ``promp``         -- an interaction ProMP per gesture, with phase and gesture estimation;
 * ``hold``, ``const_vel``, ``hold_first`` -- sanity floors;
 * ``gesture_mean``  -- the per-gesture mean trajectory, told the gesture;
-* ``gesture_recognised`` -- the same, the gesture recognised online from the person (not told).
+* ``gesture_recognised`` -- the same, the gesture recognised online from the person (not told);
+* ``nearest_demo``  -- the nearest training demonstrations' robot, replayed from the person's
+  phase (open-end DTW; not told).
 
 ``raw_hr`` and ``raw_r`` are stage-4 variants of the paper's model; they run through the
 same generative chain as the method itself (:class:`evaluation.methods.ModelMethod`).
 """
 from .base import Method, OnlineBaseline
-from .floors import ConstantVelocity, GestureMean, HoldFirstPose, HoldLastPose, RecognisedGestureMean
+from .floors import (ConstantVelocity, GestureMean, HoldFirstPose, HoldLastPose, NearestDemonstration,
+                     RecognisedGestureMean)
 from .gaussian import DTWGaussian, dtw_align
 from .promp import InteractionProMP
 
@@ -19,4 +22,4 @@ BASELINES = {"gaussian": DTWGaussian, "promp": InteractionProMP, "hold": HoldLas
              "const_vel": ConstantVelocity, "hold_first": HoldFirstPose, "gesture_mean": GestureMean}
 
 __all__ = ["BASELINES", "ConstantVelocity", "DTWGaussian", "GestureMean", "HoldFirstPose", "HoldLastPose",
-           "InteractionProMP", "Method", "OnlineBaseline", "RecognisedGestureMean", "dtw_align"]
+           "InteractionProMP", "Method", "NearestDemonstration", "OnlineBaseline", "RecognisedGestureMean", "dtw_align"]

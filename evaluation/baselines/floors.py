@@ -8,7 +8,10 @@
   and blind to the person;
 * ``gesture_recognised`` -- the same playback, not told: the gesture is recognised online from
   the person observed so far (open-end DTW against the training people, as the closed loop's
-  DTW Gaussian and the ProMP recognise it): "recognise, then replay", the classic pipeline.
+  DTW Gaussian and the ProMP recognise it): "recognise, then replay", the classic pipeline;
+* ``nearest_demo`` -- not told either: the robot of the ``k`` training demonstrations whose people
+  best match the person so far (the same open-end DTW), each replayed from the frame its person has
+  reached, averaged: nearest-neighbour imitation with phase estimation, no model.
 """
 from __future__ import annotations
 
@@ -106,3 +109,48 @@ class RecognisedGestureMean(GestureMean):
     def predict(self, horizon, *, samples=0):
         action = self.recogniser.estimate()[0]
         return {"robot": self.trajectory(action, np.arange(self.t, self.t + horizon)), "gesture": action}
+
+
+class NearestDemonstration(OnlineBaseline):
+    """Nearest-neighbour playback with phase estimation, not told the gesture.
+
+    The person's history is matched against every training person by open-end DTW
+    (:class:`~evaluation.baselines.recognise.GestureRecogniser`); the robot of the ``k``
+    nearest demonstrations is replayed from the frame where each one's person is where this
+    person is now (:meth:`~evaluation.baselines.recognise.GestureRecogniser.nearest`), and the
+    ``k`` replays are averaged frame by frame (frames ``f + 1 .. f + horizon`` of a demonstration
+    whose person has reached its frame ``f``) (a demonstration's replay holds its last frame
+    beyond its end). Before it has seen the person it holds the last observed robot pose.
+    ``k = 3`` was chosen on validation splits 100-102 (closed loop, docs/evaluation.md
+    "Nearest demonstrations, replayed"): one demonstration jumps between neighbours.
+
+    Args:
+        k: demonstrations averaged (>= 1).
+        stride: the recogniser's frame stride (4: 10 Hz at 40 Hz).
+    """
+
+    name = "nearest_demo"
+    told_gesture = False
+
+    def __init__(self, *, k: int = 3, stride: int = 4):
+        if isinstance(k, bool) or int(k) != k or k < 1:
+            raise ValueError(f"nearest_demo: k must be a whole number >= 1, got {k!r}")
+        self.k, self.stride = int(k), int(stride)
+
+    def fit(self, train) -> "NearestDemonstration":
+        from .recognise import GestureRecogniser
+
+        self.recogniser = GestureRecogniser(stride=self.stride).fit(train)
+        trials = list(train)
+        self.robots = {i: np.asarray(trials[i].streams["robot"], float) for i in self.recogniser.demo_trials}
+        return self
+
+    def predict(self, horizon, *, samples=0):
+        near = self.recogniser.nearest(self.k)
+        if not near:
+            _, r = self.last_robot()
+            return {"robot": np.repeat(r[None], horizon, 0)}
+        steps = 1 + np.arange(horizon)           # the next frames after the one the person has reached
+        paths = [self.robots[i][np.clip(f + steps, 0, len(self.robots[i]) - 1)] for i, f in near]
+        gesture = self.recogniser.demo_actions[self.recogniser.demo_trials.index(near[0][0])]
+        return {"robot": np.mean(paths, 0), "gesture": gesture}

@@ -73,13 +73,15 @@ class GestureRecogniser:
 
     def fit(self, train) -> "GestureRecogniser":
         """``train``: recordings with ``.action`` and ``.streams[stream] (T, D)``."""
-        seqs, actions = [], []
-        for r in train:
+        seqs, actions, frames, trials = [], [], [], []
+        for i, r in enumerate(train):
             x = np.asarray(r.streams[self.stream], float)
-            x = x[np.all(np.isfinite(x), 1)]
-            if len(x):
-                seqs.append(x)
+            keep = np.flatnonzero(np.all(np.isfinite(x), 1))
+            if len(keep):
+                seqs.append(x[keep])
                 actions.append(r.action)
+                frames.append(keep[::self.stride])
+                trials.append(i)
         if not seqs:
             raise ValueError("the gesture recogniser needs at least one training trial with an observed person")
         allx = np.concatenate(seqs)
@@ -88,6 +90,10 @@ class GestureRecogniser:
         self.demos = np.ascontiguousarray(np.concatenate(sub))
         self.starts = np.concatenate([[0], np.cumsum([len(s) for s in sub])]).astype(np.int64)
         self.demo_actions = actions
+        #: per demonstration: the index of its training trial (in ``train``'s order) and, per strided
+        #: frame, the frame of that trial it is (:meth:`nearest`)
+        self.demo_trials = trials
+        self.demo_frames = frames
         self.actions = sorted(set(actions))
         self.reset()
         return self
@@ -97,6 +103,7 @@ class GestureRecogniser:
         self._row = np.zeros(len(self.demos))
         self._rows = 0           # rows added (observed frames used)
         self._frames = 0         # frames seen, observed or not
+        self._last = -1          # the frame of the last row added
 
     def observe(self, human) -> None:
         """One frame of the person ``(D,)`` in the fitted stream's representation (``None`` or
@@ -112,6 +119,7 @@ class GestureRecogniser:
         _add_row(x / self.scale, self.demos, self.starts, self._row, new, self._rows == 0)
         self._row = new
         self._rows += 1
+        self._last = self._frames - 1
 
     def advance(self, n: int) -> None:
         """``n`` frames pass unobserved."""
@@ -140,3 +148,22 @@ class GestureRecogniser:
         a, b = self.starts[k], self.starts[k + 1]
         j = int(np.argmin(self._row[a:b]))
         return self.demo_actions[k], (j + 1) / (b - a)
+
+    def nearest(self, k: int) -> list[tuple[int, int]]:
+        """The ``k`` nearest demonstrations (cheapest open-end DTW costs, ties in training order) as
+        ``(trial, frame)``: the index of the demonstration's training trial and the frame of it that
+        the person has reached *now* -- the end of the best-matching prefix, plus the frames that
+        passed since the last frame the recogniser used (the person's current frame is matched to
+        that demonstration frame). Empty before any frame of the person."""
+        if int(k) < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        if self._rows == 0:
+            return []
+        order = np.argsort(self._demo_costs(), kind="stable")[:int(k)]
+        since = self._frames - 1 - self._last
+        out = []
+        for d in order:
+            a, b = self.starts[d], self.starts[d + 1]
+            j = int(np.argmin(self._row[a:b]))
+            out.append((self.demo_trials[d], int(self.demo_frames[d][j]) + since))
+        return out

@@ -86,7 +86,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     c = sub.add_parser("closed-loop", help="the closed-loop benchmark on held-out trials",
                        description="Every method (the paper's method, Raw HR, Raw R, the interaction ProMP, the DTW "
-                                   "Gaussian, the floors hold_first, gesture_mean (told the gesture) and gesture_recognised) "
+                                   "Gaussian, the floors hold_first, gesture_mean (told the gesture), gesture_recognised and "
+                                   "nearest_demo) "
                                    "drives the simulated YuMi "
                                    "through the safety filter over every test trial, seeing only the person and the "
                                    "simulator's joints. Writes DIR/closed_loop.json, DIR/table.md, a figure and one "

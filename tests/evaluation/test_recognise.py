@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from evaluation.baselines import InteractionProMP, RecognisedGestureMean
+from evaluation.baselines import InteractionProMP, NearestDemonstration, RecognisedGestureMean
 from evaluation.baselines.recognise import GestureRecogniser
 from recordings import HUMAN_CHANNELS, ROBOT_CHANNELS, Recording
 
@@ -132,6 +132,64 @@ def test_recognised_playback_is_not_told_and_follows_the_person():
     out = gm.predict(5)
     assert out["gesture"] == "rocket"
     np.testing.assert_allclose(out["robot"], bump_r[60:65], atol=1e-6)
+
+
+def test_nearest_names_the_demonstrations_and_the_frame_the_person_reached():
+    rng = np.random.default_rng(2)
+    demos = [_rec(a, rng.standard_normal((int(T), 9)), k=k)
+             for k, (a, T) in enumerate(zip(["hand_wave", "rocket", "rocket"], [40, 52, 36]))]
+    rec = GestureRecogniser(stride=2).fit(demos)
+    assert rec.nearest(2) == []                          # nothing of the person seen yet
+    person = demos[1].streams["human"].astype(float)[:21]   # a prefix of demonstration 1 (frames 0..20)
+    for frame in person:
+        rec.observe(frame)
+    near = rec.nearest(3)
+    assert [t for t, _ in near][0] == 1 and sorted(t for t, _ in near) == [0, 1, 2]
+    assert near[0][1] == 20                              # strided rows at frames 0, 2, .., 20: frame 20 matched
+    rec.observe(person[-1])                              # frame 21 is between the strided rows: one frame later
+    assert rec.nearest(1) == [(1, 21)]
+    rec.advance(3)
+    assert rec.nearest(1) == [(1, 24)]
+    # the frames are each demonstration's own: brute-force open-end DTW names the same minimiser
+    x = person[::2] / rec.scale
+    for t, f in near[1:]:
+        y = demos[t].streams["human"].astype(float)[::2] / rec.scale
+        assert f == 2 * _open_end_dtw(x, y)[1]
+    with pytest.raises(ValueError, match="k must be"):
+        rec.nearest(0)
+
+
+def test_nearest_demonstrations_replay_the_robot_from_the_persons_phase():
+    t = np.linspace(0, 1, 120)[:, None]
+    wave_h, bump_h = np.hstack([np.sin(6 * np.pi * t)] * 9) * 0.2, np.hstack([t] * 9) * 0.4
+    wave_r, bump_r = np.tile(np.linspace(0, 1, 120)[:, None], (1, 7)), np.tile(np.linspace(0, -1, 120)[:, None], (1, 7))
+    slow_h, slow_r = bump_h[::2].repeat(2, 0), bump_r[::2].repeat(2, 0) * 2      # the same person's path, another robot
+    train = [_rec("hand_wave", wave_h, wave_r), _rec("rocket", bump_h, bump_r, k=1), _rec("rocket", slow_h, slow_r, k=2)]
+    nd = NearestDemonstration(k=1, stride=1).fit(train)
+    assert not nd.told_gesture and nd.name == "nearest_demo"
+    nd.reset(action="hand_wave")                         # a label handed in is not used
+    start = np.full(7, 0.3)
+    nd.observe(None, start)                              # no person yet: hold the robot where it is
+    np.testing.assert_array_equal(nd.predict(4)["robot"], np.repeat(start[None], 4, 0))
+    nd.reset()
+    for x, y in zip(bump_h[:60], bump_r[:60]):
+        nd.observe(x, y)
+    out = nd.predict(5)
+    assert out["gesture"] == "rocket"
+    np.testing.assert_allclose(out["robot"], bump_r[60:65], atol=1e-6)    # the nearest one, from frame 60
+    end = nd.predict(80)["robot"]
+    np.testing.assert_allclose(end[-1], bump_r[-1], atol=1e-6)           # beyond its end it holds its last frame
+    both = NearestDemonstration(k=2, stride=1).fit(train)
+    both.reset()
+    for x, y in zip(bump_h[:60], bump_r[:60]):
+        both.observe(x, y)
+    near = both.recogniser.nearest(2)
+    assert [t for t, _ in near] == [1, 2]
+    want = (bump_r[near[0][1] + 1 + np.arange(5)] + slow_r[near[1][1] + 1 + np.arange(5)]) / 2
+    np.testing.assert_allclose(both.predict(5)["robot"], want, atol=1e-6)   # the two replays averaged
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="k must be"):
+            NearestDemonstration(k=bad)
 
 
 def test_the_promp_refuses_an_unknown_recognition():

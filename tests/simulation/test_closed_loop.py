@@ -348,11 +348,11 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
 
     test = save_hri(InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]), tmp_path / "test.npz")
     res = closed_loop([smoke_run], str(test), tmp_path / "cl",
-                      methods=("hme", "hold_first", "gesture_mean", "gesture_recognised"),
+                      methods=("hme", "hold_first", "gesture_mean", "gesture_recognised", "nearest_demo"),
                       fit_missing=False, progress=False, video_fps=4.0)
     data = json.loads((tmp_path / "cl" / "closed_loop.json").read_text())
     assert data["schema"] == "ibg.closed_loop/1"
-    for m in ("hme", "hold_first", "gesture_mean", "gesture_recognised"):
+    for m in ("hme", "hold_first", "gesture_mean", "gesture_recognised", "nearest_demo"):
         for s in ("recorded", "home"):
             e = data["methods"][m][s]
             assert {"nrmsd_mean", "nrmsd_dtw_mean", "nrmsd_wrapped_mean", "position_clamps", "safety_interventions", "contact_rate",
@@ -360,7 +360,7 @@ def test_benchmark_end_to_end(smoke_run, tmp_path):
                     "per_trial"} <= set(e)
             assert isinstance(e["position_clamps"], int) and len(e["per_trial"]) == 2
     assert data["told_gesture"] == {"hme": False, "hold_first": False, "gesture_mean": True,
-                                    "gesture_recognised": False}
+                                    "gesture_recognised": False, "nearest_demo": False}
     assert data["latency_ms"]["p50"] <= data["latency_ms"]["p99"]
     # the floor is what it says: the first pose held, scored against the recorded robot
     rec = InteractionDataset(list(synth_human_robot(seed=31, scale=0.1))[:2]).resample(40.0)

@@ -42,7 +42,7 @@ def test_sweep_runs_and_restarts(ray_local, tmp_path):
     assert data["reference"] == "smoke" and data["paired_tests"]
     cl = data["closed_loop"]
     assert set(cl["nrmsd_mean"]) == {"smoke", "smoke[jsd_weight=0.0]", "promp", "gaussian", "hold_first",
-                                     "gesture_mean", "gesture_recognised"}
+                                     "gesture_mean", "gesture_recognised", "nearest_demo"}
     assert cl["nrmsd_mean"]["smoke"]["home"]["mean"] > 0
     assert cl["nrmsd_mean"]["hold_first"]["recorded"]["n"] == 1     # one seed; one trial: no paired test possible
     assert "Closed loop" in (tmp_path / "table.md").read_text()
