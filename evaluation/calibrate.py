@@ -24,7 +24,8 @@ import numpy as np
 
 from inference.calibration import CALIBRATIONS, fit_residual, fit_spread
 from inference.checkpoint import RunError
-from inference.crossfit import FOLD_FRACTION, calibration_fold, calibration_fold_k, calibration_folds, needs_fold
+from inference.crossfit import (FOLD_FRACTION, calibration_fold, calibration_fold_k, calibration_folds,
+                                ensemble_fold_trials, needs_fold)
 from inference.trained import load_run
 
 from .protocol import ProtocolSpec, run_protocols
@@ -49,12 +50,19 @@ STEP_QUANTILES_LOOP = False
 POOL_MEMBERS = False
 #: ... and for the closed loop's calibration, where it was not measured
 POOL_MEMBERS_LOOP = False
+#: ... and ``ensemble``: an ensemble run whose predictive is centred on the members' mean is also calibrated on the
+#: errors of that mean (RUN/calibration_ensemble.json), on trials held out of every member's stage 4 (a fold
+#: ensemble, inference.crossfit.ensemble_fold; or the ``hri`` trials): chosen on validation splits open loop
+#: (docs/evaluation.md "Calibrated on the ensemble's own errors") ...
+ENSEMBLE = True
+#: ... and for the closed loop's calibration, where it was not measured
+ENSEMBLE_LOOP = False
 
 
 def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "residual", samples: int = 50,
                   every: int = 5, smooth: int = 1, seed: int = 0, progress: bool = True, collect=None,
                   heteroscedastic: bool | None = None, step_quantiles: bool | None = None,
-                  pool_members: bool | None = None, folds: int = 1):
+                  pool_members: bool | None = None, folds: int = 1, ensemble: bool | None = None):
     """Fit and store ``RUN/calibration.json``; returns the calibration.
 
     ``hri``: trials to calibrate on instead of the stored validation trials (a path or
@@ -74,7 +82,10 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
     model is fitted on every member's futures together (each member's errors on its own validation
     trials: K times the futures for one shared model) and stored in every member. A fit that holds no validation
     trials (``data.val_fraction = 0``) and no ``hri`` is cross-fitted (:mod:`inference.crossfit`): one fold
-    holding out 20 % of its trials (``folds = 1``) or ``folds`` folds that hold every trial out once."""
+    holding out 20 % of its trials (``folds = 1``) or ``folds`` folds that hold every trial out once.
+    ``ensemble`` (default :data:`ENSEMBLE`, :data:`ENSEMBLE_LOOP` with ``collect``; only for an ensemble run whose
+    ``members_predictive`` is ``"centred"``): after the members, the ensemble's centred predictive is calibrated on
+    its own mean's errors (:func:`calibrate_ensemble`)."""
     if samples < 2:
         raise ValueError(f"samples must be >= 2 to calibrate a spread, got {samples}")
     if method not in CALIBRATIONS:
@@ -106,13 +117,95 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
             say(f"member {i + 1} of {len(members)}: {m.path}")
         return _collect(m, **gather)
 
+    asked = ensemble
+    if ensemble is None:
+        ensemble = (ENSEMBLE_LOOP if loop else ENSEMBLE) and method == "residual"
+    if ensemble and loop:
+        raise ValueError("the ensemble's own calibration (--ensemble) is fitted open loop only; with --loop use "
+                         "--no-ensemble")
     if not (pool_members and len(members) > 1):      # each its own error model; member 0's is returned
-        return [_fit_and_save(m, *futures(i, m), **fit) for i, m in enumerate(members)][0]
-    gathered = [futures(i, m) for i, m in enumerate(members)]
-    args, info = _pooled([g[0] for g in gathered], [g[1] for g in gathered], [m.path for m in members])
-    cal = _fit_and_save(members[0], args, info, **fit)
-    for m in members[1:]:       # the same model in every member
-        say(f"wrote {cal.save(m.path, loop=loop)} (the pooled calibration)")
+        cal = [_fit_and_save(m, *futures(i, m), **fit) for i, m in enumerate(members)][0]
+    else:
+        gathered = [futures(i, m) for i, m in enumerate(members)]
+        args, info = _pooled([g[0] for g in gathered], [g[1] for g in gathered], [m.path for m in members])
+        cal = _fit_and_save(members[0], args, info, **fit)
+        for m in members[1:]:       # the same model in every member
+            say(f"wrote {cal.save(m.path, loop=loop)} (the pooled calibration)")
+    if ensemble and ensemble_eligible(tr):
+        if hri is None and not ensemble_fold_trials(tr.path)[1] and asked is None:    # the default, where it cannot
+            say(f"the ensemble's own calibration skipped: the run's {len(ensemble_fold_trials(tr.path)[0])} trials "
+                "are too few to hold some out of every member (the members' calibrations apply)")
+            return cal
+        calibrate_ensemble(tr, hri=hri, samples=samples, every=every, seed=seed, progress=progress, method=method,
+                           heteroscedastic=heteroscedastic, step_quantiles=step_quantiles)
+    return cal
+
+
+def ensemble_eligible(tr) -> bool:
+    """Whether the trained run ``tr`` is an ensemble whose predictive is centred on its members' mean (the predictive
+    :func:`calibrate_ensemble` calibrates)."""
+    return bool(tr.is_ensemble) and getattr(tr.variant, "members_predictive", "mixture") == "centred"
+
+
+def calibrate_ensemble(tr, *, hri: str | None = None, samples: int = 50, every: int = 5, seed: int = 0,
+                       progress: bool = True, method: str = "residual", heteroscedastic: bool = HETEROSCEDASTIC,
+                       step_quantiles: bool = STEP_QUANTILES):
+    """Fit and store ``RUN/calibration_ensemble.json`` for the ensemble run ``tr`` (:func:`ensemble_eligible`): the
+    residual error model of :func:`inference.calibration.fit_residual` fitted on the errors of the ensemble's mean,
+    its draws the members' raw draws centred on that mean (``samples`` in all), at anchors every ``every`` frames of
+    trials no member's stage 4 saw -- the ``hri`` trials, else the fold ensemble's held-out trials
+    (:func:`inference.crossfit.ensemble_fold`, its members refitted in worker processes where complete folds are not
+    there to reuse). Returns the calibration."""
+    from inference.calibration import save_ensemble_calibration
+    from inference.crossfit import ensemble_fold, ensemble_fold_dirs
+    from inference.ensemble import ensemble_of_runs
+
+    if method != "residual":
+        raise ValueError(f"the ensemble's calibration is a residual error model; method {method!r} has none "
+                         "(use --method residual, or --no-ensemble)")
+    if not ensemble_eligible(tr):
+        raise ValueError(f"{tr.path}: not an ensemble run whose predictive is centred on its members' mean "
+                         "(members > 1, members_predictive = \"centred\")")
+    say = print if progress else (lambda *a, **k: None)
+    if hri is not None:
+        from .evaluate import load_test_trials
+        rep, _ = load_test_trials(hri, tr.variant, run=tr, seed_offset=20011)
+        runs, trials = tr.member_runs, list(rep)
+        where, source = f"the ensemble's errors on the trials of {hri}", str(hri)
+    else:
+        from inference.workers import resolve_workers, run_in_workers
+        K = len(tr.member_runs)
+        _, trials, _ = ensemble_fold_trials(tr.path)
+        if not trials:
+            raise RunError(f"the run's trials are too few to hold some of each gesture out of every member for the "
+                           "ensemble's calibration; name held-out trials with --hri, or --no-ensemble",
+                           source=str(tr.path / "hri_train.npz"))
+        say(f"the ensemble's calibration: {K} fold members, stage 4 refitted without {len(trials)} trials held out "
+            f"of every member ({FOLD_FRACTION:.0%})")
+        calls = [(tr.path, i) for i in range(K)]
+        n = resolve_workers("auto", K)
+        if n > 1:
+            run_in_workers(ensemble_fold, calls, n,
+                           on_done=lambda i, _r, sec, _p: say(f"  fold member {i + 1} of {K}: {sec:.0f} s"))
+        dirs = [ensemble_fold(*c, progress=False) for c in calls]       # built above, or here one by one
+        runs = [load_run(d) for d in dirs]
+        where = (f"the fold ensemble's errors on the trials it held out ({', '.join(map(str, ensemble_fold_dirs(tr.path)))}"
+                 f": every member's stages 1-3, stage 4 refitted on the other {1 - FOLD_FRACTION:.0%})")
+        source = str(dirs[0] / "hri_val.npz")
+    pred = ensemble_of_runs(runs, predictor=lambda r: r.predictor(calibration=None), name=tr.role)
+    spec = ProtocolSpec(every=every, horizon=tr.variant.horizon, samples=samples, seed=seed)
+    c = run_protocols([pred], trials, spec, protocols=("anchors",))["anchors"][pred.name]
+    if c.cat("robot_samples") is None:
+        raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon", source=source)
+    info = {"fitted_on": where, "trials": [str(r.trial) for r in trials], "every": every, "seed": seed,
+            "predictive": tr.variant.model.predictive, "setting": "open_loop", "ensemble": len(runs),
+            "members_predictive": "centred"}
+    cal = fit_residual(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"), info=info,
+                       heteroscedastic=heteroscedastic, step_quantiles=step_quantiles)
+    path = save_ensemble_calibration(cal, tr.path)
+    sd = np.sqrt(np.einsum("jhk,jhk->jh", cal.chol, cal.chol))
+    say(f"wrote {path}: the ensemble mean's error model, std step 1 {sd[:, 0].mean():.3f} rad, step {sd.shape[1]} "
+        f"{sd[:, -1].mean():.3f} rad (mean over joints)")
     return cal
 
 
@@ -129,6 +222,9 @@ def settings_of(run: str | Path, *, loop: bool = False) -> dict | None:
     out = {"method": d.get("method", "scale"), "samples": int(d.get("samples", 50)), "every": int(d.get("every", 5)),
            "seed": int(d.get("seed", 0)), "hri": d.get("hri"), "pool_members": "pooled_members" in d,
            "folds": len(d["folds"]) if isinstance(d.get("folds"), list) else 1}
+    if not loop:        # calibrated on the ensemble's own errors too (or, for a single fit, the default)
+        from inference.calibration import ENSEMBLE_FILE
+        out["ensemble"] = out["method"] == "residual" and ((Path(run) / ENSEMBLE_FILE).exists() or ENSEMBLE)
     if out["method"] == "scale":
         out["smooth"] = int(d.get("smooth_steps", 1))
     else:
@@ -138,11 +234,16 @@ def settings_of(run: str | Path, *, loop: bool = False) -> dict | None:
 
 def is_calibrated(run: str | Path) -> bool:
     """True where every fit of ``run`` (each member of an ensemble) holds a calibration fitted for its
-    present stage 4 (:func:`inference.calibration.is_current`)."""
-    from inference.calibration import is_current
+    present stage 4 (:func:`inference.calibration.is_current`), and where the run holds the ensemble's own
+    calibration (``RUN/calibration_ensemble.json``), that one is current too."""
+    from inference.calibration import ensemble_is_current, is_current
     from inference.checkpoint import read_config
     from inference.shared_stages import fit_dirs
-    return all(is_current(d) for d in fit_dirs(run, read_config(Path(run)).members))     # the members' count alone
+    from inference.calibration import ENSEMBLE_FILE
+    v = read_config(Path(run))
+    if not all(is_current(d) for d in fit_dirs(run, v.members)):     # the members' count alone
+        return False
+    return ensemble_is_current(run) if (Path(run) / ENSEMBLE_FILE).exists() else True
 
 
 def ensure_calibrated(run: str | Path, *, like: str | Path | None = None, hri: str | None = None,

@@ -262,7 +262,10 @@ def setup(runs: list[str | Path], hri: str, out: Path, *, fit_missing: bool = Tr
             return run.predictor()
         from inference.ensemble import ensemble_of_runs
 
-        return ensemble_of_runs(members, predictor=lambda r: r.predictor())
+        ens = ensemble_of_runs(members, predictor=lambda r: r.predictor())
+        if not average_runs and ens.predictive == "centred":     # the run's own ensemble: its own calibration too
+            ens.calibration = main.ensemble_calibration
+        return ens
 
     methods = [predictor(by_role[role]) for role in MODEL_ROLES if role in by_role]
     if main.role not in MODEL_ROLES:

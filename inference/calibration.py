@@ -28,6 +28,15 @@ applies it to ``robot_samples`` and returns the model's own as ``robot_samples_r
 names the stage 4 it was fitted for (``stage4_sha256``, the SHA-256 of ``RUN/stage4.pt``): a
 calibration whose stage 4 has since been refitted describes another model's errors and is
 refused when loaded (:func:`load_calibration`; :func:`is_current` tells without raising).
+
+An ensemble run whose predictive is centred on the members' mean (``members_predictive =
+"centred"``) can hold one more, ``RUN/calibration_ensemble.json`` (:data:`ENSEMBLE_FILE`): a
+residual error model fitted on the errors of the *ensemble's* mean, which errs less than any
+member's, on trials that no member's stage 4 saw (a fold ensemble, :mod:`inference.crossfit`).
+The run's :class:`~inference.ensemble.EnsemblePredictor` then applies it to the members' raw
+draws centred on their mean, in place of the members' own calibrations (which still shape each
+member's sampled paths). It names every member's stage 4 (a list of digests) and is refused,
+as a member's is, once any of them is refitted (:func:`load_ensemble_calibration`).
 """
 from __future__ import annotations
 
@@ -45,6 +54,8 @@ FILE = "calibration.json"
 LOOP_FILE = "calibration_loop.json"
 #: the field naming the stage 4 a calibration was fitted for
 DIGEST_FIELD = "stage4_sha256"
+#: an ensemble run's calibration of its centred predictive, on the ensemble mean's own errors (module doc)
+ENSEMBLE_FILE = "calibration_ensemble.json"
 
 
 def stage4_digest(run: str | Path) -> str | None:
@@ -203,6 +214,49 @@ def calibration_from_dict(d: dict, *, source: str = "<dict>"):
         raise RunError(f"unknown calibration method {method!r}; known: {sorted(CALIBRATIONS)}", source=source,
                        field="method")
     return CALIBRATIONS[method].from_dict(d, source=source)
+
+
+def members_digests(run: str | Path) -> list:
+    """The SHA-256 of every member's ``stage4.pt`` of an ensemble run (member 0 the run itself)."""
+    from .checkpoint import read_config
+    from .shared_stages import fit_dirs
+    return [stage4_digest(d) for d in fit_dirs(run, read_config(Path(run)).members)]
+
+
+def save_ensemble_calibration(cal, run: str | Path) -> Path:
+    """Write ``cal`` as ``RUN/calibration_ensemble.json`` whole, naming every member's present stage 4."""
+    from recordings.atomic import write_text
+    d = cal.to_dict()
+    d[DIGEST_FIELD] = members_digests(run)
+    path = Path(run) / ENSEMBLE_FILE
+    write_text(path, json.dumps(d, indent=1))
+    return path
+
+
+def load_ensemble_calibration(run: str | Path):
+    """``RUN/calibration_ensemble.json`` or None where the run holds none; refused (naming the file) where it is not
+    JSON, of an unknown kind, or fitted for members' stage 4s other than the run's present ones."""
+    from .checkpoint import RunError
+    path = Path(run) / ENSEMBLE_FILE
+    if not path.exists():
+        return None
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RunError(f"not valid JSON ({e}); run `ibg calibrate` again or delete it", source=str(path)) from None
+    if isinstance(d, dict) and d.get(DIGEST_FIELD) != members_digests(run):
+        raise RunError("fitted for other members' stage 4 than the run's (a member was refitted after `ibg calibrate`); "
+                       "run `ibg calibrate` again or delete the file", source=str(path), field=DIGEST_FIELD)
+    return calibration_from_dict(d, source=str(path))
+
+
+def ensemble_is_current(run: str | Path) -> bool:
+    """True where ``run`` holds an ensemble calibration that loads (:func:`load_ensemble_calibration`)."""
+    from .checkpoint import RunError
+    try:
+        return load_ensemble_calibration(run) is not None
+    except RunError:
+        return False
 
 
 def calibration_path(run: str | Path, *, loop: bool = False) -> Path:

@@ -27,6 +27,15 @@ With ``folds = K >= 2`` (:func:`calibration_folds`) the trials are instead parti
 gesture, into ``K`` parts and ``K`` fold runs are fitted (``RUN/calibration_folds/<K>/<k>/``), fold ``k``
 holding out part ``k``: every training trial is held out once, so the calibration is fitted on errors
 on all of them (``K`` times the stage-4 fits; a gesture with a single trial is never held out).
+
+**An ensemble's fold** (:func:`ensemble_fold`): the members of an ensemble run each hold out their own
+validation trials, so no trial is unseen by every member, and the ensemble's mean -- what the robot is
+commanded, and what the centred predictive scatters around -- has no errors on unseen trials to calibrate
+on. The ensemble fold holds out one ``fraction`` of the trials the run was given (member 0's stored
+training and validation trials together, stratified by gesture, the run's seed) from *every* member: member
+``i``'s fold (``RUN/calibration_ensemble_fold/<i>/``) is its stages 1-3 copied and its stage 4 refitted on
+the rest, as above. The fold members' ensemble errs on the held-out trials as the run's ensemble would on
+trials it never saw (with a fifth fewer trials for stage 4: conservatively).
 """
 from __future__ import annotations
 
@@ -47,6 +56,8 @@ from .variant import dump_variant
 FOLD_DIR = "calibration_fold"
 #: where its K-fold calibration runs live (``RUN/calibration_folds/<K>/<k>/``)
 FOLDS_DIR = "calibration_folds"
+#: where an ensemble run's fold members live (``RUN/calibration_ensemble_fold/<i>/``)
+ENSEMBLE_FOLD_DIR = "calibration_ensemble_fold"
 #: the share of the run's training trials the fold holds out (what ``data.val_fraction = 0.2`` holds out)
 FOLD_FRACTION = 0.2
 
@@ -143,17 +154,69 @@ def _complete(run: Path, out: Path, meta: dict) -> bool:
     return all(info.get(key) == val for key, val in meta.items()) and ckpt.read_config(out) == v
 
 
+def ensemble_fold_trials(run: str | Path, *, fraction: float = FOLD_FRACTION) -> tuple[list, list, list[int]]:
+    """``(kept, held, positions)``: the trials an ensemble run was given (member 0's stored training trials, then
+    its validation trials, in the run's representation), split stratified by gesture with the run's seed into the
+    ``1 - fraction`` every fold member fits and the ``fraction`` held out of all of them (module doc); ``positions``:
+    the held-out trials' positions in that list."""
+    from .run import load_run_trials
+
+    run = Path(run)
+    if not 0.0 < fraction < 1.0:
+        raise ValueError(f"fraction must lie in (0, 1), got {fraction}")
+    trials = [dataclasses.replace(r, trial=i)           # numbered as one list (each file numbers its own from 0)
+              for i, r in enumerate(list(load_run_trials(run, "train")) + list(load_run_trials(run, "val")))]
+    sp = InteractionDataset(trials, name="run").split(test=0.0, val=fraction, seed=ckpt.read_config(run).seed)
+    hold = sorted(int(r.trial) for r in sp.val)
+    return [r for i, r in enumerate(trials) if i not in set(hold)], [trials[i] for i in hold], hold
+
+
+def ensemble_fold(run: str | Path, member: int, *, fraction: float = FOLD_FRACTION, progress: bool = False) -> Path:
+    """Member ``member``'s fold of the ensemble run ``run`` (module doc): its stages 1-3 copied, stage 4 refitted on
+    the trials :func:`ensemble_fold_trials` keeps; reused where complete. Returns its directory (a single fit)."""
+    from .shared_stages import fit_dirs
+
+    run = Path(run)
+    dirs = fit_dirs(run, ckpt.read_config(run).members)
+    if not 0 <= int(member) < len(dirs):
+        raise ValueError(f"member must be in 0..{len(dirs) - 1}, got {member}")
+    src, out = dirs[int(member)], run / ENSEMBLE_FOLD_DIR / str(int(member))
+    kept, held, pos = ensemble_fold_trials(run, fraction=fraction)
+    meta = {"fraction": fraction, "ensemble_member": int(member), "held_out_of_run": pos}
+    if _complete(src, out, meta):
+        return out
+    return _build_from(src, out, kept, held, meta, progress=progress,
+                       held_note="positions of the held-out trials among the run's stored training trials followed "
+                                 "by its validation trials (member 0's RUN/hri_train.npz, RUN/hri_val.npz)")
+
+
+def ensemble_fold_dirs(run: str | Path) -> list[Path]:
+    """Where an ensemble run's fold members live (complete or not)."""
+    return [Path(run) / ENSEMBLE_FOLD_DIR / str(i) for i in range(ckpt.read_config(Path(run)).members)]
+
+
 def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool) -> Path:
     """The fold run in ``out`` holding out the run's stored training trials at positions ``held``."""
-    from .run import load_run_trials, stored_keys, stored_prepared
+    from .run import load_run_trials
+
+    trials = list(load_run_trials(run, "train"))
+    hold = set(held)
+    return _build_from(run, out, [r for i, r in enumerate(trials) if i not in hold],
+                       [r for i, r in enumerate(trials) if i in hold], {**meta, "held_out": sorted(hold)},
+                       progress=progress)
+
+
+def _build_from(run: Path, out: Path, kept: list, out_trials: list, meta: dict, *, progress: bool,
+                held_note: str = "positions of the held-out trials in the run's RUN/hri_train.npz (as load_run_trials "
+                                 "numbers them)") -> Path:
+    """The fold run in ``out``: ``run``'s stages 1-3, stage 4 refitted on ``kept``, ``out_trials`` stored as its
+    validation trials (both in the run's representation)."""
+    from .run import stored_keys, stored_prepared
     from .shared_stages import copy_stages_1_3
     from .staged import train_stages
 
     v = dataclasses.replace(ckpt.read_config(run), members=1)
-    trials = list(load_run_trials(run, "train"))
-    hold = set(held)
-    kept = [r for i, r in enumerate(trials) if i not in hold]
-    out_trials = [r for i, r in enumerate(trials) if i in hold]
+    trials = kept + out_trials
     if not out_trials:
         raise ckpt.RunError(f"the run's {len(trials)} training trials are too few to hold some of each gesture "
                             "out for a calibration fold; name held-out trials with --hri",
@@ -178,8 +241,7 @@ def _build(run: Path, out: Path, held: list[int], meta: dict, *, progress: bool)
     data = stored_prepared(run, v, train=fold_train, val=InteractionDataset([], name="(fold: none)"))
     train_stages(v, data, tmp, stages=[4], progress=progress)
     (tmp / "fold.json").write_text(json.dumps({
-        **meta, "of": str(run), "held_out": sorted(hold),
-        "held_out_note": "positions of the held-out trials in the run's RUN/hri_train.npz (as load_run_trials numbers them)",
+        **meta, "of": str(run), "held_out_note": held_note,
         "note": "stages 1-3 copied from the run; stage 4 refitted on the other trials (inference.crossfit)"}, indent=1))
     tmp.rename(out)
     return out

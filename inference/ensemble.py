@@ -19,7 +19,10 @@ every member filter the same frames, and predicts
   the member's own (``x - mean_i + mean``): the members' (calibrated) spreads around the mean the
   robot is commanded, without the spread between the members' means, which the mixture adds on
   top of spreads each fitted to its member's own errors. The sampled command paths of
-  :meth:`EnsemblePredictor.next_window` stay the members' own.
+  :meth:`EnsemblePredictor.next_window` stay the members' own. Where the run holds a calibration
+  of the ensemble itself (:attr:`EnsemblePredictor.calibration`, ``RUN/calibration_ensemble.json``:
+  an error model of the ensemble mean's own errors), the centred ``robot_samples`` are that model
+  applied to the members' raw draws centred on the mean (``robot_samples_raw``).
 
 The members must share the window; :func:`check_compatible` also checks that the runs share
 the rate, the human representation and the robot's joint ranges. Every member is told
@@ -62,6 +65,11 @@ class EnsemblePredictor:
         if predictive not in self.PREDICTIVES:
             raise ValueError(f"predictive must be one of {self.PREDICTIVES}, got {predictive!r}")
         self.predictive = predictive
+        #: a post-hoc calibration of the centred predictive on the ensemble mean's own errors
+        #: (``RUN/calibration_ensemble.json``; set by :meth:`inference.trained.TrainedRun.predictor`): applied to the
+        #: members' raw draws centred on their mean, in place of the members' calibrated draws (``robot_samples``)
+        self.calibration = None
+        self._cal_rng = np.random.default_rng(104729)
         from .winding import unwound
         # members of runs fitted in one winding of the wrist (data.robot_turns = "home") act unwrapped
         # behind the ensemble's one Winding (self.winding; None: the joints as recorded)
@@ -103,6 +111,8 @@ class EnsemblePredictor:
             self.winding.reset()
         for i, m in enumerate(self.members):
             m.reset(action=action, seed=None if seed is None else int(seed) + 1009 * i)
+        if seed is not None:
+            self._cal_rng = np.random.default_rng(int(seed) + 104729)
         if self.stacked is not None:
             self.stacked.reset()
         self._synced = True
@@ -189,6 +199,10 @@ class EnsemblePredictor:
                     else:
                         parts = [o[key] for o in drawn]
                     out[key] = np.concatenate(parts, axis=0)
+            if self.calibration is not None and self.predictive == "centred" and "robot_samples" in out:
+                raw = out.get("robot_samples_raw", out["robot_samples"])
+                out["robot_samples_raw"] = raw
+                out["robot_samples"] = self.calibration.apply(raw, rng=self._cal_rng)
         return out
 
     def _next_window(self, *, samples: int = 0, path: int | None = None) -> np.ndarray:

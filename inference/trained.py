@@ -84,6 +84,16 @@ class TrainedRun:
         return self._calibration
 
     @property
+    def ensemble_calibration(self):
+        """An ensemble run's calibration of its centred predictive on its own mean's errors
+        (``RUN/calibration_ensemble.json``, ``ibg calibrate``; :mod:`inference.calibration`), or None."""
+        if not hasattr(self, "_ensemble_calibration"):
+            from .calibration import load_ensemble_calibration
+            self._ensemble_calibration = (load_ensemble_calibration(self.path)
+                                          if self.path is not None and self.is_ensemble else None)
+        return self._ensemble_calibration
+
+    @property
     def loop_calibration(self):
         """The closed loop's calibration (``RUN/calibration_loop.json``, ``ibg calibrate --loop``), or None."""
         if not hasattr(self, "_loop_calibration"):
@@ -150,15 +160,20 @@ class TrainedRun:
         the rollout stride, anchoring and predictive default to the variant's, and the
         run's calibration (if any) is applied (``calibration=None``: the model's own).
         An ensemble run (``members = K``) gives the :class:`~inference.ensemble.EnsemblePredictor`
-        of its members' predictors, each with its own calibration (or none, ``calibration=None``)."""
+        of its members' predictors, each with its own calibration (or none, ``calibration=None``), and with
+        its predictive centred, the ensemble's own calibration where the run holds one
+        (``RUN/calibration_ensemble.json``, :attr:`ensemble_calibration`)."""
         if self.is_ensemble:
             if kwargs.get("calibration", False) not in (False, None):
                 raise ValueError("an ensemble run's members carry their own calibrations: pass calibration=None "
                                  "or none; or build the members' predictors from run.member_runs")
             from .ensemble import ensemble_of_runs
 
-            return ensemble_of_runs(self.member_runs, predictor=lambda r: r.predictor(backend=backend, **kwargs),
-                                    name=self.role)
+            ens = ensemble_of_runs(self.member_runs, predictor=lambda r: r.predictor(backend=backend, **kwargs),
+                                   name=self.role)
+            if "calibration" not in kwargs and ens.predictive == "centred":    # the ensemble's own, where it holds one
+                ens.calibration = self.ensemble_calibration
+            return ens
         hn, rn = self.norms["human"], self.norms["robot"]
         kwargs.setdefault("stride", self.variant.model.rollout_stride or None)
         kwargs.setdefault("robot_stride", self.variant.model.robot_rollout_stride or None)

@@ -42,6 +42,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a run without validation trials (data.val_fraction = 0): 1 (default) cross-fits one fold "
                         "holding out 20 %% of its trials; K >= 2 fits K folds that hold every trial out once "
                         "(K stage-4 fits per member; RUN/calibration_folds/K/)")
+    p.add_argument("--ensemble", action=argparse.BooleanOptionalAction, default=None,
+                   help="an ensemble run whose predictive is centred on its members' mean: also fit an error model on "
+                        "the errors of that mean (RUN/calibration_ensemble.json), on trials held out of every member's "
+                        "stage 4 (a fold ensemble: each member's stage 4 refitted on 80 %% of the run's trials, "
+                        "RUN/calibration_ensemble_fold/; or the --hri trials); evaluate and ppc apply it to the centred "
+                        "draws (default: evaluation.calibrate.ENSEMBLE with the residual method, ENSEMBLE_LOOP with "
+                        "--loop)")
     p.add_argument("--samples", type=int, default=50, help="samples per anchor (default 50)")
     p.add_argument("--every", type=int, default=5, help="anchor spacing in frames (default 5)")
     p.add_argument("--smooth", type=int, default=1, help="moving average of the scales over steps (default 1: none; chosen by benchmarks/calibration.py on validation trials)")
@@ -65,7 +72,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         calibrate_run(args.run, hri=args.hri, method=args.method, samples=args.samples, every=args.every,
                       smooth=args.smooth, seed=args.seed, progress=not args.quiet, collect=collect,
                       heteroscedastic=args.heteroscedastic, step_quantiles=args.step_quantiles,
-                      pool_members=args.pool_members, folds=args.folds)
+                      pool_members=args.pool_members, folds=args.folds, ensemble=args.ensemble)
     except ValueError as e:         # options that do not go together, a bad --samples: said, nothing written
         print(f"ibg calibrate: error: {e}", file=sys.stderr)
         return 2

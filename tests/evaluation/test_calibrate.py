@@ -136,7 +136,7 @@ def test_a_calibration_names_its_stage_4_and_is_refused_once_stage_4_changes(tmp
     assert DIGEST_FIELD not in load_run(run).calibration.info       # a file field, not part of the model
     # the options read back are the ones given
     assert settings_of(run) == {"method": "scale", "samples": 4, "every": 40, "seed": 0, "hri": "synthetic",
-                                "pool_members": False, "folds": 1, "smooth": 3}
+                                "pool_members": False, "folds": 1, "ensemble": False, "smooth": 3}
     # another run calibrated as this one is: the same options, its own stage 4 named
     other = tmp_path / "other"
     shutil.copytree(smoke_run, other)

@@ -289,3 +289,106 @@ def test_a_pooled_calibration_is_one_error_model_from_every_members_futures(ense
     C.calibrate_run(run, pool_members=False, **kw)          # each member its own again: the two differ
     own = [load_calibration(d).chol for d in (run, member_dir(run, 1))]
     assert not np.allclose(own[0], own[1])
+
+
+@pytest.fixture(scope="module")
+def larger_ensemble_run(tmp_path_factory):
+    """:func:`ensemble_run` on a little more synthetic data (9 HRI trials, as tests/inference/test_crossfit.py's)."""
+    d = tmp_path_factory.mktemp("members9")
+    cfg = d / "two.toml"
+    cfg.write_text(f'base = "{ROOT / "configs" / "smoke.toml"}"\nmembers = 2\n[data]\nsynthetic_scale = 0.25\n'
+                   "[train]\nsteps = 6\neval_every = 3\n[train.stage2]\nsteps = 6\neval_every = 3\n"
+                   "[train.stage4]\nsteps = 6\neval_every = 3\n")
+    run = d / "run"
+    train_run(load_variant(cfg), run, hhi="synthetic", hri="synthetic", progress=False)
+    return run
+
+
+def test_the_ensemble_is_calibrated_on_its_own_means_errors_on_trials_no_member_fitted(larger_ensemble_run, ensemble_run,
+                                                                                       tmp_path):
+    """``ensemble`` (the default for a centred ensemble): a fold ensemble -- every member's stages 1-3, its stage 4
+    refitted without the same held-out trials -- predicts those trials, and the error model of its mean is stored as
+    RUN/calibration_ensemble.json naming every member's stage 4; the run's predictor applies it to the centred raw
+    draws (the mean unchanged), refuses it once a member is refitted, and ``ensemble=False`` fits none."""
+    import torch
+
+    from evaluation import calibrate as C
+    from inference import checkpoint as ckpt
+    from inference.calibration import DIGEST_FIELD, ENSEMBLE_FILE, fit_residual, stage4_digest
+    from inference.crossfit import ENSEMBLE_FOLD_DIR, ensemble_fold_trials
+    from inference.ensemble import ensemble_of_runs
+    from inference.run import load_run_trials
+    from evaluation.protocol import ProtocolSpec, run_protocols
+
+    run = tmp_path / "run"
+    shutil.copytree(larger_ensemble_run, run)
+    C.calibrate_run(run, samples=4, every=20, progress=False)
+    assert C.is_calibrated(run)
+    stored = json.loads((run / ENSEMBLE_FILE).read_text())
+    assert stored[DIGEST_FIELD] == [stage4_digest(run), stage4_digest(member_dir(run, 1))]
+    kept, held, pos = ensemble_fold_trials(run)
+    given = list(load_run_trials(run, "train")) + list(load_run_trials(run, "val"))
+    assert len(kept) + len(held) == len(given) and held and {r.action for r in kept} == {r.action for r in given}
+    folds = [run / ENSEMBLE_FOLD_DIR / str(i) for i in range(2)]
+    for src, fold in zip((run, member_dir(run, 1)), folds):
+        for s in (1, 2, 3):           # each member's own stages 1-3, bit for bit
+            assert (fold / f"stage{s}.pt").read_bytes() == (src / f"stage{s}.pt").read_bytes()
+        a, b = ckpt.load_stage(src, 4)["state_dict"], ckpt.load_stage(fold, 4)["state_dict"]
+        assert any(not torch.equal(a[k], b[k]) for k in a)           # stage 4 refitted without the held-out trials
+        held_digests = {ckpt.trial_digest(r, "robot") for r in load_run_trials(fold, "val")}
+        assert held_digests == {ckpt.trial_digest(r, "robot") for r in held}
+        assert not held_digests & {ckpt.trial_digest(r, "robot") for r in load_run_trials(fold, "train")}
+        assert json.loads((fold / "fold.json").read_text())["held_out_of_run"] == pos
+    # the stored model is fit_residual on the fold ensemble's futures on the held-out trials
+    fold_ens = ensemble_of_runs([load_run(f) for f in folds], predictor=lambda r: r.predictor(calibration=None))
+    c = run_protocols([fold_ens], held, ProtocolSpec(every=20, horizon=read_config(run).horizon, samples=4, seed=0),
+                      protocols=("anchors",))["anchors"][fold_ens.name]
+    by_hand = fit_residual(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"),
+                           heteroscedastic=C.HETEROSCEDASTIC, step_quantiles=C.STEP_QUANTILES)
+    np.testing.assert_allclose(np.asarray(stored["chol"]), by_hand.chol, rtol=1e-6, atol=1e-9)
+    # applied by the run's predictor to the centred raw draws
+    tr = load_run(run)
+    rec = next(iter(tr.training_trials()))
+    h, r = rec.streams["human"][:25], rec.streams["robot"][:25]
+    ens = tr.predictor()
+    assert ens.calibration is not None and tr.predictor(calibration=None).calibration is None
+    ens.reset(seed=3)
+    ens.observe_many(h, r)
+    out = ens.predict(15, samples=6)
+    plain = EnsemblePredictor([m.predictor() for m in tr.member_runs], predictive="centred")
+    plain.reset(seed=3)
+    plain.observe_many(h, r)
+    before = plain.predict(15, samples=6)
+    np.testing.assert_allclose(out["robot"], before["robot"], atol=1e-12)
+    np.testing.assert_allclose(out["robot_samples_raw"], before["robot_samples_raw"], atol=1e-12)
+    assert not np.allclose(out["robot_samples"], before["robot_samples"])
+    want = tr.ensemble_calibration.apply(out["robot_samples_raw"], rng=np.random.default_rng(3 + 104729))
+    np.testing.assert_allclose(out["robot_samples"], want, atol=1e-12)       # its own noise, seeded by reset
+    # a complete fold is reused; a refitted member makes the file stale, and it is refused by name
+    stamp = (folds[1] / "stage4.pt").stat().st_mtime_ns
+    C.calibrate_ensemble(tr, samples=4, every=20, progress=False)
+    assert (folds[1] / "stage4.pt").stat().st_mtime_ns == stamp
+    path = member_dir(run, 1) / "stage4.pt"
+    payload = torch.load(path, weights_only=True, map_location="cpu")
+    k0 = next(k for k, x in payload["state_dict"].items() if x.is_floating_point() and x.numel())
+    payload["state_dict"][k0] = payload["state_dict"][k0] + 0.01
+    torch.save(payload, path)
+    with pytest.raises(RunError, match=DIGEST_FIELD):
+        load_run(run).predictor()
+    assert not C.is_calibrated(run)
+    # not asked for: no file, and the members' calibrated draws as before
+    other = tmp_path / "other"
+    shutil.copytree(larger_ensemble_run, other)
+    C.calibrate_run(other, samples=4, every=20, progress=False, ensemble=False)
+    assert not (other / ENSEMBLE_FILE).exists() and load_run(other).predictor().calibration is None
+    assert C.is_calibrated(other)
+    with pytest.raises(ValueError, match="residual"):
+        C.calibrate_ensemble(load_run(other), method="scale", progress=False)
+    # too few trials to hold some out of every member (4, one per gesture): skipped by default, refused when asked
+    few = tmp_path / "few"
+    shutil.copytree(ensemble_run, few)
+    cal = save_hri(InteractionDataset(list(synth_human_robot(seed=41, scale=0.1))[:2]), tmp_path / "cal.npz")
+    C.calibrate_run(few, samples=4, every=20, progress=False, hri=str(cal), ensemble=False)
+    assert not ensemble_fold_trials(few)[1]
+    with pytest.raises(RunError, match="too few"):
+        C.calibrate_ensemble(load_run(few), samples=4, every=20, progress=False)
