@@ -314,9 +314,17 @@ def comparison_runs(loaded: list, main: TrainedRun) -> dict:
 
 def ensemble_entry(st: Setup) -> dict:
     """``{role: K, "runs": [...], "note"}`` of a setup whose main method averages K runs."""
-    return {st.main.role: len(st.members), "runs": [str(r.path) for r in st.members],
-            "note": f"{st.main.role} is the mean of these runs' predictions, its predictive their mixture "
-                    "(inference.ensemble)"}
+    from inference.ensemble import EnsemblePredictor
+
+    ens = next((m for m in st.methods if isinstance(m, EnsemblePredictor) and m.name == st.main.role), None)
+    predictive = getattr(ens, "predictive", "mixture")
+    calibration = ("the ensemble's own (RUN/calibration_ensemble.json)" if getattr(ens, "calibration", None) is not None
+                   else "each member's own, where it holds one")
+    return {st.main.role: len(st.members), "runs": [str(r.path) for r in st.members], "predictive": predictive,
+            "calibration": calibration,
+            "note": f"{st.main.role} is the mean of these runs' predictions, its predictive "
+                    + ("their draws centred on that mean" if predictive == "centred" else "their mixture")
+                    + " (inference.ensemble)"}
 
 
 @dataclass
