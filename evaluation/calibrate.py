@@ -132,9 +132,10 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
         for m in members[1:]:       # the same model in every member
             say(f"wrote {cal.save(m.path, loop=loop)} (the pooled calibration)")
     if ensemble and ensemble_eligible(tr):
-        if hri is None and not ensemble_fold_trials(tr.path)[1] and asked is None:    # the default, where it cannot
-            say(f"the ensemble's own calibration skipped: the run's {len(ensemble_fold_trials(tr.path)[0])} trials "
-                "are too few to hold some out of every member (the members' calibrations apply)")
+        kept, held, _ = ensemble_fold_trials(tr.path) if hri is None and asked is None else (None, True, None)
+        if not held:            # the default, where the run's trials are too few for it
+            say(f"the ensemble's own calibration skipped: the run's {len(kept)} trials are too few to hold some out "
+                "of every member (the members' calibrations apply)")
             return cal
         calibrate_ensemble(tr, hri=hri, samples=samples, every=every, seed=seed, progress=progress, method=method,
                            heteroscedastic=heteroscedastic, step_quantiles=step_quantiles)
@@ -236,10 +237,9 @@ def is_calibrated(run: str | Path) -> bool:
     """True where every fit of ``run`` (each member of an ensemble) holds a calibration fitted for its
     present stage 4 (:func:`inference.calibration.is_current`), and where the run holds the ensemble's own
     calibration (``RUN/calibration_ensemble.json``), that one is current too."""
-    from inference.calibration import ensemble_is_current, is_current
+    from inference.calibration import ENSEMBLE_FILE, ensemble_is_current, is_current
     from inference.checkpoint import read_config
     from inference.shared_stages import fit_dirs
-    from inference.calibration import ENSEMBLE_FILE
     v = read_config(Path(run))
     if not all(is_current(d) for d in fit_dirs(run, v.members)):     # the members' count alone
         return False

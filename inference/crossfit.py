@@ -168,7 +168,8 @@ def ensemble_fold_trials(run: str | Path, *, fraction: float = FOLD_FRACTION) ->
               for i, r in enumerate(list(load_run_trials(run, "train")) + list(load_run_trials(run, "val")))]
     sp = InteractionDataset(trials, name="run").split(test=0.0, val=fraction, seed=ckpt.read_config(run).seed)
     hold = sorted(int(r.trial) for r in sp.val)
-    return [r for i, r in enumerate(trials) if i not in set(hold)], [trials[i] for i in hold], hold
+    out = set(hold)
+    return [r for i, r in enumerate(trials) if i not in out], [trials[i] for i in hold], hold
 
 
 def ensemble_fold(run: str | Path, member: int, *, fraction: float = FOLD_FRACTION, progress: bool = False) -> Path:

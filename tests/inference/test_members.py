@@ -305,7 +305,7 @@ def larger_ensemble_run(tmp_path_factory):
 
 
 def test_the_ensemble_is_calibrated_on_its_own_means_errors_on_trials_no_member_fitted(larger_ensemble_run, ensemble_run,
-                                                                                       tmp_path):
+                                                                                       tmp_path, monkeypatch, capsys):
     """``ensemble`` (the default for a centred ensemble): a fold ensemble -- every member's stages 1-3, its stage 4
     refitted without the same held-out trials -- predicts those trials, and the error model of its mean is stored as
     RUN/calibration_ensemble.json naming every member's stage 4; the run's predictor applies it to the centred raw
@@ -392,3 +392,8 @@ def test_the_ensemble_is_calibrated_on_its_own_means_errors_on_trials_no_member_
     assert not ensemble_fold_trials(few)[1]
     with pytest.raises(RunError, match="too few"):
         C.calibrate_ensemble(load_run(few), samples=4, every=20, progress=False)
+    # by default such a run keeps its members' calibrations, and says so
+    monkeypatch.setattr(C, "ensemble_fold_trials", lambda run: (kept, [], []))
+    C.calibrate_run(other, samples=4, every=20)
+    assert "too few to hold some out of every member" in capsys.readouterr().out
+    assert not (other / ENSEMBLE_FILE).exists() and C.is_calibrated(other)
