@@ -132,10 +132,9 @@ def calibrate_run(run: str | Path, *, hri: str | None = None, method: str = "res
         for m in members[1:]:       # the same model in every member
             say(f"wrote {cal.save(m.path, loop=loop)} (the pooled calibration)")
     if ensemble and ensemble_eligible(tr):
-        kept, held, _ = ensemble_fold_trials(tr.path) if hri is None and asked is None else (None, True, None)
-        if not held:            # the default, where the run's trials are too few for it
-            say(f"the ensemble's own calibration skipped: the run's {len(kept)} trials are too few to hold some out "
-                "of every member (the members' calibrations apply)")
+        if asked is None and hri is None and not ensemble_fold_trials(tr.path)[1]:   # the default, where it cannot
+            say("the ensemble's own calibration skipped: the run's trials are too few to hold some out of every "
+                "member (the members' calibrations apply)")
             return cal
         calibrate_ensemble(tr, hri=hri, samples=samples, every=every, seed=seed, progress=progress, method=method,
                            heteroscedastic=heteroscedastic, step_quantiles=step_quantiles)
@@ -174,7 +173,6 @@ def calibrate_ensemble(tr, *, hri: str | None = None, samples: int = 50, every: 
         runs, trials = tr.member_runs, list(rep)
         where, source = f"the ensemble's errors on the trials of {hri}", str(hri)
     else:
-        from inference.workers import resolve_workers, run_in_workers
         K = len(tr.member_runs)
         _, trials, _ = ensemble_fold_trials(tr.path)
         if not trials:
@@ -184,24 +182,16 @@ def calibrate_ensemble(tr, *, hri: str | None = None, samples: int = 50, every: 
         say(f"the ensemble's calibration: {K} fold members, stage 4 refitted without {len(trials)} trials held out "
             f"of every member ({FOLD_FRACTION:.0%})")
         calls = [(tr.path, i) for i in range(K)]
-        n = resolve_workers("auto", K)
-        if n > 1:
-            run_in_workers(ensemble_fold, calls, n,
-                           on_done=lambda i, _r, sec, _p: say(f"  fold member {i + 1} of {K}: {sec:.0f} s"))
-        dirs = [ensemble_fold(*c, progress=False) for c in calls]       # built above, or here one by one
+        _in_workers(ensemble_fold, calls, progress=progress, say=say, what="fold member")
+        dirs = [ensemble_fold(*c, progress=False) for c in calls]       # built above: reused
         runs = [load_run(d) for d in dirs]
         where = (f"the fold ensemble's errors on the trials it held out ({', '.join(map(str, ensemble_fold_dirs(tr.path)))}"
                  f": every member's stages 1-3, stage 4 refitted on the other {1 - FOLD_FRACTION:.0%})")
         source = str(dirs[0] / "hri_val.npz")
     pred = ensemble_of_runs(runs, predictor=lambda r: r.predictor(calibration=None), name=tr.role)
-    spec = ProtocolSpec(every=every, horizon=tr.variant.horizon, samples=samples, seed=seed)
-    c = run_protocols([pred], trials, spec, protocols=("anchors",))["anchors"][pred.name]
-    if c.cat("robot_samples") is None:
-        raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon", source=source)
-    info = {"fitted_on": where, "trials": [str(r.trial) for r in trials], "every": every, "seed": seed,
-            "predictive": tr.variant.model.predictive, "setting": "open_loop", "ensemble": len(runs),
-            "members_predictive": "centred"}
-    cal = fit_residual(c.cat("robot_samples"), c.cat("robot_true"), c.cat("robot_mask"), info=info,
+    args, info = _futures(tr, trials, where, source, samples=samples, every=every, seed=seed, progress=progress,
+                          collect=None, say=say, pred=pred)
+    cal = fit_residual(*args, info={**info, "ensemble": len(runs), "members_predictive": "centred"},
                        heteroscedastic=heteroscedastic, step_quantiles=step_quantiles)
     path = save_ensemble_calibration(cal, tr.path)
     sd = np.sqrt(np.einsum("jhk,jhk->jh", cal.chol, cal.chol))
@@ -299,8 +289,9 @@ def _collect(tr, *, hri, samples, every, seed, progress, collect, say, folds=1):
                     samples=samples, every=every, seed=seed, progress=progress, collect=collect, say=say)
 
 
-def _futures(tr, val: list, where: str, source: str, *, samples, every, seed, progress, collect, say):
-    """``tr``'s futures on the trials ``val`` (:func:`_collect`'s result for one run)."""
+def _futures(tr, val: list, where: str, source: str, *, samples, every, seed, progress, collect, say, pred=None):
+    """``tr``'s futures on the trials ``val`` (:func:`_collect`'s result for one run); ``pred``: predict them with
+    this (uncalibrated) predictor instead of ``tr``'s own (open loop only)."""
     loop = collect is not None
     if not val:
         raise RunError("the run holds no validation trials to calibrate on (data.val_fraction = 0, or too few "
@@ -312,7 +303,7 @@ def _futures(tr, val: list, where: str, source: str, *, samples, every, seed, pr
         c = collect(tr, val, spec, report)
         where += ", closed loop from the recorded and the home start"
     else:
-        pred = tr.predictor(calibration=None)
+        pred = tr.predictor(calibration=None) if pred is None else pred
         c = run_protocols([pred], val, spec, protocols=("anchors",), progress=report)["anchors"][pred.name]
     if c.cat("robot_samples") is None:
         raise RunError(f"no calibration trial is long enough for a {spec.horizon}-frame horizon", source=source)
@@ -332,9 +323,17 @@ def _folds(runs: list, *, folds: int, progress: bool, say) -> None:
     fn = calibration_fold if folds == 1 else calibration_fold_k
     share = f"{1 - FOLD_FRACTION:.0%} of their training trials" if folds == 1 else f"each of {folds} folds"
     say(f"cross-fitted calibration: stage 4 of {len(runs)} fit(s) refitted on {share} ({len(calls)} fits)")
+    _in_workers(fn, calls, progress=progress, say=say, what="fold fit")
+
+
+def _in_workers(fn, calls: list, *, progress: bool, say, what: str) -> None:
+    """``fn(*call)`` for every call (stage-4 fits), up to one per core at once in worker processes, each reported
+    as ``what`` finishes."""
+    from inference.workers import resolve_workers, run_in_workers
+
     n = resolve_workers("auto", len(calls))
     if n > 1:
-        run_in_workers(fn, calls, n, on_done=lambda i, _r, sec, _p: say(f"  fold fit {i + 1} of {len(calls)}: {sec:.0f} s"))
+        run_in_workers(fn, calls, n, on_done=lambda i, _r, sec, _p: say(f"  {what} {i + 1} of {len(calls)}: {sec:.0f} s"))
     else:
         for c in calls:
             fn(*c, progress=progress)
